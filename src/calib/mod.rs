@@ -1,0 +1,4 @@
+//! Calibration: the calibration model the pipeline reads ([`model`]), target definitions,
+//! target detection, camera/stereo/prism solvers and the dot-target accuracy check.
+
+pub mod model;

@@ -1,0 +1,75 @@
+//! The command-line edge: argument parsing and dispatch, one file per command group.
+//! Uses `anyhow` for errors; everything below it returns typed errors.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+pub mod calib;
+pub mod demo;
+pub mod design;
+pub mod devices;
+pub mod laser;
+pub mod measure;
+pub mod simulate;
+
+/// threadgauge: laser stereo-vision gauging of internal oilfield pipe threads.
+#[derive(Debug, Parser)]
+#[command(name = "threadgauge", version, about)]
+pub struct Cli {
+    /// The command to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Top-level commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Render a reference capture with the digital twin and measure it (the first command to try).
+    Demo(demo::DemoArgs),
+    /// Print the optical design parameters of a rig; optimize or sweep its structure.
+    Design(design::DesignArgs),
+    /// Render captures with the digital twin.
+    Simulate(simulate::SimulateArgs),
+    /// Measure one frame.
+    Measure(measure::MeasureArgs),
+    /// Measure every frame of a capture directory.
+    Replay(measure::ReplayArgs),
+    /// List the cameras the enabled backends can see.
+    Cameras(devices::CamerasArgs),
+    /// Record a capture session to disk.
+    Record(devices::RecordArgs),
+    /// Run the rig loop: laser, camera, real-time measurement.
+    Run(devices::RunArgs),
+    /// Talk to the laser/trigger controller.
+    Laser(laser::LaserArgs),
+    /// Emulate the laser/trigger controller on a pseudo-terminal.
+    LaserEmulator(laser::EmulatorArgs),
+    /// Calibration: capture, solve, verify.
+    #[command(subcommand)]
+    Calib(calib::CalibCommand),
+}
+
+/// Entry point of the binary.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo(a) => demo::run(a),
+        Command::Design(a) => design::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Measure(a) => measure::run_measure(a),
+        Command::Replay(a) => measure::run_replay(a),
+        Command::Cameras(a) => devices::run_cameras(a),
+        Command::Record(a) => devices::run_record(a),
+        Command::Run(a) => devices::run_rig(a),
+        Command::Laser(a) => laser::run_laser(a),
+        Command::LaserEmulator(a) => laser::run_emulator(a),
+        Command::Calib(c) => calib::run(c),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,5 @@
+//! The `threadgauge` command line.
+
+fn main() -> std::process::ExitCode {
+    threadgauge::cli::main()
+}

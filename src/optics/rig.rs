@@ -1,0 +1,226 @@
+//! Rig description (`hw/rigs/*.toml`): one probe in the paper's symbols and units (mm, degrees).
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Errors from reading or checking a rig file.
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    /// The file could not be read.
+    #[error("rig file {path}: cannot read: {source}")]
+    Io {
+        /// The rig file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or misses / mistypes a key.
+    #[error("rig file {path}: {message}")]
+    Parse {
+        /// The rig file.
+        path: PathBuf,
+        /// What the parser said, with the key.
+        message: String,
+    },
+    /// A value is outside its allowed range.
+    #[error("rig file {path}: key `{key}` = {value} is out of range: expected {expected}")]
+    Range {
+        /// The rig file.
+        path: PathBuf,
+        /// Dotted key, e.g. `stereo.alpha_deg`.
+        key: String,
+        /// The value found.
+        value: f64,
+        /// The expected range, in words.
+        expected: String,
+    },
+    /// The rig is geometrically impossible.
+    #[error("rig file {path}: impossible geometry: {reason}")]
+    Geometry {
+        /// The rig file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Camera: sensor, lens and Brown-Conrady distortion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    /// Sensor width in pixels.
+    pub width_px: u32,
+    /// Sensor height in pixels.
+    pub height_px: u32,
+    /// Pixel pitch in micrometres (square pixels).
+    pub pixel_pitch_um: f64,
+    /// Lens focal length f in mm.
+    pub focal_length_mm: f64,
+    /// Principal point (u0, v0) in pixels.
+    pub principal_point_px: [f64; 2],
+    /// Brown-Conrady distortion [k1, k2, p1, p2, k3] on normalised coordinates.
+    pub distortion: [f64; 5],
+    /// Bit depth of the delivered frames: 8 or 12.
+    pub bit_depth: u8,
+}
+
+/// The four-mirror stereo adapter (paper Sec. 3, Fig. 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StereoSpec {
+    /// Inner mirror angle alpha, degrees.
+    pub alpha_deg: f64,
+    /// Outer mirror angle beta, degrees.
+    pub beta_deg: f64,
+    /// Distance d from the camera pinhole to the inner mirrors' apex, mm.
+    pub d_mm: f64,
+    /// Distance L from the axis to the outer mirror, mm.
+    pub l_mm: f64,
+}
+
+/// The four-faced reflecting prism (paper Sec. 4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrismSpec {
+    /// Base side length l (= 2w), mm.
+    pub base_mm: f64,
+    /// Base height h along the optical axis, mm.
+    pub height_mm: f64,
+    /// Angle gamma between a reflecting face and the base, degrees.
+    pub gamma_deg: f64,
+    /// Rotation theta of the prism about the optical axis, degrees.
+    pub theta_deg: f64,
+}
+
+/// The cross-line laser.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaserSpec {
+    /// Wavelength, nm.
+    pub wavelength_nm: f64,
+    /// Azimuths of the fan lines about the optical axis, degrees (four, perpendicular).
+    pub fan_azimuths_deg: [f64; 4],
+    /// Sheet thickness (1/e^2 full width) at the wall, mm.
+    pub line_width_mm: f64,
+    /// Optical power, mW.
+    pub power_mw: f64,
+}
+
+/// Placement of the probe in the pipe.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlacementSpec {
+    /// Axial position of the prism base plane from the pipe's box face, mm (positive inwards).
+    pub axial_position_mm: f64,
+    /// Radial offset of the probe axis from the pipe axis, mm.
+    pub radial_offset_mm: f64,
+    /// Tilt of the probe axis against the pipe axis, degrees.
+    pub tilt_deg: f64,
+}
+
+/// One probe, as read from a rig file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rig {
+    /// Short name of the rig.
+    pub name: String,
+    /// Camera and lens.
+    pub camera: CameraSpec,
+    /// Mirror stereo adapter.
+    pub stereo: StereoSpec,
+    /// Reflecting prism.
+    pub prism: PrismSpec,
+    /// Cross-line laser.
+    pub laser: LaserSpec,
+    /// Placement in the pipe.
+    pub placement: PlacementSpec,
+}
+
+impl Rig {
+    /// Reads and parses a rig file (range and geometry checks are in [`Rig::validate`]).
+    pub fn load(path: &Path) -> Result<Rig, RigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| RigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses rig TOML text; `path` is only used in error messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Rig, RigError> {
+        let rig: Rig = toml::from_str(text).map_err(|e| RigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        rig.validate(path)?;
+        Ok(rig)
+    }
+
+    /// Checks every value's range and the rig's geometric feasibility.
+    pub fn validate(&self, path: &Path) -> Result<(), RigError> {
+        let range = |key: &str, value: f64, lo: f64, hi: f64| -> Result<(), RigError> {
+            if value.is_finite() && value >= lo && value <= hi {
+                Ok(())
+            } else {
+                Err(RigError::Range {
+                    path: path.to_path_buf(),
+                    key: key.to_string(),
+                    value,
+                    expected: format!("{lo} to {hi}"),
+                })
+            }
+        };
+        let c = &self.camera;
+        range("camera.width_px", c.width_px as f64, 16.0, 20000.0)?;
+        range("camera.height_px", c.height_px as f64, 16.0, 20000.0)?;
+        range("camera.pixel_pitch_um", c.pixel_pitch_um, 0.5, 50.0)?;
+        range("camera.focal_length_mm", c.focal_length_mm, 1.0, 500.0)?;
+        if c.bit_depth != 8 && c.bit_depth != 12 {
+            return Err(RigError::Range {
+                path: path.to_path_buf(),
+                key: "camera.bit_depth".into(),
+                value: c.bit_depth as f64,
+                expected: "8 or 12".into(),
+            });
+        }
+        range("stereo.alpha_deg", self.stereo.alpha_deg, 1.0, 89.0)?;
+        range("stereo.beta_deg", self.stereo.beta_deg, 1.0, 89.0)?;
+        range("stereo.d_mm", self.stereo.d_mm, 0.0, 1000.0)?;
+        range("stereo.l_mm", self.stereo.l_mm, 0.0, 1000.0)?;
+        range("prism.base_mm", self.prism.base_mm, 0.1, 1000.0)?;
+        range("prism.height_mm", self.prism.height_mm, 0.0, 5000.0)?;
+        range("prism.gamma_deg", self.prism.gamma_deg, 1.0, 89.0)?;
+        range("prism.theta_deg", self.prism.theta_deg, -180.0, 180.0)?;
+        range(
+            "laser.wavelength_nm",
+            self.laser.wavelength_nm,
+            200.0,
+            2000.0,
+        )?;
+        range("laser.line_width_mm", self.laser.line_width_mm, 0.001, 10.0)?;
+        range("laser.power_mw", self.laser.power_mw, 0.0, 10000.0)?;
+        range("placement.tilt_deg", self.placement.tilt_deg, -10.0, 10.0)?;
+        range(
+            "placement.radial_offset_mm",
+            self.placement.radial_offset_mm,
+            -50.0,
+            50.0,
+        )?;
+        Ok(())
+    }
+
+    /// Sensor width Sx in mm.
+    pub fn sensor_width_mm(&self) -> f64 {
+        self.camera.width_px as f64 * self.camera.pixel_pitch_um * 1e-3
+    }
+
+    /// Sensor height Sy in mm.
+    pub fn sensor_height_mm(&self) -> f64 {
+        self.camera.height_px as f64 * self.camera.pixel_pitch_um * 1e-3
+    }
+
+    /// Focal length in pixels.
+    pub fn focal_px(&self) -> f64 {
+        self.camera.focal_length_mm / (self.camera.pixel_pitch_um * 1e-3)
+    }
+}

@@ -1,0 +1,1 @@
+//! API Spec 5B thread forms and tolerances as data.
