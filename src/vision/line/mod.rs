@@ -1,5 +1,29 @@
-//! Laser-line extraction: ROI, binarise/dilate/area filter, Steger's sub-pixel centrelines,
-//! linking into ordered polylines.
+//! Laser-line extraction: clean-up (background removal, binarise, dilate, area filter),
+//! Steger's sub-pixel centrelines with exact refinement and curvature-bias correction,
+//! linking into ordered polylines. Owns only image-to-2D-line work; knows no geometry,
+//! calibration or device (ROIs come from the caller).
+//!
+//! API (stable, used by the measure stage):
+//! ```ignore
+//! let view = ImageView::new(&pixels_u8, width, height, width)?;     // u8, u16 or f32
+//! let region = Region::rect(x, y, w, h);                            // optional .with_mask(&mask)
+//! let params = ExtractParams::for_width(line_width_px);           // FWHM of the laser, px
+//! let mut ex = LineExtractor::new(params)?;                       // reuse across frames
+//! let lines: Vec<Polyline> = ex.extract(&view, &region, None)?;   // Some(&laser_off) subtracts it
+//! let stats: &ExtractStats = ex.stats();                          // per-stage timings (us)
+//! // or one-shot: extract_lines(&view, &region, None, &params)?
+//! ```
+//! Points are in full-image pixels (pixel centres at integers), ordered along each line;
+//! polylines run left to right (or top to bottom if steeper than 45 deg), sorted by start.
+
+mod cleanup;
+pub mod image;
+mod link;
+mod steger;
+
+pub use image::{ImageView, Region, Sample};
+
+use std::time::Instant;
 
 /// One sub-pixel centreline point of a laser line.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,4 +55,546 @@ impl Polyline {
             .map(|w| ((w[1].u - w[0].u).powi(2) + (w[1].v - w[0].v).powi(2)).sqrt())
             .sum()
     }
+}
+
+/// Errors of line extraction: bad image buffers, regions or parameters.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ExtractError {
+    /// The image has no pixels.
+    #[error("image is empty ({width}x{height} pixels)")]
+    EmptyImage {
+        /// Width given.
+        width: usize,
+        /// Height given.
+        height: usize,
+    },
+    /// Row or pixel stride cannot hold the width.
+    #[error("row stride {row_stride} with pixel stride {pixel_stride} cannot hold {width} pixels per row")]
+    BadStride {
+        /// Width given.
+        width: usize,
+        /// Row stride given (samples).
+        row_stride: usize,
+        /// Pixel stride given (samples).
+        pixel_stride: usize,
+    },
+    /// The pixel slice is shorter than width/height/stride require.
+    #[error("image buffer holds {len} samples, {needed} needed for {width}x{height}")]
+    BufferTooSmall {
+        /// Samples in the slice.
+        len: usize,
+        /// Samples needed.
+        needed: usize,
+        /// Width given.
+        width: usize,
+        /// Height given.
+        height: usize,
+    },
+    /// The region is empty or leaves the image.
+    #[error("region {width}x{height} at ({x}, {y}) is empty or outside the {image_width}x{image_height} image")]
+    RegionOutside {
+        /// Region left column.
+        x: usize,
+        /// Region top row.
+        y: usize,
+        /// Region width.
+        width: usize,
+        /// Region height.
+        height: usize,
+        /// Image width.
+        image_width: usize,
+        /// Image height.
+        image_height: usize,
+    },
+    /// The region mask does not match the rectangle.
+    #[error("region mask holds {len} bytes, expected width*height = {expected}")]
+    MaskSize {
+        /// Bytes in the mask.
+        len: usize,
+        /// Bytes expected.
+        expected: usize,
+    },
+    /// The laser-off background frame differs in size from the image.
+    #[error("background frame is {bg_width}x{bg_height}, image is {width}x{height}")]
+    BackgroundSize {
+        /// Background width.
+        bg_width: usize,
+        /// Background height.
+        bg_height: usize,
+        /// Image width.
+        width: usize,
+        /// Image height.
+        height: usize,
+    },
+    /// A parameter is out of its range.
+    #[error("extraction parameter {name} = {value} is invalid: expected {expected}")]
+    BadParam {
+        /// Parameter name.
+        name: &'static str,
+        /// Value given.
+        value: f64,
+        /// What was expected.
+        expected: &'static str,
+    },
+}
+
+/// Extraction parameters. Contrast thresholds are in input DN (after background removal).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExtractParams {
+    /// Expected laser line width (FWHM of its cross profile), pixels.
+    pub line_width_px: f64,
+    /// Gaussian sigma, pixels; `None` = max(1.2, line_width_px / (2 sqrt(3))): Steger's
+    /// sigma >= w / sqrt(3) for a bar of half-width w = line_width_px / 2.
+    pub sigma_px: Option<f64>,
+    /// Clean-up: a pixel is laser if it exceeds the background by this, DN.
+    pub binarise_dn: f64,
+    /// Clean-up: remove a local background by a white top-hat of this radius, pixels
+    /// (must exceed half the line width); `None` = no top-hat.
+    pub top_hat_px: Option<usize>,
+    /// Clean-up: dilation radius of the binary mask, pixels; `None` = ceil(line width) + 1.
+    pub dilate_px: Option<usize>,
+    /// Clean-up: components with fewer laser pixels than this are dropped (speckle, glints).
+    pub min_area_px: usize,
+    /// Hysteresis low threshold, as the peak contrast (DN) of a Gaussian line of the expected width.
+    pub low_contrast_dn: f64,
+    /// Hysteresis high threshold (seeds), same unit as `low_contrast_dn`.
+    pub high_contrast_dn: f64,
+    /// Polylines shorter than this are dropped, pixels.
+    pub min_length_px: f64,
+    /// Gaps up to this are bridged when the two ends face each other, pixels (0 = never).
+    pub max_gap_px: f64,
+    /// Largest change of the normal between linked neighbours, degrees.
+    pub max_turn_deg: f64,
+    /// Correct the curvature bias of the smoothed centreline (needed for sub-0.05 px accuracy).
+    pub bias_correction: bool,
+}
+
+impl Default for ExtractParams {
+    fn default() -> Self {
+        Self::for_width(5.0)
+    }
+}
+
+impl ExtractParams {
+    /// Defaults for a line of the given FWHM (pixels), on an 8-bit scale.
+    pub fn for_width(line_width_px: f64) -> Self {
+        Self {
+            line_width_px,
+            sigma_px: None,
+            binarise_dn: 25.0,
+            top_hat_px: None,
+            dilate_px: None,
+            min_area_px: 20,
+            low_contrast_dn: 8.0,
+            high_contrast_dn: 20.0,
+            min_length_px: 10.0,
+            max_gap_px: 0.0,
+            max_turn_deg: 40.0,
+            bias_correction: true,
+        }
+    }
+
+    /// The Gaussian sigma used, pixels.
+    pub fn sigma(&self) -> f64 {
+        self.sigma_px
+            .unwrap_or_else(|| (self.line_width_px / (2.0 * 3f64.sqrt())).max(1.2))
+    }
+
+    fn validate(&self) -> Result<(), ExtractError> {
+        let check = |name, value: f64, ok: bool, expected| {
+            if ok && value.is_finite() {
+                Ok(())
+            } else {
+                Err(ExtractError::BadParam {
+                    name,
+                    value,
+                    expected,
+                })
+            }
+        };
+        check(
+            "line_width_px",
+            self.line_width_px,
+            self.line_width_px > 0.0 && self.line_width_px <= 40.0,
+            "0 < width <= 40 px",
+        )?;
+        let s = self.sigma();
+        check(
+            "sigma_px",
+            s,
+            (0.7..=12.0).contains(&s),
+            "0.7 <= sigma <= 12 px",
+        )?;
+        check("binarise_dn", self.binarise_dn, true, "a finite number")?;
+        check(
+            "low_contrast_dn",
+            self.low_contrast_dn,
+            self.low_contrast_dn > 0.0,
+            "> 0",
+        )?;
+        check(
+            "high_contrast_dn",
+            self.high_contrast_dn,
+            self.high_contrast_dn >= self.low_contrast_dn,
+            ">= low_contrast_dn",
+        )?;
+        check(
+            "max_turn_deg",
+            self.max_turn_deg,
+            self.max_turn_deg > 0.0 && self.max_turn_deg <= 90.0,
+            "0 < turn <= 90 deg",
+        )?;
+        check(
+            "min_length_px",
+            self.min_length_px,
+            self.min_length_px >= 0.0,
+            ">= 0",
+        )?;
+        check(
+            "max_gap_px",
+            self.max_gap_px,
+            self.max_gap_px >= 0.0,
+            ">= 0",
+        )?;
+        Ok(())
+    }
+
+    /// Second-derivative magnitude of a Gaussian line of peak contrast `dn` and the
+    /// expected width, smoothed with sigma: dn * s / (s^2 + sigma^2)^(3/2).
+    fn contrast_to_strength(&self, dn: f64) -> f64 {
+        let s = self.line_width_px / 2.354_820_045;
+        let sig = self.sigma();
+        dn * s / (s * s + sig * sig).powf(1.5)
+    }
+}
+
+/// Per-stage timings and counts of the last extraction.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ExtractStats {
+    /// Clean-up (copy, background, binarise, dilate, area filter), microseconds.
+    pub cleanup_us: f64,
+    /// Masked Gaussian derivative filters and Steger points, microseconds.
+    pub filter_us: f64,
+    /// Linking into chains, microseconds.
+    pub link_us: f64,
+    /// Sub-pixel refinement, width, bias correction, gap bridging, microseconds.
+    pub refine_us: f64,
+    /// Pixels filtered (mask size).
+    pub filtered_px: usize,
+    /// Steger candidate points found.
+    pub candidates: usize,
+    /// Components dropped by the area filter.
+    pub dropped_components: usize,
+}
+
+/// A reusable laser-line extractor: parameters, kernels and scratch buffers.
+#[derive(Debug)]
+pub struct LineExtractor {
+    params: ExtractParams,
+    kernels: steger::Kernels,
+    work: cleanup::Work,
+    tmp_f: Vec<f32>,
+    bin: Vec<u8>,
+    dil: Vec<u8>,
+    tmp_u16: Vec<u16>,
+    labels: Vec<u32>,
+    fs: steger::FilterScratch,
+    cands: Vec<steger::Candidate>,
+    index: Vec<u32>,
+    used: Vec<u8>,
+    stats: ExtractStats,
+}
+
+impl LineExtractor {
+    /// An extractor with checked parameters.
+    pub fn new(params: ExtractParams) -> Result<Self, ExtractError> {
+        params.validate()?;
+        let kernels = steger::Kernels::new(params.sigma());
+        Ok(Self {
+            params,
+            kernels,
+            work: Default::default(),
+            tmp_f: Vec::new(),
+            bin: Vec::new(),
+            dil: Vec::new(),
+            tmp_u16: Vec::new(),
+            labels: Vec::new(),
+            fs: Default::default(),
+            cands: Vec::new(),
+            index: Vec::new(),
+            used: Vec::new(),
+            stats: Default::default(),
+        })
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &ExtractParams {
+        &self.params
+    }
+
+    /// Timings and counts of the last call to [`LineExtractor::extract`].
+    pub fn stats(&self) -> &ExtractStats {
+        &self.stats
+    }
+
+    /// Extracts the laser lines in `region` of `img`; `background` (a laser-off frame of
+    /// the same size) is subtracted first if given.
+    pub fn extract<T: Sample>(
+        &mut self,
+        img: &ImageView<T>,
+        region: &Region,
+        background: Option<&ImageView<T>>,
+    ) -> Result<Vec<Polyline>, ExtractError> {
+        region.check(img.width(), img.height())?;
+        if let Some(b) = background {
+            if b.width() != img.width() || b.height() != img.height() {
+                return Err(ExtractError::BackgroundSize {
+                    bg_width: b.width(),
+                    bg_height: b.height(),
+                    width: img.width(),
+                    height: img.height(),
+                });
+            }
+        }
+        let p = self.params.clone();
+        let t0 = Instant::now();
+        let (rw, rh) = (region.width, region.height);
+        let r = self.kernels.r;
+        let margin = r + 3;
+        self.work.fill(img, background, region, margin);
+        if let Some(th) = p.top_hat_px {
+            self.work.top_hat(th, &mut self.tmp_f);
+        }
+        cleanup::binarise(
+            &self.work,
+            rw,
+            rh,
+            p.binarise_dn as f32,
+            region.mask,
+            &mut self.bin,
+        );
+        let dil_r = p.dilate_px.unwrap_or(p.line_width_px.ceil() as usize + 1);
+        cleanup::dilate(&self.bin, rw, rh, dil_r, &mut self.tmp_u16, &mut self.dil);
+        let (_, dropped) = cleanup::area_filter(
+            &mut self.dil,
+            &self.bin,
+            rw,
+            rh,
+            p.min_area_px,
+            &mut self.labels,
+        );
+        if let Some(m) = region.mask {
+            for (d, &mv) in self.dil.iter_mut().zip(m) {
+                *d &= (mv != 0) as u8;
+            }
+        }
+        let t1 = Instant::now();
+        let low = p.contrast_to_strength(p.low_contrast_dn) as f32;
+        let high = p.contrast_to_strength(p.high_contrast_dn) as f32;
+        let filtered = steger::candidates(
+            &self.work,
+            &self.dil,
+            rw,
+            rh,
+            &self.kernels,
+            low,
+            &mut self.fs,
+            &mut self.cands,
+            &mut self.index,
+        );
+        let t2 = Instant::now();
+        let chains = link::link(
+            &self.cands,
+            &self.index,
+            rw,
+            rh,
+            high,
+            (p.max_turn_deg as f32).to_radians(),
+            &mut self.used,
+        );
+        let t3 = Instant::now();
+        let mut lines = Vec::with_capacity(chains.len());
+        for chain in &chains {
+            if chain.len() < 2 {
+                continue;
+            }
+            let pts = self.refine_chain(chain, region);
+            let pl = Polyline { points: pts };
+            if pl.points.len() >= 2 && pl.length_px() >= 0.5 * p.min_length_px.min(4.0) {
+                lines.push(pl);
+            }
+        }
+        let mut lines = link::bridge_gaps(lines, p.max_gap_px);
+        lines.retain(|l| l.length_px() >= p.min_length_px);
+        link::orient_and_sort(&mut lines);
+        let t4 = Instant::now();
+        let us = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e6;
+        self.stats = ExtractStats {
+            cleanup_us: us(t0, t1),
+            filter_us: us(t1, t2),
+            link_us: us(t2, t3),
+            refine_us: us(t3, t4),
+            filtered_px: filtered,
+            candidates: self.cands.len(),
+            dropped_components: dropped,
+        };
+        Ok(lines)
+    }
+
+    /// Exact Newton refinement of each chain point, width, strength, curvature-bias
+    /// correction; returns image-coordinate points.
+    fn refine_chain(&self, chain: &[u32], region: &Region) -> Vec<LinePoint> {
+        let sigma = self.kernels.sigma;
+        let r = self.kernels.r;
+        let m = self.work.m as f64;
+        let mut out: Vec<LinePoint> = Vec::with_capacity(chain.len());
+        for &ci in chain {
+            let c = self.cands[ci as usize];
+            let (mut px, mut py) = (c.x as f64 + m, c.y as f64 + m);
+            let Some(j) = steger::jet_at(&self.work, sigma, r, px, py) else {
+                continue;
+            };
+            let (lambda, nx, ny) = steger::eig_min(j[3], j[4], j[5]);
+            if lambda >= 0.0 {
+                continue;
+            }
+            let t = -(j[1] * nx + j[2] * ny) / lambda;
+            if t.abs() > 1.0 {
+                continue;
+            }
+            px += t * nx;
+            py += t * ny;
+            let Some(j) = steger::jet_at(&self.work, sigma, r, px, py) else {
+                continue;
+            };
+            let (lambda, mut nx, mut ny) = steger::eig_min(j[3], j[4], j[5]);
+            if lambda >= 0.0 {
+                continue;
+            }
+            // Keep normals consistently oriented along the chain.
+            if let Some(prev) = out.last() {
+                if prev.normal[0] * nx + prev.normal[1] * ny < 0.0 {
+                    nx = -nx;
+                    ny = -ny;
+                }
+            }
+            // Width: S^2 = -(r - b) / r'' for a Gaussian profile, b = background beside the line.
+            let s_tot = (-j[0] / lambda).max(sigma * sigma).sqrt();
+            let off = 3.0 * s_tot;
+            let b1 = steger::value_at(&self.work, sigma, r, px + off * nx, py + off * ny);
+            let b2 = steger::value_at(&self.work, sigma, r, px - off * nx, py - off * ny);
+            let b = match (b1, b2) {
+                (Some(a), Some(b)) => 0.5 * (a + b),
+                (Some(a), None) | (None, Some(a)) => a,
+                (None, None) => 0.0,
+            };
+            let s2 = -(j[0] - b) / lambda - sigma * sigma;
+            let width_px = if s2 > 0.0 {
+                2.354_820_045 * s2.sqrt()
+            } else {
+                0.0
+            };
+            out.push(LinePoint {
+                u: px - m + region.x as f64,
+                v: py - m + region.y as f64,
+                normal: [nx, ny],
+                width_px,
+                strength: -lambda,
+            });
+        }
+        if self.params.bias_correction {
+            correct_curvature_bias(&mut out, sigma);
+        }
+        out
+    }
+}
+
+/// Curvature-bias correction. Smoothing a line of curvature kappa with a Gaussian of sigma
+/// moves the ridge of the smoothed image towards the centre of curvature by sigma^2 kappa / 2
+/// (first order in kappa; the 2D smoothing exp(sigma^2/2 Laplacian) in polar coordinates
+/// adds (sigma^2 / 2R) d/dr to the 1D-smoothed profile). The ridge is moved back by that,
+/// with kappa from a local quadratic fit over +-max(2 sigma, 3) px of arc.
+fn correct_curvature_bias(pts: &mut [LinePoint], sigma: f64) {
+    let n = pts.len();
+    if n < 5 {
+        return;
+    }
+    let half = (2.0 * sigma).max(3.0);
+    let orig: Vec<(f64, f64)> = pts.iter().map(|p| (p.u, p.v)).collect();
+    // Arc length.
+    let mut s = vec![0.0; n];
+    for i in 1..n {
+        s[i] = s[i - 1]
+            + ((orig[i].0 - orig[i - 1].0).powi(2) + (orig[i].1 - orig[i - 1].1).powi(2)).sqrt();
+    }
+    let mut lo = 0;
+    let mut hi = 0;
+    for i in 0..n {
+        while s[i] - s[lo] > half {
+            lo += 1;
+        }
+        while hi + 1 < n && s[hi + 1] - s[i] <= half {
+            hi += 1;
+        }
+        if hi - lo < 4 || s[hi] - s[lo] < half {
+            continue;
+        }
+        // Local frame: tangent t = (-ny, nx), normal n.
+        let (nx, ny) = (pts[i].normal[0], pts[i].normal[1]);
+        let (tx, ty) = (-ny, nx);
+        let (cx, cy) = orig[i];
+        // Least squares d = a + b x + c x^2 with x along t, d along n.
+        let mut m = [[0f64; 3]; 3];
+        let mut rhs = [0f64; 3];
+        for &(u, v) in &orig[lo..=hi] {
+            let (du, dv) = (u - cx, v - cy);
+            let x = du * tx + dv * ty;
+            let d = du * nx + dv * ny;
+            let f = [1.0, x, x * x];
+            for a in 0..3 {
+                for b in 0..3 {
+                    m[a][b] += f[a] * f[b];
+                }
+                rhs[a] += f[a] * d;
+            }
+        }
+        let Some(sol) = solve3(m, rhs) else { continue };
+        let (b, c) = (sol[1], sol[2]);
+        // Curvature towards +n: d'' / (1 + d'^2)^(3/2) at x = 0.
+        let kappa = 2.0 * c / (1.0 + b * b).powf(1.5);
+        let shift = -0.5 * sigma * sigma * kappa;
+        pts[i].u += shift * nx;
+        pts[i].v += shift * ny;
+    }
+}
+
+fn solve3(m: [[f64; 3]; 3], r: [f64; 3]) -> Option<[f64; 3]> {
+    let det = |a: [[f64; 3]; 3]| {
+        a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+            - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+            + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
+    };
+    let d = det(m);
+    if d.abs() < 1e-12 {
+        return None;
+    }
+    let mut out = [0.0; 3];
+    for (k, o) in out.iter_mut().enumerate() {
+        let mut a = m;
+        for row in 0..3 {
+            a[row][k] = r[row];
+        }
+        *o = det(a) / d;
+    }
+    Some(out)
+}
+
+/// One-shot extraction with fresh buffers (see [`LineExtractor`] to reuse them).
+pub fn extract_lines<T: Sample>(
+    img: &ImageView<T>,
+    region: &Region,
+    background: Option<&ImageView<T>>,
+    params: &ExtractParams,
+) -> Result<Vec<Polyline>, ExtractError> {
+    LineExtractor::new(params.clone())?.extract(img, region, background)
 }
