@@ -1,0 +1,1 @@
+//! Dot-grid detection (filled in below).
