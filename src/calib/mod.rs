@@ -6,6 +6,7 @@ pub mod camera;
 pub mod detect;
 pub mod lm;
 pub mod model;
+pub mod stereo;
 pub mod target;
 
 use std::path::PathBuf;

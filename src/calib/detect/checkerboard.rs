@@ -180,7 +180,8 @@ pub fn detect_checkerboard(
             da.total_cmp(&db)
         });
         seeds.truncate(12);
-        match grid::assemble(&pts, &seeds, cols, rows, "checkerboard") {
+        let phase: Vec<f64> = pts.iter().map(|p| saddle_phase(&smooth, p, r)).collect();
+        match grid::assemble(&pts, &seeds, cols, rows, "checkerboard", Some(&phase)) {
             Ok(order) => {
                 let mut corners: Vec<Point2<f64>> = order.iter().map(|&k| pts[k]).collect();
                 // Refinement window: a third of the smallest corner spacing.
@@ -215,6 +216,18 @@ pub fn detect_checkerboard(
     Err(last_err)
 }
 
+/// Phase of the ring's second harmonic at a candidate (direction of the bright diagonal).
+fn saddle_phase(img: &GreyImage, p: &Point2<f64>, r: f64) -> f64 {
+    let (mut c2, mut s2) = (0.0, 0.0);
+    for n in 0..16 {
+        let a = std::f64::consts::TAU * f64::from(n) / 16.0;
+        let v = img.bilinear(p.x + r * a.cos(), p.y + r * a.sin());
+        c2 += v * (2.0 * a).cos();
+        s2 += v * (2.0 * a).sin();
+    }
+    0.5 * s2.atan2(c2)
+}
+
 /// True if the square diagonally outside corner 0 is lighter than the one inside it.
 fn outer_square_is_light(img: &GreyImage, c: &[Point2<f64>], cols: usize, _rows: usize) -> bool {
     let p0 = c[0];
@@ -224,3 +237,4 @@ fn outer_square_is_light(img: &GreyImage, c: &[Point2<f64>], cols: usize, _rows:
     let inside = p0 + (di + dj) * 0.5;
     img.bilinear(outside.x, outside.y) > img.bilinear(inside.x, inside.y)
 }
+

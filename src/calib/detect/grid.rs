@@ -8,11 +8,24 @@ use std::collections::{HashMap, VecDeque};
 
 type Cells = HashMap<(i32, i32), usize>;
 
-fn nearest(pts: &[Point2<f64>], used: &[bool], p: &Point2<f64>, tol: f64) -> Option<usize> {
+/// Saddle phases of checkerboard candidates: grid neighbours must have opposite polarity,
+/// i.e. cos(2 (phase_a - phase_b)) < 0.
+fn compatible(phase: Option<&[f64]>, a: usize, b: usize) -> bool {
+    phase.is_none_or(|ph| (2.0 * (ph[a] - ph[b])).cos() < 0.0)
+}
+
+fn nearest(
+    pts: &[Point2<f64>],
+    used: &[bool],
+    p: &Point2<f64>,
+    tol: f64,
+    phase: Option<&[f64]>,
+    from: usize,
+) -> Option<usize> {
     let mut best = None;
     let mut bd = tol * tol;
     for (k, q) in pts.iter().enumerate() {
-        if used[k] {
+        if used[k] || !compatible(phase, k, from) {
             continue;
         }
         let d = (q - p).norm_squared();
@@ -25,12 +38,17 @@ fn nearest(pts: &[Point2<f64>], used: &[bool], p: &Point2<f64>, tol: f64) -> Opt
 }
 
 /// Grows a lattice from candidate `seed`; `None` when the seed has no lattice neighbours.
-pub fn grow_lattice(pts: &[Point2<f64>], seed: usize, tol_frac: f64) -> Option<Cells> {
+pub fn grow_lattice(
+    pts: &[Point2<f64>],
+    seed: usize,
+    tol_frac: f64,
+    phase: Option<&[f64]>,
+) -> Option<Cells> {
     let s = pts[seed];
     let mut nb: Vec<(f64, usize)> = pts
         .iter()
         .enumerate()
-        .filter(|(k, _)| *k != seed)
+        .filter(|(k, _)| *k != seed && compatible(phase, *k, seed))
         .map(|(k, q)| ((q - s).norm(), k))
         .collect();
     nb.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -76,7 +94,8 @@ pub fn grow_lattice(pts: &[Point2<f64>], seed: usize, tol_frac: f64) -> Option<C
                 e2 * f64::from(dj)
             };
             let pred = p + step;
-            if let Some(k) = nearest(pts, &used, &pred, tol_frac * step.norm()) {
+            let from = cells[&(i, j)];
+            if let Some(k) = nearest(pts, &used, &pred, tol_frac * step.norm(), phase, from) {
                 used[k] = true;
                 cells.insert(t, k);
                 queue.push_back(t);
@@ -84,6 +103,40 @@ pub fn grow_lattice(pts: &[Point2<f64>], seed: usize, tol_frac: f64) -> Option<C
         }
     }
     Some(cells)
+}
+
+/// The only fully filled cols x rows (or rows x cols) window of a larger lattice, re-indexed.
+fn full_window(cells: &Cells, cols: usize, rows: usize) -> Option<Cells> {
+    let (a, b, x, y) = extent(cells);
+    let mut found: Vec<Cells> = Vec::new();
+    for (w, h) in [(cols as i32, rows as i32), (rows as i32, cols as i32)] {
+        for i0 in a..=x - w + 1 {
+            for j0 in b..=y - h + 1 {
+                let mut sub = HashMap::new();
+                let mut ok = true;
+                'c: for i in 0..w {
+                    for j in 0..h {
+                        match cells.get(&(i0 + i, j0 + j)) {
+                            Some(&k) => {
+                                sub.insert((i, j), k);
+                            }
+                            None => {
+                                ok = false;
+                                break 'c;
+                            }
+                        }
+                    }
+                }
+                if ok && found.iter().all(|f| f.values().collect::<std::collections::HashSet<_>>() != sub.values().collect()) {
+                    found.push(sub);
+                }
+            }
+        }
+        if cols == rows {
+            break;
+        }
+    }
+    (found.len() == 1).then(|| found.remove(0))
 }
 
 fn extent(cells: &Cells) -> (i32, i32, i32, i32) {
@@ -106,12 +159,14 @@ pub fn assemble(
     cols: usize,
     rows: usize,
     what: &str,
+    phase: Option<&[f64]>,
 ) -> Result<Vec<usize>, DetectError> {
     let mut best: Option<Cells> = None;
     for &s in seeds {
-        let Some(c) = grow_lattice(pts, s, 0.3) else {
+        let Some(c) = grow_lattice(pts, s, 0.3, phase) else {
             continue;
         };
+        let c = full_window(&c, cols, rows).unwrap_or(c);
         let (a, b, x, y) = extent(&c);
         let (w, h) = ((x - a + 1) as usize, (y - b + 1) as usize);
         let full = c.len() == w * h;
@@ -196,12 +251,12 @@ mod tests {
         }
         pts.push(Point2::new(10.0, 10.0));
         pts.push(Point2::new(500.0, 300.0));
-        let order = assemble(&pts, &[20, 0], 9, 6, "checkerboard").expect("grid");
+        let order = assemble(&pts, &[20, 0], 9, 6, "checkerboard", None).expect("grid");
         assert_eq!(order.len(), 54);
         let di = pts[order[1]] - pts[order[0]];
         let dj = pts[order[9]] - pts[order[0]];
         assert!(di.x * dj.y - di.y * dj.x > 0.0);
-        let e = assemble(&pts[..45], &[20], 9, 6, "checkerboard").expect_err("partial");
+        let e = assemble(&pts[..45], &[20], 9, 6, "checkerboard", None).expect_err("partial");
         assert!(e.to_string().contains("found a 9x5 grid"), "{e}");
     }
 }

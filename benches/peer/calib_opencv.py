@@ -1,0 +1,44 @@
+#!/usr/bin/env python3
+"""Peer check: OpenCV's calibrateCamera on the same real photographs threadgauge calibrates.
+
+Usage: python3 benches/peer/calib_opencv.py [--win N] [DIR]   (default ../shared/reference-data/opencv-samples)
+Needs: pip install opencv-python-headless numpy
+Prints one JSON line per camera (left, right): fx, fy, cx, cy, dist, rms_px, images_used,
+with findChessboardCorners + cornerSubPix (half-window N, default 8 = a 17x17 px window) and
+the default 5-parameter model.
+"""
+import glob
+import json
+import os
+import sys
+
+import cv2
+import numpy as np
+
+here = os.path.dirname(os.path.abspath(__file__))
+args = sys.argv[1:]
+win = 8
+if args[:1] == ["--win"]:
+    win = int(args[1])
+    args = args[2:]
+d = args[0] if args else os.path.join(here, "..", "..", "..", "shared", "reference-data", "opencv-samples")
+cols, rows, square = 9, 6, 30.0
+obj = np.zeros((cols * rows, 3), np.float32)
+obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
+crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
+for side in ("left", "right"):
+    op, ip, used = [], [], []
+    for f in sorted(glob.glob(os.path.join(d, side + "*.jpg"))):
+        g = cv2.imread(f, cv2.IMREAD_GRAYSCALE)
+        ok, c = cv2.findChessboardCorners(g, (cols, rows))
+        if not ok:
+            continue
+        c = cv2.cornerSubPix(g, c, (win, win), (-1, -1), crit)
+        op.append(obj)
+        ip.append(c)
+        used.append(os.path.basename(f))
+    rms, k, dist, _, _ = cv2.calibrateCamera(op, ip, g.shape[::-1], None, None)
+    print(json.dumps({
+        "camera": side, "subpix_half_window": win, "opencv": cv2.__version__, "fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2], "cy": k[1, 2],
+        "dist": dist.ravel().tolist(), "rms_px": rms, "images_used": used,
+    }))
