@@ -1,4 +1,6 @@
 //! API Spec 5B threads: thread forms and tolerances ([`spec`]) and the thread parameters
-//! (pitch, height, taper, verdict) computed from measured 3D tooth profiles.
+//! ([`params`]: pitch, height, taper, verdict) computed from measured 3D tooth profiles.
+//! Owns no images or optics: it receives wall points in the probe frame.
 
+pub mod params;
 pub mod spec;

@@ -1,0 +1,801 @@
+//! Thread parameters per API Spec 5B (paper Sec. 5.3) from measured 3D wall profiles:
+//! a fit of the nominal tooth form to every point of a wall (crest and root envelopes, pitch
+//! line, pitch, truncations), then per section (two opposite walls) the middle meridian,
+//! taper on diameter and thread height perpendicular to the axis, then a verdict.
+//!
+//! Wall coordinates: `z` along the thread axis (mm), `r` the distance from the axis (mm). For a
+//! box (internal) thread the crests are the points nearest the axis (minor diameter), the
+//! roots the farthest.
+//!
+//! The paper regresses a few crest and root points into envelopes; here the whole wall is fitted
+//! with the form (straight 60-degree flanks, crest and root arcs tangent to them), so the
+//! envelopes are the lines r = m + b z + (crest or root level) of the fitted form, and every
+//! lit point contributes to height, taper and pitch.
+
+use nalgebra::{Matrix6, Vector6};
+
+/// Errors from fitting thread parameters.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    /// Too few points or too short a wall to fit the tooth form.
+    #[error("wall has {points} points over {length_mm:.2} mm: need at least {min_points} points over {min_length_mm:.2} mm (about 1.5 teeth)")]
+    TooFewPoints {
+        /// Points given.
+        points: usize,
+        /// Axial length covered, mm.
+        length_mm: f64,
+        /// Points needed.
+        min_points: usize,
+        /// Length needed, mm.
+        min_length_mm: f64,
+    },
+    /// The fit did not converge to a plausible tooth form.
+    #[error("tooth-form fit failed: {reason}")]
+    FitFailed {
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Nominal tooth form of a symmetric-flank thread with rounded crests and roots.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ToothForm {
+    /// Nominal pitch, mm.
+    pub pitch_mm: f64,
+    /// Flank half-angle (30 degrees for a 60-degree round thread), degrees.
+    pub flank_half_angle_deg: f64,
+    /// Crest truncation below the sharp V (equals the crest arc radius at 30 degrees), mm.
+    pub crest_truncation_mm: f64,
+    /// Root truncation above the sharp V, mm.
+    pub root_truncation_mm: f64,
+}
+
+impl ToothForm {
+    /// Sharp-V height H = p / (2 tan psi), mm.
+    pub fn sharp_v_height_mm(&self) -> f64 {
+        self.pitch_mm / (2.0 * self.flank_half_angle_deg.to_radians().tan())
+    }
+
+    /// Thread height (crest to root) of this form, mm.
+    pub fn thread_height_mm(&self) -> f64 {
+        self.sharp_v_height_mm() - self.crest_truncation_mm - self.root_truncation_mm
+    }
+
+    /// Arc radius that gives truncation `f` below the sharp V: f = rho (1/sin psi - 1).
+    fn radius_for_truncation(&self, f: f64) -> f64 {
+        let s = self.flank_half_angle_deg.to_radians().sin();
+        f / (1.0 / s - 1.0)
+    }
+
+    /// Truncation of an arc of radius `rho` tangent to both flanks.
+    fn truncation_for_radius(&self, rho: f64) -> f64 {
+        let s = self.flank_half_angle_deg.to_radians().sin();
+        rho * (1.0 / s - 1.0)
+    }
+}
+
+/// A tolerance band around a nominal value: value must lie in [nominal + minus, nominal + plus].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerance {
+    /// Lower deviation (negative or zero).
+    pub minus: f64,
+    /// Upper deviation (positive or zero).
+    pub plus: f64,
+}
+
+/// What the measurement needs to know of a thread: its form, nominal values and tolerances.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ThreadNominal {
+    /// Short name, e.g. `api-10rd`.
+    pub name: String,
+    /// Nominal tooth form.
+    pub form: ToothForm,
+    /// Nominal taper on diameter, mm/m.
+    pub taper_mm_per_m: f64,
+    /// Tolerance of the lead error per inch, mm.
+    pub lead_per_inch_tol_mm: Tolerance,
+    /// Tolerance of the taper around nominal, mm/m.
+    pub taper_tol_mm_per_m: Tolerance,
+    /// Tolerance of the thread height around nominal, mm.
+    pub height_tol_mm: Tolerance,
+}
+
+impl ThreadNominal {
+    /// API round thread (8 or 10 turns per inch). Figures as in docs/ api-threads.md:
+    /// pitch, height and taper [S]; truncations 0.120 p + 0.005 in / 0.120 p + 0.002 in [U];
+    /// tolerances lead +-0.003 in/in [S], taper +0.0052/-0.0026 in/in [U], height
+    /// +0.002/-0.004 in [U]. Used until `thread::spec` supplies them.
+    pub fn api_round(turns_per_inch: u32) -> ThreadNominal {
+        let inch = 25.4;
+        let p = inch / turns_per_inch as f64;
+        ThreadNominal {
+            name: format!("api-{turns_per_inch}rd"),
+            form: ToothForm {
+                pitch_mm: p,
+                flank_half_angle_deg: 30.0,
+                crest_truncation_mm: 0.120 * p + 0.005 * inch,
+                root_truncation_mm: 0.120 * p + 0.002 * inch,
+            },
+            taper_mm_per_m: 62.5,
+            lead_per_inch_tol_mm: Tolerance {
+                minus: -0.003 * inch,
+                plus: 0.003 * inch,
+            },
+            taper_tol_mm_per_m: Tolerance {
+                minus: -2.6,
+                plus: 5.2,
+            },
+            height_tol_mm: Tolerance {
+                minus: -0.004 * inch,
+                plus: 0.002 * inch,
+            },
+        }
+    }
+}
+
+/// Fitted tooth form of one wall (one lit profile), in wall coordinates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WallFit {
+    /// Axial origin the fit is expressed about (mean z of the points), mm.
+    pub z_ref_mm: f64,
+    /// Sharp-V centre line radius at `z_ref_mm`, mm (the line halfway between the V apexes).
+    pub centre_radius_mm: f64,
+    /// Slope dr/dz of the wall's cone generator (half the taper on diameter), mm/mm.
+    pub slope: f64,
+    /// Axial position of a crest (sharp-V apex) nearest `z_ref_mm`, mm.
+    pub crest_z_mm: f64,
+    /// Fitted pitch (axial spacing of the teeth), mm.
+    pub pitch_mm: f64,
+    /// Fitted crest truncation, mm.
+    pub crest_truncation_mm: f64,
+    /// Fitted root truncation, mm.
+    pub root_truncation_mm: f64,
+    /// Thread height, crest envelope to root envelope perpendicular to the axis, mm.
+    pub thread_height_mm: f64,
+    /// Crest envelope radius at `z_ref_mm` (same slope), mm.
+    pub crest_envelope_mm: f64,
+    /// Root envelope radius at `z_ref_mm` (same slope), mm.
+    pub root_envelope_mm: f64,
+    /// Axial positions of the individual teeth found (crest apexes), mm, ascending.
+    pub tooth_z_mm: Vec<f64>,
+    /// RMS residual of the fit, micrometres.
+    pub rms_um: f64,
+    /// Points used after outlier rejection.
+    pub points_used: usize,
+    /// Axial extent of the points, mm.
+    pub length_mm: f64,
+}
+
+impl WallFit {
+    /// Pitch between consecutive teeth, mm.
+    pub fn per_tooth_pitch_mm(&self) -> Vec<f64> {
+        self.tooth_z_mm.windows(2).map(|w| w[1] - w[0]).collect()
+    }
+
+    /// Radius of the pitch line (midway between crest and root envelopes) at z, mm.
+    pub fn pitch_line_mm(&self, z_mm: f64) -> f64 {
+        0.5 * (self.crest_envelope_mm + self.root_envelope_mm) + self.slope * (z_mm - self.z_ref_mm)
+    }
+}
+
+/// Shape constants of the form used inside the model.
+#[derive(Clone, Copy)]
+struct Shape {
+    p_form: f64,
+    half_h: f64,
+    cot_psi: f64,
+    sin_psi: f64,
+    cos_psi: f64,
+}
+
+impl Shape {
+    fn new(form: &ToothForm) -> Shape {
+        let psi = form.flank_half_angle_deg.to_radians();
+        Shape {
+            p_form: form.pitch_mm,
+            half_h: 0.5 * form.sharp_v_height_mm(),
+            cot_psi: 1.0 / psi.tan(),
+            sin_psi: psi.sin(),
+            cos_psi: psi.cos(),
+        }
+    }
+
+    /// Tooth profile relative to the sharp-V centre line at axial offset `zeta` from a crest
+    /// apex: the V with its crest arc (radius `rc`) and root arc (radius `rr`) tangent to the
+    /// flanks. Teeth repeat every `p_space`; the form is stretched along z to that spacing.
+    #[inline]
+    fn value(&self, zeta: f64, p_space: f64, rc: f64, rr: f64) -> f64 {
+        let zm = zeta - p_space * (zeta / p_space).round();
+        let a = zm.abs() * (self.p_form / p_space);
+        if a <= rc * self.cos_psi {
+            let c = -self.half_h + rc / self.sin_psi;
+            return c - (rc * rc - a * a).max(0.0).sqrt();
+        }
+        let e = 0.5 * self.p_form - a;
+        if e <= rr * self.cos_psi {
+            let c = self.half_h - rr / self.sin_psi;
+            return c + (rr * rr - e * e).max(0.0).sqrt();
+        }
+        -self.half_h + self.cot_psi * a
+    }
+}
+
+/// Parameter vector: [m, b, z0, p, rc, rr].
+type Params = Vector6<f64>;
+
+#[inline]
+fn model(shape: &Shape, th: &Params, z: f64) -> f64 {
+    th[0] + th[1] * z + shape.value(z - th[2], th[3], th[4], th[5])
+}
+
+/// Fits the nominal tooth form to every point of one wall (`z` along the axis, `r` radius, mm).
+/// `scratch` is reused between calls to avoid allocation.
+pub fn fit_wall(
+    points: &[[f64; 2]],
+    form: &ToothForm,
+    scratch: &mut Vec<[f64; 2]>,
+) -> Result<WallFit, ParamError> {
+    let n = points.len();
+    let (zmin, zmax) = points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p[0]), hi.max(p[0]))
+        });
+    let length = if n > 0 { zmax - zmin } else { 0.0 };
+    let min_points = 30;
+    let min_length = 1.5 * form.pitch_mm;
+    if n < min_points || length < min_length {
+        return Err(ParamError::TooFewPoints {
+            points: n,
+            length_mm: length,
+            min_points,
+            min_length_mm: min_length,
+        });
+    }
+    let shape = Shape::new(form);
+    let z_ref = points.iter().map(|p| p[0]).sum::<f64>() / n as f64;
+    scratch.clear();
+    scratch.extend(points.iter().map(|p| [p[0] - z_ref, p[1]]));
+
+    // Straight line through all points: start for m and b.
+    let (mut sz, mut sr, mut szz, mut szr) = (0.0, 0.0, 0.0, 0.0);
+    for p in scratch.iter() {
+        sz += p[0];
+        sr += p[1];
+        szz += p[0] * p[0];
+        szr += p[0] * p[1];
+    }
+    let nf = n as f64;
+    let den = nf * szz - sz * sz;
+    let b0 = if den.abs() > 1e-12 {
+        (nf * szr - sz * sr) / den
+    } else {
+        0.0
+    };
+    let rc0 = form.radius_for_truncation(form.crest_truncation_mm);
+    let rr0 = form.radius_for_truncation(form.root_truncation_mm);
+    let p0 = form.pitch_mm;
+
+    // Phase by exhaustive search (m re-estimated as the mean residual for each phase).
+    let mut best = (f64::INFINITY, 0.0, 0.0);
+    let steps = 64;
+    for k in 0..steps {
+        let z0 = p0 * k as f64 / steps as f64;
+        let mut s = 0.0;
+        let mut s2 = 0.0;
+        for p in scratch.iter() {
+            let d = p[1] - b0 * p[0] - shape.value(p[0] - z0, p0, rc0, rr0);
+            s += d;
+            s2 += d * d;
+        }
+        let var = s2 / nf - (s / nf).powi(2);
+        if var < best.0 {
+            best = (var, z0, s / nf);
+        }
+    }
+    let mut th = Params::new(best.2, b0, best.1, p0, rc0, rr0);
+
+    // Two rounds: fit all points, then drop outliers beyond 4 robust sigmas and refit.
+    let mut keep = vec![true; n];
+    let mut rms = 0.0;
+    let mut used = n;
+    for round in 0..2 {
+        th = levenberg_marquardt(&shape, scratch, &keep, th, form)?;
+        let mut res: Vec<f64> = scratch
+            .iter()
+            .zip(&keep)
+            .filter(|(_, &k)| k)
+            .map(|(p, _)| (p[1] - model(&shape, &th, p[0])).abs())
+            .collect();
+        res.sort_by(|a, b| a.total_cmp(b));
+        let sigma = 1.4826 * res[res.len() / 2];
+        if round == 0 {
+            let lim = (4.0 * sigma).max(1e-4);
+            used = 0;
+            for (p, k) in scratch.iter().zip(keep.iter_mut()) {
+                *k = (p[1] - model(&shape, &th, p[0])).abs() <= lim;
+                used += *k as usize;
+            }
+            if used < min_points {
+                return Err(ParamError::FitFailed {
+                    reason: format!("only {used} of {n} points agree with the tooth form"),
+                });
+            }
+        } else {
+            rms = (res.iter().map(|r| r * r).sum::<f64>() / res.len() as f64).sqrt();
+        }
+    }
+
+    // Per-tooth positions: shift of each tooth's form alone along z.
+    let tooth_z = tooth_positions(&shape, scratch, &keep, &th, z_ref);
+
+    let crest_f = form.truncation_for_radius(th[4]);
+    let root_f = form.truncation_for_radius(th[5]);
+    let crest_env = th[0] - shape.half_h + crest_f;
+    let root_env = th[0] + shape.half_h - root_f;
+    // Crest apex nearest the reference.
+    let z0 = th[2] - th[3] * (th[2] / th[3]).round();
+    Ok(WallFit {
+        z_ref_mm: z_ref,
+        centre_radius_mm: th[0],
+        slope: th[1],
+        crest_z_mm: z_ref + z0,
+        pitch_mm: th[3],
+        crest_truncation_mm: crest_f,
+        root_truncation_mm: root_f,
+        thread_height_mm: root_env - crest_env,
+        crest_envelope_mm: crest_env,
+        root_envelope_mm: root_env,
+        tooth_z_mm: tooth_z,
+        rms_um: rms * 1e3,
+        points_used: used,
+        length_mm: length,
+    })
+}
+
+/// Damped Gauss-Newton on the six form parameters over the kept points.
+fn levenberg_marquardt(
+    shape: &Shape,
+    pts: &[[f64; 2]],
+    keep: &[bool],
+    mut th: Params,
+    form: &ToothForm,
+) -> Result<Params, ParamError> {
+    let steps = [0.0, 0.0, 2e-4, 2e-5, 2e-4, 2e-4];
+    let cost = |th: &Params| -> f64 {
+        pts.iter()
+            .zip(keep)
+            .filter(|(_, &k)| k)
+            .map(|(p, _)| (p[1] - model(shape, th, p[0])).powi(2))
+            .sum()
+    };
+    let mut lambda = 1e-3;
+    let mut c = cost(&th);
+    let rmax = 0.24 * form.pitch_mm / shape.cos_psi;
+    for _ in 0..40 {
+        let mut jtj = Matrix6::<f64>::zeros();
+        let mut jtr = Vector6::<f64>::zeros();
+        for (p, _) in pts.iter().zip(keep).filter(|(_, &k)| k) {
+            let f0 = model(shape, &th, p[0]);
+            let mut j = Vector6::<f64>::zeros();
+            j[0] = 1.0;
+            j[1] = p[0];
+            for (k, &h) in steps.iter().enumerate().skip(2) {
+                let mut tp = th;
+                tp[k] += h;
+                let mut tm = th;
+                tm[k] -= h;
+                j[k] = (model(shape, &tp, p[0]) - model(shape, &tm, p[0])) / (2.0 * h);
+            }
+            let r = p[1] - f0;
+            jtj += j * j.transpose();
+            jtr += j * r;
+        }
+        let mut improved = false;
+        for _ in 0..8 {
+            let mut a = jtj;
+            for k in 0..6 {
+                a[(k, k)] += lambda * jtj[(k, k)].max(1e-9);
+            }
+            let Some(delta) = a.lu().solve(&jtr) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let mut tn = th + delta;
+            tn[4] = tn[4].clamp(0.0, rmax);
+            tn[5] = tn[5].clamp(0.0, rmax);
+            let cn = cost(&tn);
+            if cn <= c {
+                let rel = (c - cn) / c.max(1e-30);
+                th = tn;
+                c = cn;
+                lambda = (lambda * 0.3).max(1e-9);
+                improved = true;
+                if rel < 1e-10 || delta.norm() < 1e-10 {
+                    return Ok(th);
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    if !th.iter().all(|v| v.is_finite()) || (th[3] / form.pitch_mm - 1.0).abs() > 0.2 {
+        return Err(ParamError::FitFailed {
+            reason: format!(
+                "pitch {:.4} mm is implausible against nominal {:.4} mm",
+                th[3], form.pitch_mm
+            ),
+        });
+    }
+    Ok(th)
+}
+
+/// Axial position of every tooth seen over most of its period, from a 1-parameter shift fit.
+fn tooth_positions(
+    shape: &Shape,
+    pts: &[[f64; 2]],
+    keep: &[bool],
+    th: &Params,
+    z_ref: f64,
+) -> Vec<f64> {
+    let p = th[3];
+    // Group points by tooth index (a tooth = one period centred on its crest apex).
+    let idx = |z: f64| ((z - th[2]) / p).round() as i64;
+    let (mut lo, mut hi) = (i64::MAX, i64::MIN);
+    for (q, _) in pts.iter().zip(keep).filter(|(_, &k)| k) {
+        let i = idx(q[0]);
+        lo = lo.min(i);
+        hi = hi.max(i);
+    }
+    let mut out = Vec::new();
+    if lo > hi {
+        return out;
+    }
+    for t in lo..=hi {
+        let centre = th[2] + t as f64 * p;
+        // Coverage: need points on both flanks across most of the period.
+        let (mut zl, mut zh, mut cnt) = (f64::INFINITY, f64::NEG_INFINITY, 0usize);
+        for (q, _) in pts.iter().zip(keep).filter(|(_, &k)| k) {
+            if idx(q[0]) == t {
+                zl = zl.min(q[0] - centre);
+                zh = zh.max(q[0] - centre);
+                cnt += 1;
+            }
+        }
+        if cnt < 10 || zl > -0.35 * p || zh < 0.35 * p {
+            continue;
+        }
+        let mut delta = 0.0;
+        for _ in 0..6 {
+            let (mut g, mut hh) = (0.0, 0.0);
+            for (q, _) in pts.iter().zip(keep).filter(|(_, &k)| k) {
+                if idx(q[0]) != t {
+                    continue;
+                }
+                let zeta = q[0] - th[2] - delta;
+                let f = th[0] + th[1] * q[0] + shape.value(zeta, p, th[4], th[5]);
+                let h = 1e-4;
+                let d = -(shape.value(zeta + h, p, th[4], th[5])
+                    - shape.value(zeta - h, p, th[4], th[5]))
+                    / (2.0 * h);
+                g += d * (q[1] - f);
+                hh += d * d;
+            }
+            if hh <= 0.0 {
+                break;
+            }
+            let step = g / hh;
+            delta += step.clamp(-0.1 * p, 0.1 * p);
+            if step.abs() < 1e-9 {
+                break;
+            }
+        }
+        out.push(z_ref + centre + delta);
+    }
+    out
+}
+
+/// Parameters of one longitudinal section: two opposite walls about the middle meridian.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SectionParams {
+    /// The two prism faces (walls) of the section.
+    pub faces: [u8; 2],
+    /// Tilt of the middle meridian against the probe axis in the section plane, degrees.
+    pub meridian_tilt_deg: f64,
+    /// Mean pitch of the two walls, mm.
+    pub pitch_mm: f64,
+    /// Lead error per inch, mm (API: over 1 in of axial length).
+    pub lead_error_per_inch_mm: f64,
+    /// Teeth used for pitch (both walls).
+    pub teeth: usize,
+    /// Per-tooth pitch of both walls, mm.
+    pub per_tooth_pitch_mm: Vec<f64>,
+    /// Mean thread height of the two walls, mm.
+    pub thread_height_mm: f64,
+    /// Taper on diameter from the two meridians, mm/m.
+    pub taper_mm_per_m: f64,
+    /// Pitch diameter at the section's mid length, mm.
+    pub pitch_diameter_mm: f64,
+    /// The two wall fits, in the section's axis frame.
+    pub walls: [WallFit; 2],
+}
+
+/// Fits one section from its two walls given in the probe frame as (z, signed distance from the
+/// probe axis along the section direction): wall A at +r, wall B at -r (both passed with r > 0).
+/// The walls are refitted in the frame of the section's middle meridian (the pipe axis in this
+/// plane), so a probe tilt in the plane does not bias pitch, height or taper.
+pub fn fit_section(
+    faces: [u8; 2],
+    wall_a: &[[f64; 2]],
+    wall_b: &[[f64; 2]],
+    nominal: &ThreadNominal,
+    scratch: &mut SectionScratch,
+) -> Result<SectionParams, (u8, ParamError)> {
+    let form = &nominal.form;
+    let fa = fit_wall(wall_a, form, &mut scratch.fit).map_err(|e| (faces[0], e))?;
+    let fb = fit_wall(wall_b, form, &mut scratch.fit).map_err(|e| (faces[1], e))?;
+    // Middle meridian: x_m(z) = (r_a(z) - r_b(z)) / 2, its angle tau.
+    let tau = (0.5 * (fa.slope - fb.slope)).atan();
+    let z_mid = 0.5 * (fa.z_ref_mm + fb.z_ref_mm);
+    let x_mid = 0.5 * (fa.pitch_line_mm(z_mid) - fb.pitch_line_mm(z_mid));
+    let (s, c) = tau.sin_cos();
+    // Rotate the section plane (z, x) by -tau about (z_mid, x_mid): the meridian becomes the axis.
+    let rot = |z: f64, x: f64| -> [f64; 2] {
+        let (dz, dx) = (z - z_mid, x - x_mid);
+        [z_mid + c * dz + s * dx, -s * dz + c * dx]
+    };
+    scratch.a.clear();
+    scratch.a.extend(wall_a.iter().map(|p| rot(p[0], p[1])));
+    scratch.b.clear();
+    scratch.b.extend(wall_b.iter().map(|p| {
+        let q = rot(p[0], -p[1]);
+        [q[0], -q[1]]
+    }));
+    let fa = fit_wall(&scratch.a, form, &mut scratch.fit).map_err(|e| (faces[0], e))?;
+    let fb = fit_wall(&scratch.b, form, &mut scratch.fit).map_err(|e| (faces[1], e))?;
+    let mut per_tooth = fa.per_tooth_pitch_mm();
+    per_tooth.extend(fb.per_tooth_pitch_mm());
+    let teeth = fa.tooth_z_mm.len() + fb.tooth_z_mm.len();
+    let pitch = 0.5 * (fa.pitch_mm + fb.pitch_mm);
+    let z_c = 0.5 * (fa.z_ref_mm + fb.z_ref_mm);
+    Ok(SectionParams {
+        faces,
+        meridian_tilt_deg: tau.to_degrees(),
+        pitch_mm: pitch,
+        lead_error_per_inch_mm: lead_error_per_inch(pitch, form.pitch_mm),
+        teeth,
+        per_tooth_pitch_mm: per_tooth,
+        thread_height_mm: 0.5 * (fa.thread_height_mm + fb.thread_height_mm),
+        taper_mm_per_m: ((fa.slope + fb.slope) * 1000.0).abs(),
+        pitch_diameter_mm: fa.pitch_line_mm(z_c) + fb.pitch_line_mm(z_c),
+        walls: [fa, fb],
+    })
+}
+
+/// Reusable buffers for [`fit_section`].
+#[derive(Debug, Default)]
+pub struct SectionScratch {
+    a: Vec<[f64; 2]>,
+    b: Vec<[f64; 2]>,
+    fit: Vec<[f64; 2]>,
+}
+
+/// Lead error per inch (API: error of the axial length of one inch of threads), mm.
+pub fn lead_error_per_inch(pitch_mm: f64, nominal_pitch_mm: f64) -> f64 {
+    (pitch_mm / nominal_pitch_mm - 1.0) * 25.4
+}
+
+/// Pass/fail of one element with the margin to each tolerance limit.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ElementVerdict {
+    /// Measured deviation from nominal (for lead: the lead error per inch itself).
+    pub deviation: f64,
+    /// Distance to the lower limit (positive = inside).
+    pub margin_low: f64,
+    /// Distance to the upper limit (positive = inside).
+    pub margin_high: f64,
+    /// True when inside both limits.
+    pub pass: bool,
+}
+
+impl ElementVerdict {
+    /// Judges a deviation against a tolerance band.
+    pub fn judge(deviation: f64, tol: &Tolerance) -> ElementVerdict {
+        let margin_low = deviation - tol.minus;
+        let margin_high = tol.plus - deviation;
+        ElementVerdict {
+            deviation,
+            margin_low,
+            margin_high,
+            pass: margin_low >= 0.0 && margin_high >= 0.0,
+        }
+    }
+}
+
+/// The verdict on the three elements.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Verdict {
+    /// Lead error per inch against its tolerance, mm.
+    pub lead: ElementVerdict,
+    /// Thread height deviation against its tolerance, mm.
+    pub height: ElementVerdict,
+    /// Taper deviation against its tolerance, mm/m.
+    pub taper: ElementVerdict,
+    /// True when all three pass.
+    pub pass: bool,
+}
+
+impl Verdict {
+    /// Judges measured values against the nominal thread's tolerances.
+    pub fn judge(
+        nominal: &ThreadNominal,
+        pitch_mm: f64,
+        thread_height_mm: f64,
+        taper_mm_per_m: f64,
+    ) -> Verdict {
+        let lead = ElementVerdict::judge(
+            lead_error_per_inch(pitch_mm, nominal.form.pitch_mm),
+            &nominal.lead_per_inch_tol_mm,
+        );
+        let height = ElementVerdict::judge(
+            thread_height_mm - nominal.form.thread_height_mm(),
+            &nominal.height_tol_mm,
+        );
+        let taper = ElementVerdict::judge(
+            taper_mm_per_m - nominal.taper_mm_per_m,
+            &nominal.taper_tol_mm_per_m,
+        );
+        Verdict {
+            pass: lead.pass && height.pass && taper.pass,
+            lead,
+            height,
+            taper,
+        }
+    }
+
+    /// "pass" or "fail".
+    pub fn as_str(&self) -> &'static str {
+        if self.pass {
+            "pass"
+        } else {
+            "fail"
+        }
+    }
+}
+
+/// Combined parameters of one frame (or a capture): means over the sections, weighted by teeth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ThreadParams {
+    /// Pitch, mm.
+    pub pitch_mm: f64,
+    /// Lead error per inch, mm.
+    pub lead_error_per_inch_mm: f64,
+    /// Teeth used.
+    pub teeth: usize,
+    /// Thread height, mm.
+    pub thread_height_mm: f64,
+    /// Taper on diameter, mm/m.
+    pub taper_mm_per_m: f64,
+    /// Pass/fail with margins.
+    pub verdict: Verdict,
+}
+
+/// Combines section results into the frame's parameters.
+pub fn combine_sections(sections: &[&SectionParams], nominal: &ThreadNominal) -> Option<ThreadParams> {
+    if sections.is_empty() {
+        return None;
+    }
+    let n = sections.len() as f64;
+    let pitch = sections.iter().map(|s| s.pitch_mm).sum::<f64>() / n;
+    let height = sections.iter().map(|s| s.thread_height_mm).sum::<f64>() / n;
+    let taper = sections.iter().map(|s| s.taper_mm_per_m).sum::<f64>() / n;
+    let teeth = sections.iter().map(|s| s.teeth).sum();
+    Some(ThreadParams {
+        pitch_mm: pitch,
+        lead_error_per_inch_mm: lead_error_per_inch(pitch, nominal.form.pitch_mm),
+        teeth,
+        thread_height_mm: height,
+        taper_mm_per_m: taper,
+        verdict: Verdict::judge(nominal, pitch, height, taper),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    /// A wall sampled from the form itself with given true parameters and radial noise.
+    fn wall(
+        nom: &ThreadNominal,
+        p: f64,
+        fc: f64,
+        fr: f64,
+        slope: f64,
+        noise_mm: f64,
+        seed: u64,
+    ) -> Vec<[f64; 2]> {
+        let form = ToothForm {
+            crest_truncation_mm: fc,
+            root_truncation_mm: fr,
+            ..nom.form
+        };
+        let sh = Shape::new(&form);
+        let rc = form.radius_for_truncation(fc);
+        let rr = form.radius_for_truncation(fr);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let nd = Normal::new(0.0, noise_mm).unwrap();
+        (0..400)
+            .map(|i| {
+                let z = 3.0 + 12.0 * i as f64 / 400.0 + rng.gen_range(-0.005..0.005);
+                let r = 35.0 + slope * z + sh.value(z - 0.7, p, rc, rr) + nd.sample(&mut rng);
+                [z, r]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn wall_fit_recovers_form_parameters() {
+        let nom = ThreadNominal::api_round(10);
+        let f = nom.form;
+        let pts = wall(&nom, 2.55, f.crest_truncation_mm + 0.05, f.root_truncation_mm, 0.03125, 0.002, 1);
+        let fit = fit_wall(&pts, &f, &mut Vec::new()).unwrap();
+        let true_h = f.thread_height_mm() - 0.05;
+        assert!((fit.pitch_mm - 2.55).abs() < 2e-4, "pitch {}", fit.pitch_mm);
+        assert!((fit.thread_height_mm - true_h).abs() < 1e-3, "h {} vs {}", fit.thread_height_mm, true_h);
+        assert!((fit.slope - 0.03125).abs() < 5e-5, "slope {}", fit.slope);
+        assert!(fit.tooth_z_mm.len() >= 3);
+        for pt in fit.per_tooth_pitch_mm() {
+            assert!((pt - 2.55).abs() < 0.003, "tooth pitch {pt}");
+        }
+    }
+
+    #[test]
+    fn section_taper_cancels_tilt() {
+        let nom = ThreadNominal::api_round(8);
+        let f = nom.form;
+        // Wall A and B with half-taper 0.03125 each, tilted by 0.3 deg in the section plane.
+        let tilt = 0.3f64.to_radians().tan();
+        let mut a = wall(&nom, f.pitch_mm, f.crest_truncation_mm, f.root_truncation_mm, 0.03125, 0.001, 2);
+        let mut b = wall(&nom, f.pitch_mm, f.crest_truncation_mm, f.root_truncation_mm, 0.03125, 0.001, 3);
+        for p in a.iter_mut() {
+            p[1] += tilt * p[0];
+        }
+        for p in b.iter_mut() {
+            p[1] -= tilt * p[0];
+        }
+        let s = fit_section([0, 2], &a, &b, &nom, &mut SectionScratch::default()).unwrap();
+        assert!((s.taper_mm_per_m - 62.5).abs() < 0.2, "taper {}", s.taper_mm_per_m);
+        assert!((s.meridian_tilt_deg - 0.3).abs() < 0.01, "tilt {}", s.meridian_tilt_deg);
+        assert!((s.thread_height_mm - f.thread_height_mm()).abs() < 1e-3);
+        assert!(s.lead_error_per_inch_mm.abs() < 0.005);
+    }
+
+    #[test]
+    fn verdict_flags_each_deliberate_error() {
+        let nom = ThreadNominal::api_round(10);
+        let h = nom.form.thread_height_mm();
+        let p = nom.form.pitch_mm;
+        assert!(Verdict::judge(&nom, p, h, 62.5).pass);
+        let lead = Verdict::judge(&nom, p * (1.0 + 0.10 / 25.4), h, 62.5);
+        assert!(!lead.lead.pass && lead.height.pass && lead.taper.pass);
+        assert!(!Verdict::judge(&nom, p, h, 70.5).taper.pass);
+        let v = Verdict::judge(&nom, p, h - 0.15, 62.5);
+        assert!(!v.height.pass && (v.height.margin_low + 0.15 - 0.1016).abs() < 1e-9);
+    }
+
+    #[test]
+    fn too_short_wall_is_refused() {
+        let nom = ThreadNominal::api_round(10);
+        let pts: Vec<[f64; 2]> = (0..50).map(|i| [i as f64 * 0.01, 35.0]).collect();
+        assert!(matches!(
+            fit_wall(&pts, &nom.form, &mut Vec::new()),
+            Err(ParamError::TooFewPoints { .. })
+        ));
+    }
+}
