@@ -684,7 +684,10 @@ pub struct ThreadParams {
 }
 
 /// Combines section results into the frame's parameters.
-pub fn combine_sections(sections: &[&SectionParams], nominal: &ThreadNominal) -> Option<ThreadParams> {
+pub fn combine_sections(
+    sections: &[&SectionParams],
+    nominal: &ThreadNominal,
+) -> Option<ThreadParams> {
     if sections.is_empty() {
         return None;
     }
@@ -743,11 +746,24 @@ mod tests {
     fn wall_fit_recovers_form_parameters() {
         let nom = ThreadNominal::api_round(10);
         let f = nom.form;
-        let pts = wall(&nom, 2.55, f.crest_truncation_mm + 0.05, f.root_truncation_mm, 0.03125, 0.002, 1);
+        let pts = wall(
+            &nom,
+            2.55,
+            f.crest_truncation_mm + 0.05,
+            f.root_truncation_mm,
+            0.03125,
+            0.002,
+            1,
+        );
         let fit = fit_wall(&pts, &f, &mut Vec::new()).unwrap();
         let true_h = f.thread_height_mm() - 0.05;
         assert!((fit.pitch_mm - 2.55).abs() < 2e-4, "pitch {}", fit.pitch_mm);
-        assert!((fit.thread_height_mm - true_h).abs() < 1e-3, "h {} vs {}", fit.thread_height_mm, true_h);
+        assert!(
+            (fit.thread_height_mm - true_h).abs() < 1e-3,
+            "h {} vs {}",
+            fit.thread_height_mm,
+            true_h
+        );
         assert!((fit.slope - 0.03125).abs() < 5e-5, "slope {}", fit.slope);
         assert!(fit.tooth_z_mm.len() >= 3);
         for pt in fit.per_tooth_pitch_mm() {
@@ -761,8 +777,24 @@ mod tests {
         let f = nom.form;
         // Wall A and B with half-taper 0.03125 each, tilted by 0.3 deg in the section plane.
         let tilt = 0.3f64.to_radians().tan();
-        let mut a = wall(&nom, f.pitch_mm, f.crest_truncation_mm, f.root_truncation_mm, 0.03125, 0.001, 2);
-        let mut b = wall(&nom, f.pitch_mm, f.crest_truncation_mm, f.root_truncation_mm, 0.03125, 0.001, 3);
+        let mut a = wall(
+            &nom,
+            f.pitch_mm,
+            f.crest_truncation_mm,
+            f.root_truncation_mm,
+            0.03125,
+            0.001,
+            2,
+        );
+        let mut b = wall(
+            &nom,
+            f.pitch_mm,
+            f.crest_truncation_mm,
+            f.root_truncation_mm,
+            0.03125,
+            0.001,
+            3,
+        );
         for p in a.iter_mut() {
             p[1] += tilt * p[0];
         }
@@ -770,8 +802,16 @@ mod tests {
             p[1] -= tilt * p[0];
         }
         let s = fit_section([0, 2], &a, &b, &nom, &mut SectionScratch::default()).unwrap();
-        assert!((s.taper_mm_per_m - 62.5).abs() < 0.2, "taper {}", s.taper_mm_per_m);
-        assert!((s.meridian_tilt_deg - 0.3).abs() < 0.01, "tilt {}", s.meridian_tilt_deg);
+        assert!(
+            (s.taper_mm_per_m - 62.5).abs() < 0.2,
+            "taper {}",
+            s.taper_mm_per_m
+        );
+        assert!(
+            (s.meridian_tilt_deg - 0.3).abs() < 0.01,
+            "tilt {}",
+            s.meridian_tilt_deg
+        );
         assert!((s.thread_height_mm - f.thread_height_mm()).abs() < 1e-3);
         assert!(s.lead_error_per_inch_mm.abs() < 0.005);
     }

@@ -1,5 +1,10 @@
-//! Image to 3D: regions of interest, laser-line clean-up, Steger sub-pixel centrelines
-//! ([`line`]), epipolar stereo matching and triangulation with un-reflection through the
-//! prism faces. Reads frames and a [`crate::calib::model::Calibration`]; knows no device.
+//! Image to 3D: regions of interest ([`roi`]), laser-line clean-up and Steger sub-pixel
+//! centrelines ([`line`]), epipolar stereo matching ([`stereo`]), triangulation with
+//! un-reflection through the prism faces ([`triangulate`]) and the per-frame [`pipeline`].
+//! Reads frames and a [`crate::calib::model::Calibration`]; knows no device.
 
 pub mod line;
+pub mod pipeline;
+pub mod roi;
+pub mod stereo;
+pub mod triangulate;

@@ -112,18 +112,20 @@ impl NormProfile {
     /// Appends one polyline given as pixels, undistorting each point.
     pub fn push_piece(&mut self, intr: &Intrinsics, pixels: impl Iterator<Item = [f64; 2]>) {
         let start = self.points.len();
-        self.points
-            .extend(pixels.map(|[u, v]| {
-                let (x, y) = intr.undistort_pixel(u, v);
-                [x, y]
-            }));
+        self.points.extend(pixels.map(|[u, v]| {
+            let (x, y) = intr.undistort_pixel(u, v);
+            [x, y]
+        }));
         if self.points.len() > start {
             self.starts.push(start);
         }
     }
 
     fn piece_end(&self, piece: usize) -> usize {
-        self.starts.get(piece + 1).copied().unwrap_or(self.points.len())
+        self.starts
+            .get(piece + 1)
+            .copied()
+            .unwrap_or(self.points.len())
     }
 }
 
@@ -237,7 +239,7 @@ fn match_directed(
             let pick = match (cnt, last) {
                 (1, _) => cands[0],
                 (_, Some((_, lp))) => {
-                    let mut best = cands[0].unwrap_or_else(|| unreachable_crossing());
+                    let mut best = cands[0].unwrap_or_else(unreachable_crossing);
                     for c in cands.iter().flatten() {
                         if (c.param - lp).abs() < (best.param - lp).abs() {
                             best = *c;
@@ -317,7 +319,11 @@ fn exact_crossing(pts: &[[f64; 2]], j: usize, l: &[f64; 3]) -> Option<(f64, [f64
             hi = t;
         }
         let gd = l[0] * d[0] + l[1] * d[1];
-        let mut tn = if gd != 0.0 { t - gv / gd } else { 0.5 * (lo + hi) };
+        let mut tn = if gd != 0.0 {
+            t - gv / gd
+        } else {
+            0.5 * (lo + hi)
+        };
         if !(tn > lo && tn < hi) {
             tn = 0.5 * (lo + hi);
         }
@@ -371,7 +377,11 @@ pub fn match_face(
         &mut pairs,
         &mut stats,
     );
-    out.extend(pairs.drain(..).map(|(l, r)| StereoMatch { left: l, right: r }));
+    out.extend(
+        pairs
+            .drain(..)
+            .map(|(l, r)| StereoMatch { left: l, right: r }),
+    );
     // Right point -> line in the left image: l_l = E^T x_r.
     let et = e.transpose();
     match_directed(
@@ -386,7 +396,11 @@ pub fn match_face(
         &mut pairs,
         &mut stats,
     );
-    out.extend(pairs.drain(..).map(|(r, l)| StereoMatch { left: l, right: r }));
+    out.extend(
+        pairs
+            .drain(..)
+            .map(|(r, l)| StereoMatch { left: l, right: r }),
+    );
     stats.matched = out.len() - start;
     let deg_frac = stats.degenerate as f64 / stats.candidates.max(1) as f64;
     if deg_frac > opts.max_degenerate_fraction {
@@ -422,9 +436,7 @@ mod tests {
     #[test]
     fn crossing_on_curve_beats_the_chord() {
         // Points on a parabola y = x^2 / 10 at unit spacing; cross with x = 2.5.
-        let pts: Vec<[f64; 2]> = (0..6)
-            .map(|i| [i as f64, (i * i) as f64 / 10.0])
-            .collect();
+        let pts: Vec<[f64; 2]> = (0..6).map(|i| [i as f64, (i * i) as f64 / 10.0]).collect();
         let (_, p, _) = exact_crossing(&pts, 2, &[1.0, 0.0, -2.5]).unwrap();
         let chord = (0.4 + 0.9) / 2.0;
         let truth = 0.625;

@@ -1,0 +1,401 @@
+//! The measurement pipeline of one frame: regions per (view, face), laser centrelines,
+//! epipolar stereo per face, triangulation and un-reflection into the probe frame, then the
+//! thread parameters per section and combined. Built once per probe (`Pipeline::new`), then
+//! called per frame with its buffers reused.
+
+use crate::calib::model::Calibration;
+use crate::capture::View;
+use crate::optics::rig::Rig;
+use crate::thread::params::{
+    combine_sections, fit_section, SectionParams, SectionScratch, ThreadNominal, ThreadParams,
+};
+use crate::vision::line::Polyline;
+use crate::vision::roi::FaceRegions;
+use crate::vision::stereo::{
+    match_face, EpipolarGeometry, MatchStats, NormProfile, StereoMatch, StereoOptions,
+    StereoScratch,
+};
+use crate::vision::triangulate::Triangulator;
+use std::time::Instant;
+
+/// Errors building a pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// Calibration and rig disagree.
+    #[error(
+        "calibration image size {calib_w}x{calib_h} differs from the rig camera {rig_w}x{rig_h}"
+    )]
+    SizeMismatch {
+        /// Calibration width.
+        calib_w: u32,
+        /// Calibration height.
+        calib_h: u32,
+        /// Rig width.
+        rig_w: u32,
+        /// Rig height.
+        rig_h: u32,
+    },
+    /// The extractor refused its parameters.
+    #[error("line extractor: {0}")]
+    Extractor(String),
+}
+
+/// The stage of the pipeline where a face failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Laser-line extraction.
+    Extract,
+    /// Stereo matching.
+    Stereo,
+    /// Triangulation and un-reflection.
+    Triangulate,
+    /// Thread-parameter fit.
+    Params,
+}
+
+/// Why a face (a wall) gave no result.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FaceFailure {
+    /// Prism face 0..3.
+    pub face: u8,
+    /// Stage that failed.
+    pub stage: Stage,
+    /// Reason in words.
+    pub reason: String,
+}
+
+/// Per-stage wall-clock time of one frame, microseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct StageTimings {
+    /// Laser-line extraction of all eight regions.
+    pub extract: f64,
+    /// Undistortion and epipolar matching.
+    pub stereo: f64,
+    /// Triangulation and un-reflection.
+    pub triangulate: f64,
+    /// Tooth-form fits and sections.
+    pub params: f64,
+    /// Whole pipeline from decoded frame to parameters.
+    pub total: f64,
+}
+
+/// Result of one frame.
+#[derive(Debug, Clone, Default)]
+pub struct FrameResult {
+    /// Combined parameters and verdict (None if no section could be measured).
+    pub params: Option<ThreadParams>,
+    /// Sections measured.
+    pub sections: Vec<SectionParams>,
+    /// Faces that failed, with stage and reason.
+    pub failures: Vec<FaceFailure>,
+    /// Matching counters per face.
+    pub match_stats: [MatchStats; 4],
+    /// 3D points per face in the probe frame.
+    pub points_per_face: [usize; 4],
+    /// Stage timings.
+    pub timing: StageTimings,
+}
+
+/// Options of the pipeline.
+#[derive(Debug, Clone, Default)]
+pub struct PipelineOptions {
+    /// Stereo matcher options.
+    pub stereo: StereoOptions,
+    /// Radius band of the wall used for regions and plausibility, mm (None = no limit).
+    pub radius_band_mm: Option<(f64, f64)>,
+    /// Expected laser line width (FWHM) in the image, pixels (None = from the rig).
+    pub line_width_px: Option<f64>,
+}
+
+/// The per-probe measurement pipeline (regions, matcher, triangulator, buffers).
+#[derive(Debug)]
+pub struct Pipeline {
+    calib: Calibration,
+    nominal: ThreadNominal,
+    opts: PipelineOptions,
+    regions: FaceRegions,
+    geom: EpipolarGeometry,
+    tri: Triangulator,
+    line_width_px: f64,
+    // Reused buffers.
+    left: NormProfile,
+    right: NormProfile,
+    matches: Vec<StereoMatch>,
+    stereo_scratch: StereoScratch,
+    profiles: [Vec<[f64; 3]>; 4],
+    walls: [Vec<[f64; 2]>; 4],
+    section_scratch: SectionScratch,
+}
+
+impl Pipeline {
+    /// Builds the pipeline for one calibrated probe and thread.
+    pub fn new(
+        calib: &Calibration,
+        rig: &Rig,
+        nominal: &ThreadNominal,
+        opts: PipelineOptions,
+    ) -> Result<Pipeline, PipelineError> {
+        if calib.image_size != [rig.camera.width_px, rig.camera.height_px] {
+            return Err(PipelineError::SizeMismatch {
+                calib_w: calib.image_size[0],
+                calib_h: calib.image_size[1],
+                rig_w: rig.camera.width_px,
+                rig_h: rig.camera.height_px,
+            });
+        }
+        // Line width in the image: the sheet's 1/e^2 width at the wall (FWHM = 0.589 of it) over
+        // the optical path (camera to apex plus the wall radius).
+        let mut opts = opts;
+        if opts.line_width_px.is_none() {
+            let apex = apex_distance_mm(calib);
+            let radius = opts
+                .radius_band_mm
+                .map(|(a, b)| 0.5 * (a + b))
+                .unwrap_or(35.0);
+            let f = calib.left.intrinsics.fx;
+            opts.line_width_px =
+                Some((rig.laser.line_width_mm * 0.589 * f / (apex + radius)).clamp(2.0, 20.0));
+        }
+        Ok(Self::from_calibration(calib, nominal, opts))
+    }
+
+    /// Builds the pipeline from a calibration alone (line width from `opts`, else 5 px).
+    pub fn from_calibration(
+        calib: &Calibration,
+        nominal: &ThreadNominal,
+        opts: PipelineOptions,
+    ) -> Pipeline {
+        let regions = FaceRegions::new(calib, opts.radius_band_mm);
+        Pipeline {
+            geom: EpipolarGeometry::new(&calib.right_from_left),
+            tri: Triangulator::new(calib),
+            calib: calib.clone(),
+            nominal: nominal.clone(),
+            line_width_px: opts.line_width_px.unwrap_or(5.0),
+            opts,
+            regions,
+            left: NormProfile::default(),
+            right: NormProfile::default(),
+            matches: Vec::new(),
+            stereo_scratch: StereoScratch::default(),
+            profiles: Default::default(),
+            walls: Default::default(),
+            section_scratch: SectionScratch::default(),
+        }
+    }
+
+    /// The regions of interest per (view, face).
+    pub fn regions(&self) -> &FaceRegions {
+        &self.regions
+    }
+
+    /// Expected laser line width in the image, pixels.
+    pub fn line_width_px(&self) -> f64 {
+        self.line_width_px
+    }
+
+    /// The calibration in use.
+    pub fn calibration(&self) -> &Calibration {
+        &self.calib
+    }
+
+    /// The thread being measured.
+    pub fn nominal(&self) -> &ThreadNominal {
+        &self.nominal
+    }
+
+    /// 3D profile of one face from the last frame, probe frame, mm.
+    pub fn profile(&self, face: u8) -> &[[f64; 3]] {
+        &self.profiles[face as usize % 4]
+    }
+
+    /// Stages 4-6 on centrelines already extracted: `lines[view][face]` with view 0 = left
+    /// (O_l), 1 = right (O_r). `extract_us` is added to the timings as the extraction time.
+    pub fn measure_polylines(
+        &mut self,
+        lines: &[[&[Polyline]; 4]; 2],
+        extract_us: f64,
+        failures_so_far: Vec<FaceFailure>,
+    ) -> FrameResult {
+        let t0 = Instant::now();
+        let mut res = FrameResult {
+            failures: failures_so_far,
+            ..Default::default()
+        };
+        res.timing.extract = extract_us;
+        let mut t_stereo = 0.0;
+        let mut t_tri = 0.0;
+        for face in 0..4u8 {
+            self.profiles[face as usize].clear();
+            if res.failures.iter().any(|f| f.face == face) {
+                continue;
+            }
+            let ts = Instant::now();
+            self.left.clear();
+            self.right.clear();
+            for pl in lines[0][face as usize] {
+                self.left.push_piece(
+                    &self.calib.left.intrinsics,
+                    pl.points.iter().map(|p| [p.u, p.v]),
+                );
+            }
+            for pl in lines[1][face as usize] {
+                self.right.push_piece(
+                    &self.calib.right.intrinsics,
+                    pl.points.iter().map(|p| [p.u, p.v]),
+                );
+            }
+            self.matches.clear();
+            let m = match_face(
+                &self.geom,
+                &self.left,
+                &self.right,
+                &self.opts.stereo,
+                &mut self.stereo_scratch,
+                &mut self.matches,
+            );
+            t_stereo += ts.elapsed().as_secs_f64() * 1e6;
+            match m {
+                Ok(stats) => res.match_stats[face as usize] = stats,
+                Err(e) => {
+                    res.failures.push(FaceFailure {
+                        face,
+                        stage: Stage::Stereo,
+                        reason: e.to_string(),
+                    });
+                    continue;
+                }
+            }
+            let tt = Instant::now();
+            let prof = &mut self.profiles[face as usize];
+            let mut behind = 0usize;
+            for m in &self.matches {
+                match self.tri.triangulate(m) {
+                    Some(pv) => {
+                        let p = self.tri.to_probe(face, &pv);
+                        let r = (p.x * p.x + p.y * p.y).sqrt();
+                        if let Some((lo, hi)) = self.opts.radius_band_mm {
+                            if r < lo || r > hi {
+                                behind += 1;
+                                continue;
+                            }
+                        }
+                        prof.push([p.x, p.y, p.z]);
+                    }
+                    None => behind += 1,
+                }
+            }
+            t_tri += tt.elapsed().as_secs_f64() * 1e6;
+            res.points_per_face[face as usize] = prof.len();
+            if prof.len() < self.opts.stereo.min_matches {
+                res.failures.push(FaceFailure {
+                    face,
+                    stage: Stage::Triangulate,
+                    reason: format!(
+                        "{} of {} matched points triangulated to a plausible wall point ({} rejected)",
+                        prof.len(),
+                        self.matches.len(),
+                        behind
+                    ),
+                });
+                prof.clear();
+            }
+        }
+        res.timing.stereo = t_stereo;
+        res.timing.triangulate = t_tri;
+
+        // Sections: pair opposite walls by their measured azimuths.
+        let tp = Instant::now();
+        let mut az = [None; 4];
+        for (k, prof) in self.profiles.iter().enumerate() {
+            if !prof.is_empty() {
+                let (sx, sy) = prof
+                    .iter()
+                    .fold((0.0, 0.0), |(a, b), p| (a + p[0], b + p[1]));
+                az[k] = Some(sy.atan2(sx));
+            }
+        }
+        let pairs = pair_opposite(&az);
+        for (a, b) in pairs {
+            let (pa, pb) = (az[a as usize], az[b as usize]);
+            let (Some(phi_a), Some(phi_b)) = (pa, pb) else {
+                continue;
+            };
+            for (k, phi) in [(a, phi_a), (b, phi_b)] {
+                let (s, c) = phi.sin_cos();
+                let w = &mut self.walls[k as usize];
+                w.clear();
+                w.extend(
+                    self.profiles[k as usize]
+                        .iter()
+                        .map(|p| [p[2], p[0] * c + p[1] * s]),
+                );
+            }
+            match fit_section(
+                [a, b],
+                &self.walls[a as usize],
+                &self.walls[b as usize],
+                &self.nominal,
+                &mut self.section_scratch,
+            ) {
+                Ok(s) => res.sections.push(s),
+                Err((face, e)) => res.failures.push(FaceFailure {
+                    face,
+                    stage: Stage::Params,
+                    reason: e.to_string(),
+                }),
+            }
+        }
+        let refs: Vec<&SectionParams> = res.sections.iter().collect();
+        res.params = combine_sections(&refs, &self.nominal);
+        res.timing.params = tp.elapsed().as_secs_f64() * 1e6;
+        res.timing.total = extract_us + t0.elapsed().as_secs_f64() * 1e6;
+        res
+    }
+}
+
+/// Pairs faces whose walls lie opposite each other (azimuths about 180 deg apart); the default
+/// pairing (0, 2), (1, 3) is used where the data cannot tell.
+fn pair_opposite(az: &[Option<f64>; 4]) -> Vec<(u8, u8)> {
+    let opp = |a: f64, b: f64| {
+        let d = (a - b).rem_euclid(std::f64::consts::TAU);
+        (d - std::f64::consts::PI).abs() < 0.5
+    };
+    let mut pairs = Vec::new();
+    let mut used = [false; 4];
+    for (i, j) in [(0u8, 2u8), (1, 3), (0, 1), (0, 3), (1, 2), (2, 3)] {
+        if used[i as usize] || used[j as usize] {
+            continue;
+        }
+        if let (Some(a), Some(b)) = (az[i as usize], az[j as usize]) {
+            if opp(a, b) {
+                used[i as usize] = true;
+                used[j as usize] = true;
+                pairs.push((i, j));
+            }
+        }
+    }
+    pairs
+}
+
+/// Distance from the left camera to the point nearest all four face planes, mm.
+fn apex_distance_mm(calib: &Calibration) -> f64 {
+    let mut a = nalgebra::Matrix3::<f64>::zeros();
+    let mut b = nalgebra::Vector3::<f64>::zeros();
+    for p in &calib.prism_faces {
+        let n = nalgebra::Vector3::from(p.normal);
+        a += n * n.transpose();
+        b += n * p.d;
+    }
+    a.lu()
+        .solve(&b)
+        .map(|x| x.norm())
+        .filter(|d| d.is_finite())
+        .unwrap_or(150.0)
+}
+
+/// View index helper for callers: 0 = left, 1 = right.
+pub fn view_slot(view: View) -> usize {
+    crate::vision::roi::view_index(view)
+}
