@@ -9,7 +9,8 @@ use nalgebra::{DMatrix, Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vect
 use serde::{Deserialize, Serialize};
 
 /// Names of the intrinsic parameters, in the solver's order.
-pub const INTRINSIC_NAMES: [&str; 10] = ["fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3"];
+pub const INTRINSIC_NAMES: [&str; 10] =
+    ["fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3"];
 
 /// One image of a planar target: detected image points and the matching target points (Z = 0).
 #[derive(Debug, Clone, PartialEq)]
@@ -57,13 +58,12 @@ impl SolveOptions {
     /// Holds the named parameters (from [`INTRINSIC_NAMES`]) fixed; unknown names are an error.
     pub fn fix(mut self, names: &[&str]) -> Result<Self, CalibError> {
         for n in names {
-            let i = INTRINSIC_NAMES
-                .iter()
-                .position(|x| x == n)
-                .ok_or_else(|| CalibError::Options(format!(
+            let i = INTRINSIC_NAMES.iter().position(|x| x == n).ok_or_else(|| {
+                CalibError::Options(format!(
                     "unknown parameter `{n}` to fix: expected one of {}",
                     INTRINSIC_NAMES.join(", ")
-                )))?;
+                ))
+            })?;
             self.fixed[i] = true;
         }
         Ok(self)
@@ -151,7 +151,11 @@ fn normalising_transform(pts: &[Point2<f64>]) -> Matrix3<f64> {
         .map(|p| ((p.x - mx).powi(2) + (p.y - my).powi(2)).sqrt())
         .sum::<f64>()
         / n;
-    let s = if d > 0.0 { std::f64::consts::SQRT_2 / d } else { 1.0 };
+    let s = if d > 0.0 {
+        std::f64::consts::SQRT_2 / d
+    } else {
+        1.0
+    };
     Matrix3::new(s, 0.0, -s * mx, 0.0, s, -s * my, 0.0, 0.0, 1.0)
 }
 
@@ -250,7 +254,8 @@ pub fn zhang_closed_form(
         v[(rows - 1, 1)] = 10.0;
     }
     let b = smallest_eigenvector(v.transpose() * &v);
-    let (mut b11, mut b12, mut b22, mut b13, mut b23, mut b33) = (b[0], b[1], b[2], b[3], b[4], b[5]);
+    let (mut b11, mut b12, mut b22, mut b13, mut b23, mut b33) =
+        (b[0], b[1], b[2], b[3], b[4], b[5]);
     if b11 < 0.0 {
         b11 = -b11;
         b12 = -b12;
@@ -281,7 +286,11 @@ pub fn zhang_closed_form(
 
 /// OpenCV-style start when the closed form fails: principal point given, fx, fy from the
 /// orthogonality constraints of every homography (least squares).
-pub fn focal_from_homographies(homographies: &[Matrix3<f64>], cx: f64, cy: f64) -> Option<(f64, f64)> {
+pub fn focal_from_homographies(
+    homographies: &[Matrix3<f64>],
+    cx: f64,
+    cy: f64,
+) -> Option<(f64, f64)> {
     let t = Matrix3::new(1.0, 0.0, -cx, 0.0, 1.0, -cy, 0.0, 0.0, 1.0);
     let mut a = DMatrix::zeros(2 * homographies.len(), 2);
     let mut b = nalgebra::DVector::zeros(2 * homographies.len());
@@ -301,7 +310,9 @@ pub fn focal_from_homographies(homographies: &[Matrix3<f64>], cx: f64, cy: f64) 
     if x[0] <= 0.0 || x[1] <= 0.0 {
         // Fall back to a common focal length (one unknown).
         let num: f64 = (0..a.nrows()).map(|i| (a[(i, 0)] + a[(i, 1)]) * b[i]).sum();
-        let den: f64 = (0..a.nrows()).map(|i| (a[(i, 0)] + a[(i, 1)]).powi(2)).sum();
+        let den: f64 = (0..a.nrows())
+            .map(|i| (a[(i, 0)] + a[(i, 1)]).powi(2))
+            .sum();
         let w = num / den;
         return (w > 0.0).then(|| (1.0 / w.sqrt(), 1.0 / w.sqrt()));
     }
@@ -312,7 +323,11 @@ pub fn focal_from_homographies(homographies: &[Matrix3<f64>], cx: f64, cy: f64) 
 pub fn pose_from_homography(k: &Matrix3<f64>, h: &Matrix3<f64>) -> Option<Pose> {
     let kinv = k.try_inverse()?;
     let m = kinv * h;
-    let (a1, a2, a3) = (m.column(0).into_owned(), m.column(1).into_owned(), m.column(2).into_owned());
+    let (a1, a2, a3) = (
+        m.column(0).into_owned(),
+        m.column(1).into_owned(),
+        m.column(2).into_owned(),
+    );
     let mut lam = 1.0 / a1.norm();
     if (lam * a3).z < 0.0 {
         lam = -lam;
@@ -432,15 +447,25 @@ pub fn initial_intrinsics(
 ) -> Result<(Intrinsics, Vec<Matrix3<f64>>), CalibError> {
     let mut hs = Vec::new();
     for v in views {
-        let obj: Vec<Point2<f64>> = v.object_points.iter().map(|p| Point2::new(p.x, p.y)).collect();
+        let obj: Vec<Point2<f64>> = v
+            .object_points
+            .iter()
+            .map(|p| Point2::new(p.x, p.y))
+            .collect();
         let h = homography_dlt(&obj, &v.image_points).ok_or_else(|| {
-            CalibError::Degenerate(format!("view {}: homography could not be estimated", v.name))
+            CalibError::Degenerate(format!(
+                "view {}: homography could not be estimated",
+                v.name
+            ))
         })?;
         hs.push(h);
     }
     let inside = |k: &Matrix3<f64>| {
         let (w, h) = (f64::from(image_size[0]), f64::from(image_size[1]));
-        k[(0, 2)] > -0.25 * w && k[(0, 2)] < 1.25 * w && k[(1, 2)] > -0.25 * h && k[(1, 2)] < 1.25 * h
+        k[(0, 2)] > -0.25 * w
+            && k[(0, 2)] < 1.25 * w
+            && k[(1, 2)] > -0.25 * h
+            && k[(1, 2)] < 1.25 * h
             && (k[(0, 0)] / k[(1, 1)] - 1.0).abs() < 0.2
     };
     let k = match zhang_closed_form(&hs, image_size, zero_skew).filter(inside) {
@@ -494,7 +519,14 @@ pub fn calibrate_camera(
         let pose = pose_from_homography(&km, h).ok_or_else(|| {
             CalibError::Degenerate(format!("view {}: no pose from its homography", v.name))
         })?;
-        base.extend_from_slice(&[pose.rvec.x, pose.rvec.y, pose.rvec.z, pose.t.x, pose.t.y, pose.t.z]);
+        base.extend_from_slice(&[
+            pose.rvec.x,
+            pose.rvec.y,
+            pose.rvec.z,
+            pose.t.x,
+            pose.t.y,
+            pose.t.z,
+        ]);
     }
     let mut offsets = Vec::new();
     let mut acc = 0;

@@ -59,7 +59,11 @@ fn skew(t: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 /// Epipolar geometry (E, F) of a calibrated pair.
-pub fn epipolar(left: &Intrinsics, right: &Intrinsics, rt: &RigidTransform) -> (Matrix3<f64>, Matrix3<f64>) {
+pub fn epipolar(
+    left: &Intrinsics,
+    right: &Intrinsics,
+    rt: &RigidTransform,
+) -> (Matrix3<f64>, Matrix3<f64>) {
     let e = skew(&rt.t()) * rt.r();
     let kl = super::camera::camera_matrix(left);
     let kr = super::camera::camera_matrix(right);
@@ -168,7 +172,11 @@ fn side_of(views: &[StereoView], right: bool) -> Vec<View> {
         .iter()
         .map(|v| View {
             name: v.name.clone(),
-            image_points: if right { v.right.clone() } else { v.left.clone() },
+            image_points: if right {
+                v.right.clone()
+            } else {
+                v.left.clone()
+            },
             object_points: v.object_points.clone(),
         })
         .collect()
@@ -184,7 +192,11 @@ fn angle_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
 
 /// Reverses the right feature order of views whose relative pose disagrees with the majority
 /// by a half turn; returns the views and the number reversed.
-fn align_orderings(views: &[StereoView], left: &[Pose], right: &mut [Pose]) -> (Vec<StereoView>, usize) {
+fn align_orderings(
+    views: &[StereoView],
+    left: &[Pose],
+    right: &mut [Pose],
+) -> (Vec<StereoView>, usize) {
     let half_turn = Matrix3::new(-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0);
     let options: Vec<[Matrix3<f64>; 2]> = views
         .iter()
@@ -196,7 +208,13 @@ fn align_orderings(views: &[StereoView], left: &[Pose], right: &mut [Pose]) -> (
         .collect();
     // Reference: the candidate relative rotation most views agree with (within 5 degrees).
     let tol = 5f64.to_radians();
-    let mut best = (0, options.first().map(|o| o[0]).unwrap_or_else(Matrix3::identity));
+    let mut best = (
+        0,
+        options
+            .first()
+            .map(|o| o[0])
+            .unwrap_or_else(Matrix3::identity),
+    );
     for o in options.iter().flatten() {
         let n = options
             .iter()
@@ -251,7 +269,14 @@ pub fn calibrate_stereo(
     let rel0 = rels[idx[idx.len() / 2]];
     let mut base: Vec<f64> = intrinsics_to_vec(&ml.intrinsics).to_vec();
     base.extend_from_slice(&intrinsics_to_vec(&mr.intrinsics));
-    base.extend_from_slice(&[rel0.rvec.x, rel0.rvec.y, rel0.rvec.z, rel0.t.x, rel0.t.y, rel0.t.z]);
+    base.extend_from_slice(&[
+        rel0.rvec.x,
+        rel0.rvec.y,
+        rel0.rvec.z,
+        rel0.t.x,
+        rel0.t.y,
+        rel0.t.z,
+    ]);
     for p in &ml.poses {
         base.extend_from_slice(&[p.rvec.x, p.rvec.y, p.rvec.z, p.t.x, p.t.y, p.t.z]);
     }
@@ -287,7 +312,8 @@ pub fn calibrate_stereo(
         rvec: Vector3::new(f[2 * NI], f[2 * NI + 1], f[2 * NI + 2]),
         t: Vector3::new(f[2 * NI + 3], f[2 * NI + 4], f[2 * NI + 5]),
     };
-    let right_from_left = RigidTransform::from_parts(&Rotation3::from_scaled_axis(rel.rvec).into_inner(), &rel.t);
+    let right_from_left =
+        RigidTransform::from_parts(&Rotation3::from_scaled_axis(rel.rvec).into_inner(), &rel.t);
     let per_view_rms_px: Vec<f64> = (0..views.len())
         .map(|i| {
             let r = &res.residuals[offsets[i]..offsets[i + 1]];

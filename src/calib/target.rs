@@ -114,7 +114,9 @@ impl Target {
             )));
         }
         if !(pitch.is_finite() && pitch > 0.0) {
-            return Err(bad(format!("{key} = {pitch}: expected a positive length in mm")));
+            return Err(bad(format!(
+                "{key} = {pitch}: expected a positive length in mm"
+            )));
         }
         if let Target::Dots(d) = self {
             if !(d.dot_diameter_mm > 0.0 && d.dot_diameter_mm < d.pitch_mm) {
@@ -156,7 +158,10 @@ impl Target {
     pub fn describe(&self) -> String {
         match self {
             Target::Checkerboard(c) => {
-                format!("checkerboard {}x{} inner corners, {} mm squares", c.cols, c.rows, c.square_mm)
+                format!(
+                    "checkerboard {}x{} inner corners, {} mm squares",
+                    c.cols, c.rows, c.square_mm
+                )
             }
             Target::Dots(d) => format!(
                 "dot grid {}x{}, pitch {} mm, dots {} mm",

@@ -72,7 +72,13 @@ fn chess_response(img: &GreyImage, r: f64) -> Vec<f32> {
 }
 
 /// Local maxima of the response above a threshold, strongest first.
-fn candidates(resp: &[f32], w: usize, h: usize, nms: usize, max: usize) -> Vec<(f32, usize, usize)> {
+fn candidates(
+    resp: &[f32],
+    w: usize,
+    h: usize,
+    nms: usize,
+    max: usize,
+) -> Vec<(f32, usize, usize)> {
     let peak = resp.iter().copied().fold(0f32, f32::max);
     if peak <= 0.0 {
         return Vec::new();
@@ -157,7 +163,13 @@ pub fn detect_checkerboard(
     };
     for &r in &opts.radii {
         let resp = chess_response(&smooth, r);
-        let cand = candidates(&resp, img.width, img.height, (r.round() as usize).max(2), opts.max_candidates);
+        let cand = candidates(
+            &resp,
+            img.width,
+            img.height,
+            (r.round() as usize).max(2),
+            opts.max_candidates,
+        );
         if cand.len() < cols * rows {
             last_err = match last_err {
                 DetectError::WrongSize { .. } => last_err,
@@ -168,7 +180,10 @@ pub fn detect_checkerboard(
             };
             continue;
         }
-        let pts: Vec<Point2<f64>> = cand.iter().map(|c| Point2::new(c.1 as f64, c.2 as f64)).collect();
+        let pts: Vec<Point2<f64>> = cand
+            .iter()
+            .map(|c| Point2::new(c.1 as f64, c.2 as f64))
+            .collect();
         // Seeds: the strongest candidates nearest the centroid of the strongest ones.
         let top = &pts[..pts.len().min(cols * rows)];
         let cx = top.iter().map(|p| p.x).sum::<f64>() / top.len() as f64;
@@ -237,4 +252,3 @@ fn outer_square_is_light(img: &GreyImage, c: &[Point2<f64>], cols: usize, _rows:
     let inside = p0 + (di + dj) * 0.5;
     img.bilinear(outside.x, outside.y) > img.bilinear(inside.x, inside.y)
 }
-

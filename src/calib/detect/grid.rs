@@ -127,7 +127,12 @@ fn full_window(cells: &Cells, cols: usize, rows: usize) -> Option<Cells> {
                         }
                     }
                 }
-                if ok && found.iter().all(|f| f.values().collect::<std::collections::HashSet<_>>() != sub.values().collect()) {
+                if ok
+                    && found.iter().all(|f| {
+                        f.values().collect::<std::collections::HashSet<_>>()
+                            != sub.values().collect()
+                    })
+                {
                     found.push(sub);
                 }
             }
@@ -200,9 +205,17 @@ pub fn assemble(
         } else {
             " (wrong pattern size?)".to_string()
         };
-        let hint = if full { hint } else { format!(" with gaps{hint}") };
+        let hint = if full {
+            hint
+        } else {
+            format!(" with gaps{hint}")
+        };
         // Report the found size in the expected orientation (long side first if cols >= rows).
-        let (fw, fh) = if (cols >= rows) == (w >= h) { (w, h) } else { (h, w) };
+        let (fw, fh) = if (cols >= rows) == (w >= h) {
+            (w, h)
+        } else {
+            (h, w)
+        };
         return Err(DetectError::WrongSize {
             found_cols: fw,
             found_rows: fh,
@@ -213,10 +226,17 @@ pub fn assemble(
     }
     let swap = !(w == cols && h == rows);
     let get = |c: usize, r: usize| -> usize {
-        let (i, j) = if swap { (r as i32, c as i32) } else { (c as i32, r as i32) };
+        let (i, j) = if swap {
+            (r as i32, c as i32)
+        } else {
+            (c as i32, r as i32)
+        };
         cells[&(a + i, b + j)]
     };
-    let mut order: Vec<usize> = (0..rows).flat_map(|r| (0..cols).map(move |c| (c, r))).map(|(c, r)| get(c, r)).collect();
+    let mut order: Vec<usize> = (0..rows)
+        .flat_map(|r| (0..cols).map(move |c| (c, r)))
+        .map(|(c, r)| get(c, r))
+        .collect();
     let di = pts[order[1]] - pts[order[0]];
     let dj = pts[order[cols]] - pts[order[0]];
     if di.x * dj.y - di.y * dj.x < 0.0 {
@@ -227,7 +247,10 @@ pub fn assemble(
 
 /// Reverses the row order of a row-major grid.
 pub fn flip_rows(order: &[usize], cols: usize, rows: usize) -> Vec<usize> {
-    (0..rows).rev().flat_map(|r| order[r * cols..(r + 1) * cols].to_vec()).collect()
+    (0..rows)
+        .rev()
+        .flat_map(|r| order[r * cols..(r + 1) * cols].to_vec())
+        .collect()
 }
 
 /// Rotates a row-major grid by 180 degrees (reverses it).
@@ -246,7 +269,10 @@ mod tests {
             for c in 0..9 {
                 let (x, y) = (f64::from(c), f64::from(r));
                 let w = 1.0 + 0.03 * x + 0.02 * y;
-                pts.push(Point2::new(100.0 + (30.0 * x + 4.0 * y) / w, 80.0 + (28.0 * y - 3.0 * x) / w));
+                pts.push(Point2::new(
+                    100.0 + (30.0 * x + 4.0 * y) / w,
+                    80.0 + (28.0 * y - 3.0 * x) / w,
+                ));
             }
         }
         pts.push(Point2::new(10.0, 10.0));
