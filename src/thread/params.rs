@@ -101,6 +101,48 @@ pub struct ThreadNominal {
 }
 
 impl ThreadNominal {
+    #[cfg(any())]
+    /// From the project's thread table ([`crate::thread::spec`]). Round threads only: the
+    /// tooth-form fit models symmetric flanks with crest and root arcs.
+    pub fn from_spec(spec: &crate::thread::spec::ThreadSpec) -> ThreadNominal {
+        use crate::thread::spec::ToothShape;
+        let (fc, fr, half) = match spec.shape {
+            ToothShape::Round {
+                crest_truncation_mm,
+                root_truncation_mm,
+            } => (
+                crest_truncation_mm,
+                root_truncation_mm,
+                0.5 * spec.included_angle_deg,
+            ),
+            // Not modelled by the round-form fit: approximate with a symmetric V.
+            ToothShape::Buttress { .. } => (0.0, 0.0, 0.5 * spec.included_angle_deg),
+        };
+        let t = &spec.tolerances;
+        ThreadNominal {
+            name: spec.form.name().to_string(),
+            form: ToothForm {
+                pitch_mm: spec.pitch_mm,
+                flank_half_angle_deg: half,
+                crest_truncation_mm: fc,
+                root_truncation_mm: fr,
+            },
+            taper_mm_per_m: spec.taper_mm_per_m,
+            lead_per_inch_tol_mm: Tolerance {
+                minus: -t.lead_per_in_mm,
+                plus: t.lead_per_in_mm,
+            },
+            taper_tol_mm_per_m: Tolerance {
+                minus: -t.taper_minus_mm_per_m,
+                plus: t.taper_plus_mm_per_m,
+            },
+            height_tol_mm: Tolerance {
+                minus: -t.height_minus_mm,
+                plus: t.height_plus_mm,
+            },
+        }
+    }
+
     /// API round thread (8 or 10 turns per inch). Figures as in docs/ api-threads.md:
     /// pitch, height and taper [S]; truncations 0.120 p + 0.005 in / 0.120 p + 0.002 in [U];
     /// tolerances lead +-0.003 in/in [S], taper +0.0052/-0.0026 in/in [U], height
@@ -202,21 +244,66 @@ impl Shape {
 
     /// Tooth profile relative to the sharp-V centre line at axial offset `zeta` from a crest
     /// apex: the V with its crest arc (radius `rc`) and root arc (radius `rr`) tangent to the
-    /// flanks. Teeth repeat every `p_space`; the form is stretched along z to that spacing.
+    /// flanks. Teeth repeat every `p_space`; the flanks keep their angle, so the sharp-V height
+    /// follows the spacing (a lead error moves the teeth, the tool form stays).
     #[inline]
     fn value(&self, zeta: f64, p_space: f64, rc: f64, rr: f64) -> f64 {
         let zm = zeta - p_space * (zeta / p_space).round();
-        let a = zm.abs() * (self.p_form / p_space);
+        let a = zm.abs();
+        let half_h = self.half_h * (p_space / self.p_form);
         if a <= rc * self.cos_psi {
-            let c = -self.half_h + rc / self.sin_psi;
+            let c = -half_h + rc / self.sin_psi;
             return c - (rc * rc - a * a).max(0.0).sqrt();
         }
-        let e = 0.5 * self.p_form - a;
+        let e = 0.5 * p_space - a;
         if e <= rr * self.cos_psi {
-            let c = self.half_h - rr / self.sin_psi;
+            let c = half_h - rr / self.sin_psi;
             return c + (rr * rr - e * e).max(0.0).sqrt();
         }
-        -self.half_h + self.cot_psi * a
+        -half_h + self.cot_psi * a
+    }
+
+    /// [`Shape::value`] and its derivatives by (zeta, p_space, rc, rr).
+    #[inline]
+    fn value_grad(&self, zeta: f64, p: f64, rc: f64, rr: f64) -> [f64; 5] {
+        let k = (zeta / p).round();
+        let zm = zeta - p * k;
+        let a = zm.abs();
+        let sgn = if zm >= 0.0 { 1.0 } else { -1.0 };
+        let (da_dz, da_dp) = (sgn, -k * sgn);
+        let c0 = self.half_h / self.p_form;
+        if a <= rc * self.cos_psi {
+            let q = (rc * rc - a * a).max(1e-18).sqrt();
+            let v = -c0 * p + rc / self.sin_psi - q;
+            let dv_da = a / q;
+            return [
+                v,
+                dv_da * da_dz,
+                -c0 + dv_da * da_dp,
+                1.0 / self.sin_psi - rc / q,
+                0.0,
+            ];
+        }
+        let e = 0.5 * p - a;
+        if e <= rr * self.cos_psi {
+            let q = (rr * rr - e * e).max(1e-18).sqrt();
+            let v = c0 * p - rr / self.sin_psi + q;
+            let dv_de = -e / q;
+            return [
+                v,
+                dv_de * (-da_dz),
+                c0 + dv_de * (0.5 - da_dp),
+                0.0,
+                -1.0 / self.sin_psi + rr / q,
+            ];
+        }
+        [
+            -c0 * p + self.cot_psi * a,
+            self.cot_psi * da_dz,
+            -c0 + self.cot_psi * da_dp,
+            0.0,
+            0.0,
+        ]
     }
 }
 
@@ -278,7 +365,7 @@ pub fn fit_wall(
 
     // Phase by exhaustive search (m re-estimated as the mean residual for each phase).
     let mut best = (f64::INFINITY, 0.0, 0.0);
-    let steps = 64;
+    let steps = 32;
     for k in 0..steps {
         let z0 = p0 * k as f64 / steps as f64;
         let mut s = 0.0;
@@ -331,8 +418,9 @@ pub fn fit_wall(
 
     let crest_f = form.truncation_for_radius(th[4]);
     let root_f = form.truncation_for_radius(th[5]);
-    let crest_env = th[0] - shape.half_h + crest_f;
-    let root_env = th[0] + shape.half_h - root_f;
+    let half_h = shape.half_h * th[3] / shape.p_form;
+    let crest_env = th[0] - half_h + crest_f;
+    let root_env = th[0] + half_h - root_f;
     // Crest apex nearest the reference.
     let z0 = th[2] - th[3] * (th[2] / th[3]).round();
     Ok(WallFit {
@@ -361,7 +449,6 @@ fn levenberg_marquardt(
     mut th: Params,
     form: &ToothForm,
 ) -> Result<Params, ParamError> {
-    let steps = [0.0, 0.0, 2e-4, 2e-5, 2e-4, 2e-4];
     let cost = |th: &Params| -> f64 {
         pts.iter()
             .zip(keep)
@@ -376,17 +463,9 @@ fn levenberg_marquardt(
         let mut jtj = Matrix6::<f64>::zeros();
         let mut jtr = Vector6::<f64>::zeros();
         for (p, _) in pts.iter().zip(keep).filter(|(_, &k)| k) {
-            let f0 = model(shape, &th, p[0]);
-            let mut j = Vector6::<f64>::zeros();
-            j[0] = 1.0;
-            j[1] = p[0];
-            for (k, &h) in steps.iter().enumerate().skip(2) {
-                let mut tp = th;
-                tp[k] += h;
-                let mut tm = th;
-                tm[k] -= h;
-                j[k] = (model(shape, &tp, p[0]) - model(shape, &tm, p[0])) / (2.0 * h);
-            }
+            let g = shape.value_grad(p[0] - th[2], th[3], th[4], th[5]);
+            let f0 = th[0] + th[1] * p[0] + g[0];
+            let j = Vector6::new(1.0, p[0], -g[1], g[2], g[3], g[4]);
             let r = p[1] - f0;
             jtj += j * j.transpose();
             jtr += j * r;
@@ -525,8 +604,12 @@ pub struct SectionParams {
 
 /// Fits one section from its two walls given in the probe frame as (z, signed distance from the
 /// probe axis along the section direction): wall A at +r, wall B at -r (both passed with r > 0).
-/// The walls are refitted in the frame of the section's middle meridian (the pipe axis in this
-/// plane), so a probe tilt in the plane does not bias pitch, height or taper.
+///
+/// The middle meridian (the pipe axis in this plane) runs at the mean of the two wall angles,
+/// tau = (alpha_A - alpha_B) / 2. In the meridian's frame both generators make the angle
+/// (alpha_A + alpha_B) / 2 with the axis, so the taper on diameter is 2 tan of it, whatever the
+/// probe's tilt in the plane; pitch along the meridian is the probe-axis pitch times
+/// (cos tau +- b sin tau) (exact for a straight generator, no refit needed).
 pub fn fit_section(
     faces: [u8; 2],
     wall_a: &[[f64; 2]],
@@ -535,27 +618,25 @@ pub fn fit_section(
     scratch: &mut SectionScratch,
 ) -> Result<SectionParams, (u8, ParamError)> {
     let form = &nominal.form;
-    let fa = fit_wall(wall_a, form, &mut scratch.fit).map_err(|e| (faces[0], e))?;
-    let fb = fit_wall(wall_b, form, &mut scratch.fit).map_err(|e| (faces[1], e))?;
-    // Middle meridian: x_m(z) = (r_a(z) - r_b(z)) / 2, its angle tau.
-    let tau = (0.5 * (fa.slope - fb.slope)).atan();
-    let z_mid = 0.5 * (fa.z_ref_mm + fb.z_ref_mm);
-    let x_mid = 0.5 * (fa.pitch_line_mm(z_mid) - fb.pitch_line_mm(z_mid));
+    let mut fa = fit_wall(wall_a, form, &mut scratch.fit).map_err(|e| (faces[0], e))?;
+    let mut fb = fit_wall(wall_b, form, &mut scratch.fit).map_err(|e| (faces[1], e))?;
+    let (al_a, al_b) = (fa.slope.atan(), fb.slope.atan());
+    let tau = 0.5 * (al_a - al_b);
     let (s, c) = tau.sin_cos();
-    // Rotate the section plane (z, x) by -tau about (z_mid, x_mid): the meridian becomes the axis.
-    let rot = |z: f64, x: f64| -> [f64; 2] {
-        let (dz, dx) = (z - z_mid, x - x_mid);
-        [z_mid + c * dz + s * dx, -s * dz + c * dx]
-    };
-    scratch.a.clear();
-    scratch.a.extend(wall_a.iter().map(|p| rot(p[0], p[1])));
-    scratch.b.clear();
-    scratch.b.extend(wall_b.iter().map(|p| {
-        let q = rot(p[0], -p[1]);
-        [q[0], -q[1]]
-    }));
-    let fa = fit_wall(&scratch.a, form, &mut scratch.fit).map_err(|e| (faces[0], e))?;
-    let fb = fit_wall(&scratch.b, form, &mut scratch.fit).map_err(|e| (faces[1], e))?;
+    let ka = c + fa.slope * s;
+    let kb = c - fb.slope * s;
+    let half = 0.5 * (al_a + al_b);
+    for (f, k) in [(&mut fa, ka), (&mut fb, kb)] {
+        f.pitch_mm *= k;
+        for z in f.tooth_z_mm.iter_mut() {
+            *z *= k;
+        }
+        // Envelopes measured perpendicular to the meridian rather than to the probe axis.
+        let scale = f.slope.atan().cos() / (f.slope.atan() - tau).cos();
+        f.thread_height_mm *= scale;
+    }
+    fa.slope = half.tan();
+    fb.slope = half.tan();
     let mut per_tooth = fa.per_tooth_pitch_mm();
     per_tooth.extend(fb.per_tooth_pitch_mm());
     let teeth = fa.tooth_z_mm.len() + fb.tooth_z_mm.len();
@@ -569,7 +650,7 @@ pub fn fit_section(
         teeth,
         per_tooth_pitch_mm: per_tooth,
         thread_height_mm: 0.5 * (fa.thread_height_mm + fb.thread_height_mm),
-        taper_mm_per_m: ((fa.slope + fb.slope) * 1000.0).abs(),
+        taper_mm_per_m: (2.0 * half.tan() * 1000.0).abs(),
         pitch_diameter_mm: fa.pitch_line_mm(z_c) + fb.pitch_line_mm(z_c),
         walls: [fa, fb],
     })
@@ -578,8 +659,6 @@ pub fn fit_section(
 /// Reusable buffers for [`fit_section`].
 #[derive(Debug, Default)]
 pub struct SectionScratch {
-    a: Vec<[f64; 2]>,
-    b: Vec<[f64; 2]>,
     fit: Vec<[f64; 2]>,
 }
 
@@ -756,7 +835,10 @@ mod tests {
             1,
         );
         let fit = fit_wall(&pts, &f, &mut Vec::new()).unwrap();
-        let true_h = f.thread_height_mm() - 0.05;
+        let true_h = 2.55 / (2.0 * 30f64.to_radians().tan())
+            - f.crest_truncation_mm
+            - 0.05
+            - f.root_truncation_mm;
         assert!((fit.pitch_mm - 2.55).abs() < 2e-4, "pitch {}", fit.pitch_mm);
         assert!(
             (fit.thread_height_mm - true_h).abs() < 1e-3,

@@ -4,6 +4,7 @@
 //! called per frame with its buffers reused.
 
 use crate::calib::model::Calibration;
+use crate::capture::FrameImage;
 use crate::capture::View;
 use crate::optics::rig::Rig;
 use crate::thread::params::{
@@ -38,6 +39,34 @@ pub enum PipelineError {
     /// The extractor refused its parameters.
     #[error("line extractor: {0}")]
     Extractor(String),
+}
+
+/// Errors of one frame that stop its measurement as a whole.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    /// The frame does not have the calibrated sensor size.
+    #[error("frame is {width}x{height} pixels, the calibration expects {expected_w}x{expected_h}")]
+    Size {
+        /// Frame width.
+        width: u32,
+        /// Frame height.
+        height: u32,
+        /// Calibrated width.
+        expected_w: u32,
+        /// Calibrated height.
+        expected_h: u32,
+    },
+    /// The frame's bit depth differs from the rig camera's.
+    #[error("frame is {found}-bit, the rig camera delivers {expected}-bit frames")]
+    BitDepth {
+        /// Storage depth found (8 or 16).
+        found: u8,
+        /// Rig bit depth.
+        expected: u8,
+    },
+    /// The extractor refused the image or a region.
+    #[error("line extraction: {0}")]
+    Extract(String),
 }
 
 /// The stage of the pipeline where a face failed.
@@ -118,6 +147,8 @@ pub struct Pipeline {
     geom: EpipolarGeometry,
     tri: Triangulator,
     line_width_px: f64,
+    bit_depth: u8,
+    lines: [[Vec<Polyline>; 4]; 2],
     // Reused buffers.
     left: NormProfile,
     right: NormProfile,
@@ -157,7 +188,9 @@ impl Pipeline {
             opts.line_width_px =
                 Some((rig.laser.line_width_mm * 0.589 * f / (apex + radius)).clamp(2.0, 20.0));
         }
-        Ok(Self::from_calibration(calib, nominal, opts))
+        let mut p = Self::from_calibration(calib, nominal, opts);
+        p.bit_depth = rig.camera.bit_depth;
+        Ok(p)
     }
 
     /// Builds the pipeline from a calibration alone (line width from `opts`, else 5 px).
@@ -173,6 +206,8 @@ impl Pipeline {
             calib: calib.clone(),
             nominal: nominal.clone(),
             line_width_px: opts.line_width_px.unwrap_or(5.0),
+            bit_depth: 8,
+            lines: Default::default(),
             opts,
             regions,
             left: NormProfile::default(),
@@ -208,6 +243,90 @@ impl Pipeline {
     /// 3D profile of one face from the last frame, probe frame, mm.
     pub fn profile(&self, face: u8) -> &[[f64; 3]] {
         &self.profiles[face as usize % 4]
+    }
+
+    #[cfg(any())]
+    /// Extraction parameters for frames of `bits` significant bits (thresholds scale with the
+    /// DN range).
+    pub fn extract_params(&self, bits: u8) -> ExtractParams {
+        let mut p = ExtractParams::for_width(self.line_width_px);
+        let k = f64::from(1u32 << (bits.saturating_sub(8)).min(8));
+        p.binarise_dn *= k;
+        p.low_contrast_dn *= k;
+        p.high_contrast_dn *= k;
+        p
+    }
+
+    #[cfg(any())]
+    /// Measures one frame: stages 1-6. Faces that fail are listed in the result with their
+    /// stage; only a frame of the wrong size or depth is an error.
+    pub fn measure_frame(&mut self, image: &FrameImage) -> Result<FrameResult, FrameError> {
+        let [w, h] = self.calib.image_size;
+        if image.width() != w || image.height() != h {
+            return Err(FrameError::Size {
+                width: image.width(),
+                height: image.height(),
+                expected_w: w,
+                expected_h: h,
+            });
+        }
+        let t0 = Instant::now();
+        let mut lines = std::mem::take(&mut self.lines);
+        let mut failures = Vec::new();
+        let res = match image {
+            FrameImage::Mono8(img) => {
+                if self.bit_depth > 8 {
+                    return Err(FrameError::BitDepth {
+                        found: 8,
+                        expected: self.bit_depth,
+                    });
+                }
+                if self.extractor8.is_none() {
+                    let ex = LineExtractor::new(self.extract_params(8))
+                        .map_err(|e| FrameError::Extract(e.to_string()))?;
+                    self.extractor8 = Some(ex);
+                }
+                let view = ImageView::new(img.as_raw(), w as usize, h as usize, w as usize)
+                    .map_err(|e| FrameError::Extract(e.to_string()))?;
+                let ex = self
+                    .extractor8
+                    .as_mut()
+                    .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
+                extract_all(ex, &view, &self.regions, &mut lines, &mut failures)
+            }
+            FrameImage::Mono16(img) => {
+                if self.bit_depth <= 8 {
+                    return Err(FrameError::BitDepth {
+                        found: 16,
+                        expected: self.bit_depth,
+                    });
+                }
+                if self.extractor16.is_none() {
+                    let ex = LineExtractor::new(self.extract_params(self.bit_depth))
+                        .map_err(|e| FrameError::Extract(e.to_string()))?;
+                    self.extractor16 = Some(ex);
+                }
+                let view = ImageView::new(img.as_raw(), w as usize, h as usize, w as usize)
+                    .map_err(|e| FrameError::Extract(e.to_string()))?;
+                let ex = self
+                    .extractor16
+                    .as_mut()
+                    .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
+                extract_all(ex, &view, &self.regions, &mut lines, &mut failures)
+            }
+        };
+        res?;
+        let extract_us = t0.elapsed().as_secs_f64() * 1e6;
+        let refs: [[&[Polyline]; 4]; 2] =
+            [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
+        let out = self.measure_polylines(&refs, extract_us, failures);
+        self.lines = lines;
+        Ok(out)
+    }
+
+    /// Centrelines of the last frame measured by [`Pipeline::measure_frame`], [view][face].
+    pub fn lines(&self) -> &[[Vec<Polyline>; 4]; 2] {
+        &self.lines
     }
 
     /// Stages 4-6 on centrelines already extracted: `lines[view][face]` with view 0 = left
@@ -398,4 +517,49 @@ fn apex_distance_mm(calib: &Calibration) -> f64 {
 /// View index helper for callers: 0 = left, 1 = right.
 pub fn view_slot(view: View) -> usize {
     crate::vision::roi::view_index(view)
+}
+
+#[cfg(any())]
+/// Runs the extractor over the eight regions; a region without a line is a face failure.
+fn extract_all<T: crate::vision::line::Sample>(
+    ex: &mut LineExtractor,
+    view: &ImageView<T>,
+    regions: &FaceRegions,
+    lines: &mut [[Vec<Polyline>; 4]; 2],
+    failures: &mut Vec<FaceFailure>,
+) -> Result<(), FrameError> {
+    for (vi, name) in [(0usize, "left"), (1, "right")] {
+        for face in 0..4u8 {
+            let slot = &mut lines[vi][face as usize];
+            slot.clear();
+            let reg = &regions.regions[vi][face as usize];
+            if reg.area_px == 0 {
+                if !failures.iter().any(|f| f.face == face) {
+                    failures.push(FaceFailure {
+                        face,
+                        stage: Stage::Extract,
+                        reason: format!("the {name} view sees no part of this face"),
+                    });
+                }
+                continue;
+            }
+            let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
+            match ex.extract(view, &region, None) {
+                Ok(found) => *slot = found,
+                Err(e) => {
+                    return Err(FrameError::Extract(format!(
+                        "{name} view, face {face}: {e}"
+                    )))
+                }
+            }
+            if slot.is_empty() && !failures.iter().any(|f| f.face == face) {
+                failures.push(FaceFailure {
+                    face,
+                    stage: Stage::Extract,
+                    reason: format!("no laser line found in the {name} view"),
+                });
+            }
+        }
+    }
+    Ok(())
 }
