@@ -1,4 +1,17 @@
-//! Probe optics: rig description, plane mirrors (Eq. 1), the two virtual cameras (Eq. 2),
+//! Probe optics: rig description, plane mirrors (Eq. 1), the two virtual cameras (Eq. 2, 4),
 //! the reflecting prism (Sec. 4), pixel ray casting and the optical design formulas (Eq. 8-12).
+//! Owns the geometry of light in the probe; it renders nothing (sim/) and solves nothing from
+//! images (calib/). Conventions: docs/optics.md.
 
+pub mod mirror;
+pub mod prism;
+pub mod probe;
 pub mod rig;
+pub mod stereo;
+pub mod truth;
+
+pub use mirror::{Mirror, Ray};
+pub use prism::{Prism, PrismFace};
+pub use probe::{LaserPlane, PixelRay, Probe};
+pub use stereo::VirtualCamera;
+pub use truth::true_calibration;

@@ -206,6 +206,69 @@ impl Rig {
             -50.0,
             50.0,
         )?;
+        if self.laser.fan_azimuths_deg.iter().any(|a| !a.is_finite()) {
+            return Err(RigError::Range {
+                path: path.to_path_buf(),
+                key: "laser.fan_azimuths_deg".into(),
+                value: f64::NAN,
+                expected: "four finite azimuths, degrees".into(),
+            });
+        }
+        self.check_geometry().map_err(|reason| RigError::Geometry {
+            path: path.to_path_buf(),
+            reason,
+        })
+    }
+
+    /// Checks that the rig can image: the half-field edge ray reaches each inner mirror, every
+    /// virtual camera sees a prism face, and each laser fan hits its own prism face.
+    pub fn check_geometry(&self) -> Result<(), String> {
+        let a = self.stereo.alpha_deg.to_radians();
+        let f = self.camera.focal_length_mm;
+        let pitch = self.camera.pixel_pitch_um * 1e-3;
+        // Widest horizontal half-field measured from the principal point (mm on the sensor).
+        let cx = self.camera.principal_point_px[0];
+        let half_mm = (cx + 0.5).max(self.camera.width_px as f64 - 0.5 - cx) * pitch;
+        // Sec. 3.2 prints the condition tan(alpha) > 2f/Sx; with the paper's own constants
+        // (alpha 45, f 24, Sx 12) that fails, and the edge ray of the half field at
+        // atan(Sx / 2f) only reaches an inner mirror inclined at alpha to X if
+        // tan(alpha) < 2f/Sx (docs/optics.md).
+        if a.tan() * half_mm >= f {
+            return Err(format!(
+                "tan(alpha) = {:.4} must be < 2f/Sx = {:.4} (alpha {} deg, f {} mm, half sensor \
+                 {:.3} mm): the edge rays of the half field run parallel to or away from the \
+                 inner mirror",
+                a.tan(),
+                f / half_mm,
+                self.stereo.alpha_deg,
+                f,
+                half_mm
+            ));
+        }
+        if self.stereo.beta_deg <= self.stereo.alpha_deg {
+            return Err(format!(
+                "beta ({} deg) must exceed alpha ({} deg): the virtual cameras must converge \
+                 towards the axis",
+                self.stereo.beta_deg, self.stereo.alpha_deg
+            ));
+        }
+        let probe = super::probe::Probe::new(self);
+        if probe.laser_planes.len() != 4 || (0..4u8).any(|k| probe.laser_plane(k).is_none()) {
+            return Err(format!(
+                "laser fans at {:?} deg do not hit the four prism faces one each (theta = {} deg: \
+                 use theta + k * 90 deg)",
+                self.laser.fan_azimuths_deg, self.prism.theta_deg
+            ));
+        }
+        let faces = probe.faces_seen(24, 18);
+        for (view, seen) in [("O_r (right)", faces[0]), ("O_l (left)", faces[1])] {
+            if seen.iter().all(|&n| n == 0) {
+                return Err(format!(
+                    "the virtual camera {view} sees no prism face (prism base {} mm, height {} mm)",
+                    self.prism.base_mm, self.prism.height_mm
+                ));
+            }
+        }
         Ok(())
     }
 
