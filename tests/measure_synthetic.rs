@@ -285,3 +285,108 @@ fn centreline_noise_and_deliberate_errors() {
         height.verdict
     );
 }
+
+/// The same chain on the reference rig's true calibration (optics), with visibility from the
+/// probe's real light paths: the regions computed from the calibration must contain every
+/// visible centreline point of their face, and the parameters must come out right.
+#[test]
+fn reference_rig_true_calibration_chain() {
+    use threadgauge::capture::View;
+    use threadgauge::optics::rig::Rig;
+    use threadgauge::optics::{true_calibration, Probe};
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+    let rig = Rig::load(std::path::Path::new(path)).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let calib = true_calibration(&rig);
+    let probe = Probe::new(&rig);
+    let th = Thread {
+        radius: 35.0,
+        ..ten_round(2.54, 62.5, 0.0)
+    };
+    let nominal = ThreadNominal::api_round(10);
+    let mut pipe = Pipeline::from_calibration(&calib, &nominal, PipelineOptions::default());
+    let mut lines: [[Vec<Polyline>; 4]; 2] = Default::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let nd = Normal::new(0.0, 0.03).unwrap();
+    for lp in &probe.laser_planes {
+        let k = lp.face;
+        for (vi, view) in [(0usize, View::Left), (1, View::Right)] {
+            // The lit half-plane: try both sides of the axis, keep the visible one.
+            let mut best: Vec<[f64; 2]> = Vec::new();
+            for phi in [
+                lp.fan_azimuth_rad,
+                lp.fan_azimuth_rad + std::f64::consts::PI,
+            ] {
+                let mut pts = Vec::new();
+                let mut z = 20.0;
+                while z < 140.0 {
+                    let r = th.radius_at(z, phi);
+                    let p = Point3::new(r * phi.cos(), r * phi.sin(), z);
+                    if let Some(px) = probe.project(&p, view, Some(k)) {
+                        pts.push([px.x, px.y]);
+                    }
+                    z += 0.02;
+                }
+                if pts.len() > best.len() {
+                    best = pts;
+                }
+            }
+            assert!(
+                best.len() > 200,
+                "face {k} {view:?}: only {} visible points",
+                best.len()
+            );
+            let reg = pipe.regions().get(view, k);
+            let inside = best
+                .iter()
+                .filter(|p| {
+                    let (u, v) = (
+                        p[0].round() as isize - reg.x as isize,
+                        p[1].round() as isize - reg.y as isize,
+                    );
+                    u >= 0
+                        && v >= 0
+                        && (u as usize) < reg.width
+                        && (v as usize) < reg.height
+                        && reg.mask[v as usize * reg.width + u as usize] != 0
+                })
+                .count();
+            assert!(
+                inside as f64 >= 0.97 * best.len() as f64,
+                "face {k} {view:?}: {inside} of {} points in its region",
+                best.len()
+            );
+            let poly = Polyline {
+                points: best
+                    .iter()
+                    .map(|p| LinePoint {
+                        u: p[0] + nd.sample(&mut rng),
+                        v: p[1] + nd.sample(&mut rng),
+                        normal: [0.0, 1.0],
+                        width_px: 5.0,
+                        strength: 1.0,
+                    })
+                    .collect(),
+            };
+            lines[vi][k as usize].push(poly);
+        }
+    }
+    let refs: [[&[Polyline]; 4]; 2] = [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
+    let res = pipe.measure_polylines(&refs, 0.0, Vec::new());
+    assert!(res.failures.is_empty(), "{:?}", res.failures);
+    let p = res.params.expect("params");
+    eprintln!(
+        "reference rig: pitch {:.5} height {:.5} taper {:.3}, points {:?}",
+        p.pitch_mm, p.thread_height_mm, p.taper_mm_per_m, res.points_per_face
+    );
+    assert!((p.pitch_mm - 2.54).abs() < 0.002, "pitch {}", p.pitch_mm);
+    assert!(
+        (p.thread_height_mm - th.height()).abs() < 0.005,
+        "height {}",
+        p.thread_height_mm
+    );
+    assert!(
+        (p.taper_mm_per_m - 62.5).abs() < 1.0,
+        "taper {}",
+        p.taper_mm_per_m
+    );
+}

@@ -4,6 +4,7 @@
 //! called per frame with its buffers reused.
 
 use crate::calib::model::Calibration;
+#[cfg(any())]
 use crate::capture::FrameImage;
 use crate::capture::View;
 use crate::optics::rig::Rig;
