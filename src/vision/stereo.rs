@@ -159,13 +159,18 @@ struct Crossing {
 pub struct StereoScratch {
     crossings: Vec<[Option<Crossing>; 4]>,
     counts: Vec<u8>,
+    theta: Vec<f64>,
+    buckets: Vec<Vec<u32>>,
+    piece_of: Vec<u32>,
 }
 
 /// Matches `from` points (view A) to crossings on `to` (view B). `line_of` maps a point of A to
 /// its epipolar line (a, b, c) in B's normalised plane. Output pairs are (A point, B point).
+#[allow(clippy::too_many_arguments)]
 fn match_directed(
     from: &NormProfile,
     to: &NormProfile,
+    epipole: [f64; 3],
     line_of: impl Fn([f64; 2]) -> [f64; 3],
     opts: &StereoOptions,
     scratch: &mut StereoScratch,
@@ -178,6 +183,56 @@ fn match_directed(
     scratch.counts.clear();
     scratch.counts.resize(n, 0);
     let min_sin = opts.min_angle_deg.to_radians().sin();
+    // Index of `to`'s segments by epipolar-pencil angle: every epipolar line passes through the
+    // epipole, so a line is one angle, and only segments whose angle span holds it can cross it.
+    let e = epipole;
+    let pencil = |a: f64, b: f64| b.atan2(a);
+    let theta0 = to
+        .points
+        .first()
+        .map(|q| pencil(e[1] - e[2] * q[1], e[2] * q[0] - e[0]))
+        .unwrap_or(0.0);
+    let wrap = |t: f64| {
+        let d = t - theta0;
+        d - std::f64::consts::PI * (d / std::f64::consts::PI).round()
+    };
+    scratch.theta.clear();
+    scratch.theta.extend(
+        to.points
+            .iter()
+            .map(|q| wrap(pencil(e[1] - e[2] * q[1], e[2] * q[0] - e[0]))),
+    );
+    let (tmin, tmax) = scratch
+        .theta
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| {
+            (a.min(t), b.max(t))
+        });
+    let nb = to.points.len().clamp(16, 4096);
+    let width = ((tmax - tmin) / nb as f64).max(1e-15);
+    let bucket = |t: f64| ((t - tmin) / width).floor();
+    for b in scratch.buckets.iter_mut() {
+        b.clear();
+    }
+    scratch.buckets.resize_with(nb, Vec::new);
+    scratch.piece_of.clear();
+    scratch.piece_of.resize(to.points.len(), 0);
+    for piece in 0..to.starts.len() {
+        let (s, e) = (to.starts[piece], to.piece_end(piece));
+        for j in s..e {
+            scratch.piece_of[j] = piece as u32;
+        }
+        for j in s..e.saturating_sub(1) {
+            let (a, b) = (scratch.theta[j], scratch.theta[j + 1]);
+            let (lo, hi) = (
+                bucket(a.min(b)).max(0.0) as usize,
+                (bucket(a.max(b)) as usize).min(nb - 1),
+            );
+            for bk in lo..=hi {
+                scratch.buckets[bk].push(j as u32);
+            }
+        }
+    }
     for (i, &pa) in from.points.iter().enumerate() {
         let l = line_of(pa);
         let norm = (l[0] * l[0] + l[1] * l[1]).sqrt();
@@ -188,9 +243,17 @@ fn match_directed(
         let f = |q: &[f64; 2]| l[0] * q[0] + l[1] * q[1] + l[2];
         let mut cnt = 0u8;
         let mut degenerate = false;
-        for piece in 0..to.starts.len() {
+        let bq = bucket(wrap(pencil(l[0], l[1])));
+        let cands: &[u32] = if bq >= 0.0 && (bq as usize) < nb {
+            &scratch.buckets[bq as usize]
+        } else {
+            &[]
+        };
+        for &j in cands {
+            let j = j as usize;
+            let piece = scratch.piece_of[j] as usize;
             let (s, e) = (to.starts[piece], to.piece_end(piece));
-            for j in s..e.saturating_sub(1) {
+            {
                 let (f0, f1) = (f(&to.points[j]), f(&to.points[j + 1]));
                 if (f0 > 0.0) == (f1 > 0.0) || f0 == f1 {
                     continue;
@@ -365,9 +428,12 @@ pub fn match_face(
     let e = geom.essential;
     let mut pairs: Vec<([f64; 2], [f64; 2])> = Vec::new();
     // Left point -> line in the right image: l_r = E x_l.
+    // Epipole in the right image: the left centre, x_r = R 0 + T.
+    let t = geom.t;
     match_directed(
         left,
         right,
+        [t.x, t.y, t.z],
         |p| {
             let v = e * Vector3::new(p[0], p[1], 1.0);
             [v.x, v.y, v.z]
@@ -384,9 +450,12 @@ pub fn match_face(
     );
     // Right point -> line in the left image: l_l = E^T x_r.
     let et = e.transpose();
+    // Epipole in the left image: the right centre, -R^T T.
+    let el = -(geom.r.transpose() * t);
     match_directed(
         right,
         left,
+        [el.x, el.y, el.z],
         |p| {
             let v = et * Vector3::new(p[0], p[1], 1.0);
             [v.x, v.y, v.z]
