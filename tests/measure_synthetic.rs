@@ -20,6 +20,11 @@ const H: u32 = 1080;
 /// A hand-made probe: parallel virtual cameras 60 mm apart, a 45-degree four-face pyramid
 /// (faces at azimuths 45 + k 90 deg) with its apex 120 mm in front of the cameras.
 fn calibration() -> Calibration {
+    calibration_theta(45.0)
+}
+
+/// The hand-made probe with the prism turned by `theta_deg`.
+fn calibration_theta(theta_deg: f64) -> Calibration {
     let f = 12.0 / 0.00345;
     let intr = |cx: f64| Intrinsics {
         fx: f,
@@ -46,7 +51,7 @@ fn calibration() -> Calibration {
     let rfl_t = right_from_probe.r() * probe_from_left.t() + right_from_probe.t();
     let g = 45f64.to_radians();
     let faces = [0, 1, 2, 3].map(|k| {
-        let t = (45.0 + 90.0 * k as f64).to_radians();
+        let t = (theta_deg + 90.0 * k as f64).to_radians();
         let n_probe = Vector3::new(g.sin() * t.cos(), g.sin() * t.sin(), -g.cos());
         let n = left_from_probe.r() * n_probe;
         let apex = left_from_probe.apply(&Point3::origin());
@@ -119,6 +124,7 @@ impl Thread {
 #[allow(clippy::needless_range_loop)]
 fn render_lines(
     calib: &Calibration,
+    theta: f64,
     th: &Thread,
     noise_px: f64,
     seed: u64,
@@ -128,7 +134,7 @@ fn render_lines(
     let left_from_probe = calib.probe_from_left.inverse();
     let mut out: [[Vec<Polyline>; 4]; 2] = Default::default();
     for k in 0..4usize {
-        let phi = (45.0 + 90.0 * k as f64).to_radians();
+        let phi = (theta + 90.0 * k as f64).to_radians();
         let plane = calib.prism_faces[k];
         for (vi, cam) in [(0usize, &calib.left), (1, &calib.right)] {
             let mut pts: Vec<[f64; 2]> = Vec::new();
@@ -192,7 +198,7 @@ fn run(
     } else {
         nominal
     };
-    let lines = render_lines(calib, th, noise, seed);
+    let lines = render_lines(calib, 45.0, th, noise, seed);
     let mut pipe = Pipeline::from_calibration(calib, &nominal, PipelineOptions::default());
     let refs: [[&[Polyline]; 4]; 2] = [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
     pipe.measure_polylines(&refs, 0.0, Vec::new())
@@ -389,4 +395,46 @@ fn reference_rig_true_calibration_chain() {
         "taper {}",
         p.taper_mm_per_m
     );
+}
+
+/// With the prism not turned (theta = 0) the laser planes of faces 0 and 2 contain the stereo
+/// baseline: their epipolar lines run along the profiles. Those faces are reported degenerate,
+/// the other section is still measured, and the 3D profiles export as PLY.
+#[test]
+fn degenerate_faces_are_reported_and_profiles_export_as_ply() {
+    use threadgauge::vision::pipeline::Stage;
+    let calib = calibration_theta(0.0);
+    let th = ten_round(2.54, 62.5, 0.0);
+    let lines = render_lines(&calib, 0.0, &th, 0.02, 5);
+    let nominal = ThreadNominal::api_round(10);
+    let mut pipe = Pipeline::from_calibration(&calib, &nominal, PipelineOptions::default());
+    let refs: [[&[Polyline]; 4]; 2] = [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
+    let res = pipe.measure_polylines(&refs, 0.0, Vec::new());
+    let degenerate: Vec<u8> = res
+        .failures
+        .iter()
+        .filter(|f| f.stage == Stage::Stereo && f.reason.contains("degenerate"))
+        .map(|f| f.face)
+        .collect();
+    assert_eq!(degenerate, vec![0, 2], "failures: {:?}", res.failures);
+    assert_eq!(res.sections.len(), 1);
+    assert_eq!(res.sections[0].faces, [1, 3]);
+    let p = res.params.expect("the other section is measured");
+    assert!(
+        (p.thread_height_mm - th.height()).abs() < 0.005,
+        "height {}",
+        p.thread_height_mm
+    );
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ply = dir.path().join("profiles.ply");
+    let profiles: Vec<(u8, &[[f64; 3]])> = (0..4u8).map(|k| (k, pipe.profile(k))).collect();
+    threadgauge::vision::triangulate::write_ply(&ply, &profiles).expect("ply");
+    let text = std::fs::read_to_string(&ply).expect("read ply");
+    let n: usize = res.points_per_face.iter().sum();
+    assert!(text.starts_with("ply\nformat ascii 1.0"));
+    assert!(
+        text.contains(&format!("element vertex {n}\n")),
+        "vertex count {n}"
+    );
+    assert_eq!(text.lines().count(), n + 9);
 }

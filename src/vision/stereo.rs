@@ -170,6 +170,7 @@ pub struct StereoScratch {
 fn match_directed(
     from: &NormProfile,
     to: &NormProfile,
+    epipole_from: [f64; 3],
     epipole: [f64; 3],
     line_of: impl Fn([f64; 2]) -> [f64; 3],
     opts: &StereoOptions,
@@ -233,7 +234,27 @@ fn match_directed(
             }
         }
     }
+    let ef = epipole_from;
     for (i, &pa) in from.points.iter().enumerate() {
+        // Degenerate point: its own epipolar line (through the epipole) runs along the profile's
+        // tangent, smoothed over +-3 points so centreline noise does not hide it.
+        let piece = from.starts.partition_point(|&st| st <= i) - 1;
+        let (ps, pe) = (from.starts[piece], from.piece_end(piece));
+        let (a, b) = (i.saturating_sub(3).max(ps), (i + 3).min(pe - 1));
+        if b > a {
+            let tg = [
+                from.points[b][0] - from.points[a][0],
+                from.points[b][1] - from.points[a][1],
+            ];
+            let le = [ef[1] - ef[2] * pa[1], ef[2] * pa[0] - ef[0]];
+            let (nt, nl) = (tg[0].hypot(tg[1]), le[0].hypot(le[1]));
+            // The line's normal is le; sin(angle line-tangent) = |le . tg| / (|le| |tg|).
+            if nt > 0.0 && nl > 0.0 && (le[0] * tg[0] + le[1] * tg[1]).abs() < min_sin * nt * nl {
+                stats.candidates += 1;
+                stats.degenerate += 1;
+                continue;
+            }
+        }
         let l = line_of(pa);
         let norm = (l[0] * l[0] + l[1] * l[1]).sqrt();
         if norm == 0.0 {
@@ -428,11 +449,14 @@ pub fn match_face(
     let e = geom.essential;
     let mut pairs: Vec<([f64; 2], [f64; 2])> = Vec::new();
     // Left point -> line in the right image: l_r = E x_l.
-    // Epipole in the right image: the left centre, x_r = R 0 + T.
+    // Epipoles: in the right image the left centre (x_r = R 0 + T), in the left image the
+    // right centre (-R^T T).
     let t = geom.t;
+    let el = -(geom.r.transpose() * t);
     match_directed(
         left,
         right,
+        [el.x, el.y, el.z],
         [t.x, t.y, t.z],
         |p| {
             let v = e * Vector3::new(p[0], p[1], 1.0);
@@ -450,11 +474,10 @@ pub fn match_face(
     );
     // Right point -> line in the left image: l_l = E^T x_r.
     let et = e.transpose();
-    // Epipole in the left image: the right centre, -R^T T.
-    let el = -(geom.r.transpose() * t);
     match_directed(
         right,
         left,
+        [t.x, t.y, t.z],
         [el.x, el.y, el.z],
         |p| {
             let v = et * Vector3::new(p[0], p[1], 1.0);
