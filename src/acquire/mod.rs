@@ -1,2 +1,472 @@
-//! The frame path: frame pool, bounded channel, real-time processing thread, drop accounting
-//! and latency statistics. Takes frames from a `driver` camera; never reaches into its backend.
+//! The frame path: acquisition thread → bounded channel → real-time processing thread → results
+//! channel → sinks, with drop accounting and per-stage latency statistics. Takes frames from a
+//! `driver::camera::Camera` through its trait only; knows nothing of backends or measurement.
+
+use crate::driver::camera::{Camera, CameraError, Frame, FrameMeta};
+use crossbeam_channel::{Receiver, TrySendError};
+use std::io::IsTerminal;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+pub mod rt;
+pub mod stats;
+
+pub use stats::{FrameStats, LatencyHistogram, LatencySummary, StatsReport};
+
+/// Work done on each frame in the real-time thread (the measurement pipeline plugs in here).
+pub trait Processor: Send + 'static {
+    /// What each frame yields.
+    type Output: Send + 'static;
+    /// Processes one frame; the frame's buffer goes back to the pool after this returns.
+    fn process(&mut self, frame: &Frame) -> Self::Output;
+}
+
+impl<F, O> Processor for F
+where
+    F: FnMut(&Frame) -> O + Send + 'static,
+    O: Send + 'static,
+{
+    type Output = O;
+    fn process(&mut self, frame: &Frame) -> O {
+        self(frame)
+    }
+}
+
+/// A processor that does nothing (benchmarks of the frame path itself).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoopProcessor;
+
+impl Processor for NoopProcessor {
+    type Output = ();
+    fn process(&mut self, _frame: &Frame) {}
+}
+
+/// A processor that spins for a fixed time per frame (stand-in load with a known cost).
+#[derive(Debug, Clone, Copy)]
+pub struct BusyWaitProcessor {
+    /// Time spent per frame.
+    pub per_frame: Duration,
+}
+
+impl Processor for BusyWaitProcessor {
+    type Output = ();
+    fn process(&mut self, frame: &Frame) {
+        let t = Instant::now();
+        let mut acc = 0u64;
+        while t.elapsed() < self.per_frame {
+            acc = acc.wrapping_add(frame.bytes().first().copied().unwrap_or(0) as u64);
+            std::hint::spin_loop();
+        }
+        std::hint::black_box(acc);
+    }
+}
+
+/// One processed frame, as sent to the sinks.
+#[derive(Debug, Clone)]
+pub struct Processed<O> {
+    /// The frame's metadata (the pixels are already back in the pool).
+    pub meta: FrameMeta,
+    /// The processor's output.
+    pub output: O,
+    /// Host receive of the frame → result ready.
+    pub latency: Duration,
+}
+
+/// Something the acquisition thread reports besides frames.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AcqEvent {
+    /// The device was lost; acquisition will retry.
+    DeviceLost(String),
+    /// Acquisition resumed after device loss.
+    Reconnected(String),
+    /// A camera error (the frame path goes on).
+    CameraError(String),
+    /// The camera stopped for good (end of stream or a fatal error).
+    Ended(String),
+}
+
+/// Settings of the frame path.
+#[derive(Debug, Clone)]
+pub struct AcquireConfig {
+    /// Capacity of the channel to the processing thread (frames).
+    pub channel_capacity: usize,
+    /// Capacity of the results channel.
+    pub results_capacity: usize,
+    /// How long one wait for a camera frame may take.
+    pub frame_timeout: Duration,
+    /// Stop after this many acquired frames.
+    pub max_frames: Option<u64>,
+    /// Drop frames older than this when processing could start (counted as late).
+    pub late_after: Option<Duration>,
+    /// Core to pin the processing thread to.
+    pub pin_core: Option<usize>,
+    /// SCHED_FIFO priority to ask for the processing thread.
+    pub fifo_priority: Option<i32>,
+    /// Fire a software trigger before each frame wait.
+    pub software_trigger: bool,
+    /// Pause between reconnection attempts after device loss.
+    pub reconnect_interval: Duration,
+    /// Print the counters every this often on stderr when it is a terminal.
+    pub progress_every: Option<Duration>,
+}
+
+impl Default for AcquireConfig {
+    fn default() -> Self {
+        let ncpu = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1);
+        AcquireConfig {
+            channel_capacity: 4,
+            results_capacity: 256,
+            frame_timeout: Duration::from_millis(1000),
+            max_frames: None,
+            late_after: None,
+            pin_core: Some(ncpu.saturating_sub(1)),
+            fifo_priority: Some(50),
+            software_trigger: false,
+            reconnect_interval: Duration::from_millis(500),
+            progress_every: Some(Duration::from_secs(3)),
+        }
+    }
+}
+
+/// Hook run before each software trigger (e.g. strobe the laser); gets the frame count so far.
+pub type TriggerHook = Box<dyn FnMut(u64) + Send>;
+
+struct Job {
+    frame: Frame,
+    sent_at: Instant,
+}
+
+/// A running frame path.
+pub struct FramePath<O> {
+    stop: Arc<AtomicBool>,
+    stats: Arc<FrameStats>,
+    camera_counters: Arc<Mutex<crate::driver::camera::CameraCounters>>,
+    rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
+    results: Receiver<Processed<O>>,
+    events: Receiver<AcqEvent>,
+    acq: Option<JoinHandle<Box<dyn Camera>>>,
+    proc_: Option<JoinHandle<()>>,
+    progress: Option<JoinHandle<()>>,
+    started: Instant,
+}
+
+impl<O: Send + 'static> FramePath<O> {
+    /// Starts the camera and the acquisition and processing threads.
+    pub fn start<P>(
+        mut camera: Box<dyn Camera>,
+        mut processor: P,
+        config: AcquireConfig,
+        mut trigger_hook: Option<TriggerHook>,
+    ) -> Result<FramePath<O>, CameraError>
+    where
+        P: Processor<Output = O>,
+    {
+        camera.start()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let stats = Arc::new(FrameStats::default());
+        let camera_counters = Arc::new(Mutex::new(camera.counters()));
+        let rt_status = Arc::new(Mutex::new(None));
+        let (job_tx, job_rx) = crossbeam_channel::bounded::<Job>(config.channel_capacity.max(1));
+        let (res_tx, res_rx) = crossbeam_channel::bounded(config.results_capacity.max(1));
+        let (ev_tx, ev_rx) = crossbeam_channel::bounded(256);
+
+        // Acquisition thread: never blocks on the consumer.
+        let acq = {
+            let stop = stop.clone();
+            let stats = stats.clone();
+            let cc = camera_counters.clone();
+            let cfg = config.clone();
+            std::thread::Builder::new()
+                .name("tg-acquire".into())
+                .spawn(move || {
+                    let mut last_seq: Option<u64> = None;
+                    let mut acquired = 0u64;
+                    let mut trigger_at: Option<Instant> = None;
+                    let mut publish_at = Instant::now();
+                    let ev = |e: AcqEvent| {
+                        let _ = ev_tx.try_send(e);
+                    };
+                    while !stop.load(Ordering::Relaxed) {
+                        if cfg.max_frames.is_some_and(|m| acquired >= m) {
+                            break;
+                        }
+                        if cfg.software_trigger && trigger_at.is_none() {
+                            if let Some(h) = trigger_hook.as_mut() {
+                                h(acquired);
+                            }
+                            match camera.software_trigger() {
+                                Ok(()) => trigger_at = Some(Instant::now()),
+                                Err(e) => {
+                                    stats.camera_errors.fetch_add(1, Ordering::Relaxed);
+                                    ev(AcqEvent::CameraError(e.to_string()));
+                                }
+                            }
+                        }
+                        match camera.next_frame(cfg.frame_timeout) {
+                            Ok(frame) => {
+                                if let Some(t) = trigger_at.take() {
+                                    stats.trigger_to_frame.record(t.elapsed());
+                                }
+                                acquired += 1;
+                                stats.acquired.fetch_add(1, Ordering::Relaxed);
+                                let seq = frame.meta().seq;
+                                if let Some(prev) = last_seq {
+                                    if seq > prev + 1 {
+                                        stats
+                                            .frame_id_gaps
+                                            .fetch_add(seq - prev - 1, Ordering::Relaxed);
+                                    }
+                                }
+                                last_seq = Some(seq);
+                                let job = Job {
+                                    frame,
+                                    sent_at: Instant::now(),
+                                };
+                                match job_tx.try_send(job) {
+                                    Ok(()) => {}
+                                    Err(TrySendError::Full(job)) => {
+                                        // Newest frame dropped; its buffer returns right here.
+                                        drop(job);
+                                        stats.dropped_channel_full.fetch_add(1, Ordering::Relaxed);
+                                    }
+                                    Err(TrySendError::Disconnected(_)) => break,
+                                }
+                            }
+                            Err(CameraError::Timeout { .. }) => {
+                                trigger_at = None;
+                                stats.timeouts.fetch_add(1, Ordering::Relaxed);
+                            }
+                            Err(CameraError::Incomplete { frame_id, .. }) => {
+                                stats.camera_incomplete.fetch_add(1, Ordering::Relaxed);
+                                trigger_at = None;
+                                if let Some(prev) = last_seq {
+                                    if frame_id > prev + 1 {
+                                        stats
+                                            .frame_id_gaps
+                                            .fetch_add(frame_id - prev - 1, Ordering::Relaxed);
+                                    }
+                                }
+                                last_seq = Some(frame_id);
+                            }
+                            Err(CameraError::PoolExhausted { frames_lost, .. }) => {
+                                trigger_at = None;
+                                stats
+                                    .pool_exhausted
+                                    .fetch_add(frames_lost, Ordering::Relaxed);
+                            }
+                            Err(CameraError::DeviceLost { id, detail }) => {
+                                stats.device_lost.fetch_add(1, Ordering::Relaxed);
+                                stats.camera_errors.fetch_add(1, Ordering::Relaxed);
+                                ev(AcqEvent::DeviceLost(format!(
+                                    "camera {id}: device lost: {detail}"
+                                )));
+                                trigger_at = None;
+                                while !stop.load(Ordering::Relaxed) {
+                                    std::thread::sleep(cfg.reconnect_interval);
+                                    match camera.reconnect() {
+                                        Ok(()) => {
+                                            stats.reconnects.fetch_add(1, Ordering::Relaxed);
+                                            last_seq = None;
+                                            ev(AcqEvent::Reconnected(format!(
+                                                "camera {id}: acquisition resumed"
+                                            )));
+                                            break;
+                                        }
+                                        Err(_) => continue,
+                                    }
+                                }
+                            }
+                            Err(CameraError::EndOfStream { id }) => {
+                                ev(AcqEvent::Ended(format!("camera {id}: end of stream")));
+                                break;
+                            }
+                            Err(e @ CameraError::NotStarted { .. }) => {
+                                stats.camera_errors.fetch_add(1, Ordering::Relaxed);
+                                ev(AcqEvent::Ended(e.to_string()));
+                                break;
+                            }
+                            Err(e) => {
+                                trigger_at = None;
+                                stats.camera_errors.fetch_add(1, Ordering::Relaxed);
+                                ev(AcqEvent::CameraError(e.to_string()));
+                                std::thread::sleep(Duration::from_millis(10));
+                            }
+                        }
+                        if publish_at.elapsed() > Duration::from_millis(200) {
+                            if let Ok(mut c) = cc.lock() {
+                                *c = camera.counters();
+                            }
+                            publish_at = Instant::now();
+                        }
+                    }
+                    let _ = camera.stop();
+                    if let Ok(mut c) = cc.lock() {
+                        *c = camera.counters();
+                    }
+                    camera
+                })
+                .map_err(|e| CameraError::Device {
+                    id: "frame path".into(),
+                    what: "spawn acquisition thread".into(),
+                    detail: e.to_string(),
+                })?
+        };
+
+        // Real-time processing thread.
+        let proc_ = {
+            let stats = stats.clone();
+            let rt_status = rt_status.clone();
+            let cfg = config.clone();
+            std::thread::Builder::new()
+                .name("tg-process".into())
+                .spawn(move || {
+                    let status = rt::make_realtime(cfg.pin_core, cfg.fifo_priority);
+                    if let Ok(mut s) = rt_status.lock() {
+                        *s = Some(status);
+                    }
+                    for job in job_rx.iter() {
+                        let now = Instant::now();
+                        stats.handoff.record(now - job.sent_at);
+                        let age = now.saturating_duration_since(job.frame.meta().host_timestamp);
+                        stats.queue_age.record(age);
+                        if cfg.late_after.is_some_and(|l| age > l) {
+                            stats.dropped_late.fetch_add(1, Ordering::Relaxed);
+                            continue;
+                        }
+                        let meta = *job.frame.meta();
+                        let t0 = Instant::now();
+                        let output = processor.process(&job.frame);
+                        stats.process.record(t0.elapsed());
+                        // The buffer goes back to its pool (or driver queue) only now.
+                        drop(job);
+                        let latency = meta.host_timestamp.elapsed();
+                        stats.total.record(latency);
+                        stats.processed.fetch_add(1, Ordering::Relaxed);
+                        let p = Processed {
+                            meta,
+                            output,
+                            latency,
+                        };
+                        if let Err(TrySendError::Full(_)) = res_tx.try_send(p) {
+                            stats.results_dropped.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                })
+                .map_err(|e| CameraError::Device {
+                    id: "frame path".into(),
+                    what: "spawn processing thread".into(),
+                    detail: e.to_string(),
+                })?
+        };
+
+        let started = Instant::now();
+        let progress = match config.progress_every {
+            Some(every) if std::io::stderr().is_terminal() => {
+                let stop = stop.clone();
+                let stats = stats.clone();
+                std::thread::Builder::new()
+                    .name("tg-progress".into())
+                    .spawn(move || {
+                        let mut next = Instant::now() + every;
+                        while !stop.load(Ordering::Relaxed) {
+                            std::thread::sleep(Duration::from_millis(100));
+                            if Instant::now() >= next {
+                                let mut r = stats.report();
+                                r.elapsed_s = started.elapsed().as_secs_f64();
+                                eprintln!("{r}\n");
+                                next += every;
+                            }
+                        }
+                    })
+                    .ok()
+            }
+            _ => None,
+        };
+
+        Ok(FramePath {
+            stop,
+            stats,
+            camera_counters,
+            rt_status,
+            results: res_rx,
+            events: ev_rx,
+            acq: Some(acq),
+            proc_: Some(proc_),
+            progress,
+            started,
+        })
+    }
+
+    /// Results of processed frames, in order.
+    pub fn results(&self) -> &Receiver<Processed<O>> {
+        &self.results
+    }
+
+    /// Events of the acquisition thread (device lost, reconnected, errors, end).
+    pub fn events(&self) -> &Receiver<AcqEvent> {
+        &self.events
+    }
+
+    /// True once the acquisition thread has ended (frame limit, end of stream, fatal error).
+    pub fn acquisition_finished(&self) -> bool {
+        self.acq.as_ref().is_none_or(|h| h.is_finished())
+    }
+
+    /// Counters and latencies so far.
+    pub fn report(&self) -> StatsReport {
+        let mut r = self.stats.report();
+        if let Ok(c) = self.camera_counters.lock() {
+            r.camera = *c;
+        }
+        if let Ok(s) = self.rt_status.lock() {
+            r.realtime = s.clone();
+        }
+        r.elapsed_s = self.started.elapsed().as_secs_f64();
+        r
+    }
+
+    /// Asks the acquisition thread to stop, waits for both threads, and gives back the camera.
+    pub fn stop(mut self) -> (Option<Box<dyn Camera>>, StatsReport) {
+        self.stop.store(true, Ordering::Relaxed);
+        self.join()
+    }
+
+    /// Waits until acquisition ends by itself (frame limit or end of stream), then stops.
+    pub fn wait(mut self) -> (Option<Box<dyn Camera>>, StatsReport) {
+        let cam = self.acq.take().and_then(|h| h.join().ok());
+        self.stop.store(true, Ordering::Relaxed);
+        let (_, r) = self.join();
+        (cam, r)
+    }
+
+    fn join(&mut self) -> (Option<Box<dyn Camera>>, StatsReport) {
+        let cam = self.acq.take().and_then(|h| h.join().ok());
+        if let Some(h) = self.proc_.take() {
+            let _ = h.join();
+        }
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.progress.take() {
+            let _ = h.join();
+        }
+        (cam, self.report())
+    }
+}
+
+impl<O> Drop for FramePath<O> {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.acq.take() {
+            let _ = h.join();
+        }
+        if let Some(h) = self.proc_.take() {
+            let _ = h.join();
+        }
+        if let Some(h) = self.progress.take() {
+            let _ = h.join();
+        }
+    }
+}

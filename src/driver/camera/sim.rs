@@ -1,0 +1,287 @@
+//! Simulated camera: frames rendered on demand by a [`SimRenderer`] (the digital twin in
+//! `crate::sim`), honouring the laser state: a laser-off exposure gives a dark frame.
+
+use super::{
+    ActiveSettings, Camera, CameraConfig, CameraCounters, CameraDescriptor, CameraError, Frame,
+    FrameMeta, FramePool, LaserLine, PixelFormat, TriggerMode,
+};
+use crate::capture::LaserState;
+use std::time::{Duration, Instant};
+
+/// Renders one simulated exposure into a frame buffer.
+pub trait SimRenderer: Send {
+    /// Sensor size, pixels (width, height).
+    fn size(&self) -> (u32, u32);
+    /// Renders frame `seq` with the laser on into `dst` (row-major, `format` layout).
+    fn render_lit(&mut self, seq: u64, format: PixelFormat, dst: &mut [u8]);
+    /// Probe rotation at frame `seq`, degrees, if the scene has one.
+    fn probe_rotation_deg(&self, _seq: u64) -> Option<f64> {
+        None
+    }
+}
+
+/// Options of the simulated camera.
+pub struct SimOptions {
+    /// Renderer; `None` uses the digital twin's reference scene.
+    pub renderer: Option<Box<dyn SimRenderer>>,
+    /// Pixel format delivered.
+    pub pixel_format: PixelFormat,
+    /// Free-run frame rate, frames per second.
+    pub frame_rate_hz: f64,
+    /// Exposure time reported, microseconds.
+    pub exposure_us: f64,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        SimOptions {
+            renderer: None,
+            pixel_format: PixelFormat::Mono8,
+            frame_rate_hz: 30.0,
+            exposure_us: 2000.0,
+        }
+    }
+}
+
+/// Black level of a dark (laser-off) frame, in 8-bit DN.
+pub const DARK_LEVEL_DN8: u8 = 2;
+
+/// The digital twin served as a camera.
+pub struct SimCamera {
+    renderer: Box<dyn SimRenderer>,
+    format: PixelFormat,
+    frame_rate_hz: f64,
+    exposure_us: f64,
+    gain_db: f64,
+    trigger: TriggerMode,
+    pending_triggers: u64,
+    buffer_count: usize,
+    pool: FramePool,
+    laser: LaserLine,
+    started: Option<Instant>,
+    seq: u64,
+    counters: CameraCounters,
+}
+
+impl SimCamera {
+    /// The descriptor `cameras` lists for the simulated camera.
+    pub fn descriptor_static() -> CameraDescriptor {
+        CameraDescriptor {
+            id: "sim".into(),
+            backend: "sim".into(),
+            vendor: "threadgauge".into(),
+            model: "digital twin".into(),
+            serial: String::new(),
+        }
+    }
+
+    /// A simulated camera; without a renderer the digital twin's reference scene is used.
+    pub fn new(options: SimOptions) -> Result<SimCamera, CameraError> {
+        let renderer = match options.renderer {
+            Some(r) => r,
+            None => default_renderer()?,
+        };
+        let (w, h) = renderer.size();
+        let buffer_count = CameraConfig::default().buffer_count;
+        Ok(SimCamera {
+            pool: FramePool::new(
+                buffer_count,
+                w as usize * h as usize * options.pixel_format.bytes_per_pixel(),
+            ),
+            renderer,
+            format: options.pixel_format,
+            frame_rate_hz: options.frame_rate_hz,
+            exposure_us: options.exposure_us,
+            gain_db: 0.0,
+            trigger: TriggerMode::FreeRun,
+            pending_triggers: 0,
+            buffer_count,
+            laser: LaserLine::new(LaserState::On),
+            started: None,
+            seq: 0,
+            counters: CameraCounters::default(),
+        })
+    }
+
+    fn render_into(&mut self, seq: u64, laser: LaserState, dst: &mut [u8]) {
+        if laser == LaserState::Off {
+            match self.format {
+                PixelFormat::Mono8 => dst.fill(DARK_LEVEL_DN8),
+                f => {
+                    let v = (DARK_LEVEL_DN8 as u16) << (f.bit_depth() - 8);
+                    for c in dst.chunks_exact_mut(2) {
+                        c.copy_from_slice(&v.to_le_bytes());
+                    }
+                }
+            }
+        } else {
+            self.renderer.render_lit(seq, self.format, dst);
+        }
+    }
+}
+
+/// The digital twin's reference scene, once `crate::sim` provides a renderer.
+fn default_renderer() -> Result<Box<dyn SimRenderer>, CameraError> {
+    Err(CameraError::Unsupported {
+        id: "sim".into(),
+        what: "the digital-twin scene".into(),
+        detail: "crate::sim has no frame renderer on main yet; pass SimOptions::renderer".into(),
+    })
+}
+
+impl Camera for SimCamera {
+    fn id(&self) -> &str {
+        "sim"
+    }
+
+    fn descriptor(&self) -> CameraDescriptor {
+        Self::descriptor_static()
+    }
+
+    fn configure(&mut self, config: &CameraConfig) -> Result<ActiveSettings, CameraError> {
+        if config.roi.is_some() {
+            return Err(CameraError::Unsupported {
+                id: "sim".into(),
+                what: "roi".into(),
+                detail: "the twin renders the full sensor".into(),
+            });
+        }
+        if let Some(e) = config.exposure_us {
+            self.exposure_us = e;
+        }
+        if let Some(g) = config.gain_db {
+            self.gain_db = g;
+        }
+        if let Some(f) = config.pixel_format {
+            self.format = f;
+        }
+        if let Some(hz) = config.frame_rate_hz {
+            self.frame_rate_hz = hz;
+        }
+        self.trigger = config.trigger.clone();
+        self.buffer_count = config.buffer_count.max(1);
+        let (w, h) = self.renderer.size();
+        self.pool = FramePool::new(
+            self.buffer_count,
+            w as usize * h as usize * self.format.bytes_per_pixel(),
+        );
+        Ok(self.settings())
+    }
+
+    fn settings(&self) -> ActiveSettings {
+        let (w, h) = self.renderer.size();
+        ActiveSettings {
+            width_px: w,
+            height_px: h,
+            pixel_format: self.format,
+            exposure_us: self.exposure_us,
+            gain_db: self.gain_db,
+            frame_rate_hz: self.frame_rate_hz,
+        }
+    }
+
+    fn attach_laser(&mut self, laser: LaserLine) {
+        self.laser = laser;
+    }
+
+    fn start(&mut self) -> Result<(), CameraError> {
+        self.started = Some(Instant::now());
+        self.pending_triggers = 0;
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), CameraError> {
+        self.started = None;
+        Ok(())
+    }
+
+    fn software_trigger(&mut self) -> Result<(), CameraError> {
+        if self.started.is_none() {
+            return Err(CameraError::NotStarted { id: "sim".into() });
+        }
+        self.pending_triggers += 1;
+        Ok(())
+    }
+
+    fn next_frame(&mut self, timeout: Duration) -> Result<Frame, CameraError> {
+        let start = self
+            .started
+            .ok_or_else(|| CameraError::NotStarted { id: "sim".into() })?;
+        let timed_out = CameraError::Timeout {
+            id: "sim".into(),
+            timeout_ms: timeout.as_millis() as u64,
+        };
+        match self.trigger {
+            TriggerMode::Software => {
+                if self.pending_triggers == 0 {
+                    std::thread::sleep(timeout);
+                    return Err(timed_out);
+                }
+                self.pending_triggers -= 1;
+            }
+            TriggerMode::Hardware { .. } => {
+                // No trigger line exists in the twin: hardware triggers arrive at the frame rate.
+                self.pace(start, timeout, timed_out)?;
+            }
+            TriggerMode::FreeRun => self.pace(start, timeout, timed_out)?,
+        }
+        let seq = self.seq;
+        self.seq += 1;
+        let laser = self.laser.get();
+        let Some(mut buf) = self.pool.try_take() else {
+            self.counters.pool_exhausted += 1;
+            return Err(CameraError::PoolExhausted {
+                id: "sim".into(),
+                capacity: self.pool.capacity(),
+                frames_lost: 1,
+            });
+        };
+        self.render_into(seq, laser, buf.as_mut_slice());
+        let (w, h) = self.renderer.size();
+        let meta = FrameMeta {
+            seq,
+            device_timestamp_ns: Some(start.elapsed().as_nanos() as u64),
+            host_timestamp: Instant::now(),
+            exposure_us: self.exposure_us,
+            gain_db: self.gain_db,
+            laser,
+            width_px: w,
+            height_px: h,
+            pixel_format: self.format,
+            probe_rotation_deg: self.renderer.probe_rotation_deg(seq),
+        };
+        self.counters.delivered += 1;
+        Ok(Frame::from_pool(meta, buf))
+    }
+
+    fn reconnect(&mut self) -> Result<(), CameraError> {
+        self.start()
+    }
+
+    fn counters(&self) -> CameraCounters {
+        self.counters
+    }
+}
+
+impl SimCamera {
+    fn pace(
+        &self,
+        start: Instant,
+        timeout: Duration,
+        timed_out: CameraError,
+    ) -> Result<(), CameraError> {
+        if self.frame_rate_hz <= 0.0 {
+            return Ok(());
+        }
+        let due = start + Duration::from_secs_f64(self.seq as f64 / self.frame_rate_hz);
+        let now = Instant::now();
+        if due > now {
+            if due - now > timeout {
+                std::thread::sleep(timeout);
+                return Err(timed_out);
+            }
+            std::thread::sleep(due - now);
+        }
+        Ok(())
+    }
+}
