@@ -66,6 +66,24 @@ pub fn enumerate() -> Result<Vec<CameraDescriptor>, CameraError> {
     Ok(out)
 }
 
+/// (aravis device id, device address) of every device libaravis discovers.
+fn enumerate_addresses() -> Vec<(String, String)> {
+    fake_from_env();
+    let _g = ARAVIS_GLOBAL.lock();
+    // SAFETY: as in `enumerate`: global list read under ARAVIS_GLOBAL, indices in range.
+    unsafe {
+        aravis_sys::arv_update_device_list();
+        (0..aravis_sys::arv_get_n_devices())
+            .map(|i| {
+                (
+                    cstr(aravis_sys::arv_get_device_id(i)),
+                    cstr(aravis_sys::arv_get_device_address(i)),
+                )
+            })
+            .collect()
+    }
+}
+
 /// A libaravis stream buffer held by a [`Frame`]; pushed back to its stream on drop.
 pub struct HeldBuffer {
     buffer: Option<aravis::Buffer>,
@@ -114,7 +132,7 @@ use aravis::glib;
 pub struct GenicamCamera {
     id: String,
     device_id: String,
-    camera: aravis::Camera,
+    camera: Option<aravis::Camera>,
     stream: Option<Stream>,
     lost: Arc<AtomicBool>,
     config: CameraConfig,
@@ -125,6 +143,8 @@ pub struct GenicamCamera {
     counters: CameraCounters,
     last_underruns: u64,
     started: bool,
+    seq_base: u64,
+    last_raw_id: Option<u64>,
 }
 
 impl GenicamCamera {
@@ -154,7 +174,7 @@ impl GenicamCamera {
         let mut cam = GenicamCamera {
             id,
             device_id: device_id.to_string(),
-            camera,
+            camera: Some(camera),
             stream: None,
             lost,
             config: CameraConfig::default(),
@@ -172,6 +192,8 @@ impl GenicamCamera {
             counters: CameraCounters::default(),
             last_underruns: 0,
             started: false,
+            seq_base: 0,
+            last_raw_id: None,
         };
         cam.settings = cam.read_settings()?;
         Ok(cam)
@@ -179,8 +201,27 @@ impl GenicamCamera {
 
     fn connect(id: &str, device_id: &str) -> Result<aravis::Camera, CameraError> {
         let r = {
+            // Discover first: opening by id without a fresh list may bind the stream to the
+            // wrong host interface.
+            let address = enumerate_addresses()
+                .into_iter()
+                .find(|(i, _)| i == device_id)
+                .map(|(_, a)| a);
             let _g = ARAVIS_GLOBAL.lock();
-            aravis::Camera::new(Some(device_id))
+            match address {
+                // A device on the loopback network: talk to it from the loopback interface, so
+                // that its stream comes back to 127.0.0.1 and never leaves the machine.
+                Some(a) if a.starts_with("127.") => {
+                    let lo = gio::InetAddress::from_string("127.0.0.1");
+                    let dev = gio::InetAddress::from_string(&a);
+                    match (lo, dev) {
+                        (Some(lo), Some(dev)) => aravis::GvDevice::new(&lo, &dev)
+                            .and_then(|d| aravis::Camera::with_device(&d)),
+                        _ => aravis::Camera::new(Some(device_id)),
+                    }
+                }
+                _ => aravis::Camera::new(Some(device_id)),
+            }
         };
         match r {
             Ok(c) => Ok(c),
@@ -213,7 +254,7 @@ impl GenicamCamera {
     /// Routes a camera signal (e.g. `ExposureActive`) to an output line (e.g. `Line1`) as the
     /// laser strobe: SFNC LineSelector, LineMode=Output, LineSource.
     pub fn set_strobe_output(&mut self, line: &str, source: &str) -> Result<(), CameraError> {
-        let c = &self.camera;
+        let c = self.cam()?;
         c.set_string("LineSelector", line)
             .map_err(|e| device_err(&self.id, format!("LineSelector={line}"), e))?;
         c.set_string("LineMode", "Output")
@@ -224,14 +265,14 @@ impl GenicamCamera {
 
     /// Reads a GenICam feature as a string (any type), for diagnostics and tests.
     pub fn feature_string(&self, name: &str) -> Result<String, CameraError> {
-        self.camera
+        self.cam()?
             .string(name)
             .map(|s| s.to_string())
             .map_err(|e| device_err(&self.id, format!("read {name}"), e))
     }
 
     fn read_settings(&self) -> Result<ActiveSettings, CameraError> {
-        let c = &self.camera;
+        let c = self.cam()?;
         let (_, _, w, h) = c
             .region()
             .map_err(|e| device_err(&self.id, "read Width/Height", e))?;
@@ -255,7 +296,7 @@ impl GenicamCamera {
 
     fn apply(&mut self, config: &CameraConfig) -> Result<(), CameraError> {
         let id = self.id.clone();
-        let c = &self.camera;
+        let c = self.cam()?;
         if let Some(roi) = config.roi {
             c.set_region(
                 roi.x_px as i32,
@@ -326,36 +367,59 @@ impl GenicamCamera {
     }
 
     fn open_stream(&mut self) -> Result<(), CameraError> {
-        if self.camera.is_gv_device() {
+        let c = self.cam()?.clone();
+        if c.is_gv_device() {
             // Negotiate the largest packet size the path carries (test packets of growing size).
-            match self.camera.gv_auto_packet_size() {
-                Ok(()) => self.packet_size = self.camera.gv_get_packet_size().ok(),
+            match c.gv_auto_packet_size() {
+                Ok(()) => self.packet_size = c.gv_get_packet_size().ok(),
                 Err(_) => {
                     // Fall back to a size every Ethernet path carries.
-                    let _ = self.camera.gv_set_packet_size(1500);
-                    self.packet_size = self.camera.gv_get_packet_size().ok();
+                    let _ = c.gv_set_packet_size(1500);
+                    self.packet_size = c.gv_get_packet_size().ok();
                 }
             }
         }
-        let stream = self
-            .camera
+        let stream = c
             .create_stream()
             .map_err(|e| device_err(&self.id, "create stream", e))?;
-        let payload = self
-            .camera
+        let payload = c
             .payload()
             .map_err(|e| device_err(&self.id, "read PayloadSize", e))?;
         for _ in 0..self.config.buffer_count.max(2) {
             stream.push_buffer(aravis::Buffer::new_allocate(payload as usize));
         }
         self.last_underruns = 0;
+        self.seq_base = 0;
+        self.last_raw_id = None;
         self.stream = Some(stream);
         Ok(())
     }
 
+    /// GigE Vision 1.x frame ids are 16 bits and run 1..=65535 then wrap to 1; this extends them
+    /// to a monotonic 64-bit sequence so gaps can be counted across the wrap.
+    fn extend_frame_id(&mut self, raw: u64) -> u64 {
+        if let Some(last) = self.last_raw_id {
+            if raw < last && last >= 0xF000 && raw < 0x1000 && last <= 0xFFFF {
+                self.seq_base += 0xFFFF;
+            }
+        }
+        self.last_raw_id = Some(raw);
+        self.seq_base + raw
+    }
+
+    fn cam(&self) -> Result<&aravis::Camera, CameraError> {
+        self.camera.as_ref().ok_or_else(|| CameraError::DeviceLost {
+            id: self.id.clone(),
+            detail: "not connected (reconnection pending)".into(),
+        })
+    }
+
     fn probe_alive(&self) -> bool {
         // A register read that must go to the device (not a cached value).
-        self.camera.integer("PayloadSize").is_ok() || self.camera.integer("Width").is_ok()
+        match &self.camera {
+            Some(c) => c.integer("PayloadSize").is_ok() || c.integer("Width").is_ok(),
+            None => false,
+        }
     }
 }
 
@@ -397,7 +461,7 @@ impl Camera for GenicamCamera {
 
     fn start(&mut self) -> Result<(), CameraError> {
         self.open_stream()?;
-        self.camera
+        self.cam()?
             .start_acquisition()
             .map_err(|e| device_err(&self.id, "AcquisitionStart", e))?;
         self.started = true;
@@ -407,7 +471,7 @@ impl Camera for GenicamCamera {
     fn stop(&mut self) -> Result<(), CameraError> {
         self.started = false;
         let r = self
-            .camera
+            .cam()?
             .stop_acquisition()
             .map_err(|e| device_err(&self.id, "AcquisitionStop", e));
         // Frames still held keep their own reference to the stream.
@@ -421,7 +485,7 @@ impl Camera for GenicamCamera {
                 id: self.id.clone(),
             });
         }
-        self.camera
+        self.cam()?
             .software_trigger()
             .map_err(|e| device_err(&self.id, "TriggerSoftware", e))
     }
@@ -468,7 +532,7 @@ impl Camera for GenicamCamera {
         };
         let host_timestamp = Instant::now();
         let status = buffer.status();
-        let frame_id = buffer.frame_id();
+        let frame_id = self.extend_frame_id(buffer.frame_id());
         if status != BufferStatus::Success {
             match status {
                 BufferStatus::MissingPackets => self.counters.missing_packets += 1,
@@ -534,10 +598,13 @@ impl Camera for GenicamCamera {
     fn reconnect(&mut self) -> Result<(), CameraError> {
         self.started = false;
         self.stream = None;
+        // Drop the old connection first: when it is finalised it releases the control
+        // privilege (CCP), which would otherwise hit the newly opened connection.
+        self.camera = None;
         let camera = Self::connect(&self.id, &self.device_id)?;
         let lost = Arc::new(AtomicBool::new(false));
         Self::watch_control_lost(&camera, &lost);
-        self.camera = camera;
+        self.camera = Some(camera);
         self.lost = lost;
         let config = self.config.clone();
         self.apply(&config)?;
