@@ -23,12 +23,14 @@ impl FakeGv {
             std::path::Path::new(FAKE_GV).exists(),
             "{FAKE_GV} missing: install aravis-tools (scripts/test-all)"
         );
-        let child = Command::new(FAKE_GV)
-            .args(["-i", "127.0.0.1"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start arv-fake-gv-camera-0.8");
+        let gv = FakeGv(
+            Command::new(FAKE_GV)
+                .args(["-i", "127.0.0.1"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("start arv-fake-gv-camera-0.8"),
+        );
         // Wait until discovery sees it.
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(10) {
@@ -37,7 +39,7 @@ impl FakeGv {
                 .iter()
                 .any(|d| d.id == format!("genicam:{GV_ID}"))
             {
-                return FakeGv(child);
+                return gv;
             }
             std::thread::sleep(Duration::from_millis(100));
         }
