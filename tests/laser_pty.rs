@@ -365,3 +365,20 @@ fn missing_port_names_what_exists() {
     assert!(msg.contains("/nonexistent/threadgauge-laser"), "{msg}");
     assert!(msg.contains("serial ports present"), "{msg}");
 }
+
+#[test]
+fn drop_does_not_wait_for_a_vanished_board() {
+    let emu = Emulator::start(EmulatorConfig::default()).expect("emulator");
+    let laser = open(&emu);
+    laser.on().unwrap();
+    emu.stop(); // the board is gone (its pty closed); a power loss also cuts the laser
+                // Let the heartbeat thread notice and start looking for the board again.
+    std::thread::sleep(Duration::from_millis(400));
+    let t0 = Instant::now();
+    drop(laser);
+    let took = t0.elapsed();
+    assert!(
+        took < Duration::from_millis(1500),
+        "drop blocked for {took:?} on a vanished board"
+    );
+}

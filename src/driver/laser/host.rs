@@ -385,8 +385,13 @@ impl Drop for LaserController {
         if let Some(h) = self.heartbeat.take() {
             let _ = h.join();
         }
-        // Best effort: errors here cannot be reported, and the watchdog covers a dead link.
-        let _ = self.shared.command(Request::Laser(false));
+        // Best effort, and never a reconnect wait: errors here cannot be reported, and the
+        // controller's watchdog covers a dead link.
+        let mut inner = lock(&self.shared.inner);
+        if inner.link.is_some() {
+            let _ = self.shared.exchange(&mut inner, Request::Laser(false));
+        }
+        drop(inner);
         unregister(&self.shared);
     }
 }
@@ -500,7 +505,8 @@ impl Shared {
             match self.try_open(inner.hello.as_ref()) {
                 Ok(p) => break p,
                 Err(e) => {
-                    if started.elapsed() >= patience {
+                    // Stop looking when the controller is being dropped.
+                    if started.elapsed() >= patience || self.stop.load(Ordering::SeqCst) {
                         if patience.is_zero() {
                             return Err(e);
                         }
