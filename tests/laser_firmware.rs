@@ -17,8 +17,7 @@ const FW: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/firmware");
 fn harness() -> &'static PathBuf {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
-        let out =
-            std::env::temp_dir().join(format!("threadgauge-fw-harness-{}", std::process::id()));
+        let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("threadgauge-fw-harness");
         let sketch = Path::new(FW).join("threadgauge_laser/threadgauge_laser.ino");
         let status = Command::new("g++")
             .args(["-std=c++11", "-O1", "-Wall", "-Wextra", "-Werror", "-I"])
