@@ -69,6 +69,15 @@ impl Work {
         }
     }
 
+    /// Nearest sample at a sub-pixel point (work coordinates), None outside.
+    pub fn sample(&self, x: f64, y: f64) -> Option<f64> {
+        let (i, j) = (x.round(), y.round());
+        if i < 0.0 || j < 0.0 || i as usize >= self.w || j as usize >= self.h {
+            return None;
+        }
+        Some(self.data[j as usize * self.w + i as usize] as f64)
+    }
+
     /// Subtracts the grey opening with a (2r+1)^2 square (white top-hat): keeps structures
     /// narrower than the square (laser lines), removes slowly varying background and steps.
     pub fn top_hat(&mut self, r: usize, tmp: &mut Vec<f32>) {

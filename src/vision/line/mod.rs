@@ -451,10 +451,13 @@ impl LineExtractor {
         for &ci in chain {
             let c = self.cands[ci as usize];
             let (mut px, mut py) = (c.x as f64 + m, c.y as f64 + m);
+            // One exact Newton step from Steger's point (the sampled-kernel Taylor step
+            // errs by up to ~x^3/S^2 near the pixel border): the continuous Gaussian jet at
+            // the point gives the first and second directional derivatives there.
             let Some(j) = steger::jet_at(&self.work, sigma, r, px, py) else {
                 continue;
             };
-            let (lambda, nx, ny) = steger::eig_min(j[3], j[4], j[5]);
+            let (lambda, mut nx, mut ny) = steger::eig_min(j[3], j[4], j[5]);
             if lambda >= 0.0 {
                 continue;
             }
@@ -464,13 +467,6 @@ impl LineExtractor {
             }
             px += t * nx;
             py += t * ny;
-            let Some(j) = steger::jet_at(&self.work, sigma, r, px, py) else {
-                continue;
-            };
-            let (lambda, mut nx, mut ny) = steger::eig_min(j[3], j[4], j[5]);
-            if lambda >= 0.0 {
-                continue;
-            }
             // Keep normals consistently oriented along the chain.
             if let Some(prev) = out.last() {
                 if prev.normal[0] * nx + prev.normal[1] * ny < 0.0 {
@@ -478,11 +474,12 @@ impl LineExtractor {
                     ny = -ny;
                 }
             }
-            // Width: S^2 = -(r - b) / r'' for a Gaussian profile, b = background beside the line.
+            // Width: S^2 = -(r - b) / r'' for a Gaussian profile, b = background beside the
+            // line (raw samples 3 S either side).
             let s_tot = (-j[0] / lambda).max(sigma * sigma).sqrt();
             let off = 3.0 * s_tot;
-            let b1 = steger::value_at(&self.work, sigma, r, px + off * nx, py + off * ny);
-            let b2 = steger::value_at(&self.work, sigma, r, px - off * nx, py - off * ny);
+            let b1 = self.work.sample(px + off * nx, py + off * ny);
+            let b2 = self.work.sample(px - off * nx, py - off * ny);
             let b = match (b1, b2) {
                 (Some(a), Some(b)) => 0.5 * (a + b),
                 (Some(a), None) | (None, Some(a)) => a,

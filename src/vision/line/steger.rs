@@ -356,8 +356,3 @@ pub(crate) fn jet_at(work: &Work, sigma: f64, r: usize, px: f64, py: f64) -> Opt
     }
     Some(out)
 }
-
-/// Smoothed value only at a sub-pixel point (work coordinates).
-pub(crate) fn value_at(work: &Work, sigma: f64, r: usize, px: f64, py: f64) -> Option<f64> {
-    jet_at(work, sigma, r, px, py).map(|j| j[0])
-}
