@@ -307,6 +307,12 @@ impl Shape {
     }
 }
 
+/// Half-width of the axial zone left out of the fit around each arc-flank junction, mm.
+/// Measured on the twin (noise-free reference frame, api-10rd): the height bias is -6.1 um with
+/// all points, -2.2 um at 0.10 mm, -0.9 um at 0.15 mm, -0.5 um at 0.20 mm; 0.15 mm keeps about
+/// half the points.
+pub const JUNCTION_EXCLUSION_MM: f64 = 0.15;
+
 /// Parameter vector: [m, b, z0, p, rc, rr].
 type Params = Vector6<f64>;
 
@@ -399,8 +405,20 @@ pub fn fit_wall(
         if round == 0 {
             let lim = (4.0 * sigma).max(1e-4);
             used = 0;
+            // Also leave out the points near the junctions of arcs and flanks: the centreline
+            // extractor's smoothing rounds the curvature step there (it flattens the 3D profile
+            // by several micrometres, opposite in the two views); arc centres and flank middles
+            // are unbiased and carry the levels and the phase.
+            let jx = JUNCTION_EXCLUSION_MM;
             for (p, k) in scratch.iter().zip(keep.iter_mut()) {
                 *k = (p[1] - model(&shape, &th, p[0])).abs() <= lim;
+                let zeta = p[0] - th[2];
+                let a = (zeta - th[3] * (zeta / th[3]).round()).abs();
+                let ac = th[4] * shape.cos_psi;
+                let ar = 0.5 * th[3] - th[5] * shape.cos_psi;
+                if (a - ac).abs() < jx || (a - ar).abs() < jx {
+                    *k = false;
+                }
                 used += *k as usize;
             }
             if used < min_points {
