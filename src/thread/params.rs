@@ -477,7 +477,7 @@ fn levenberg_marquardt(
     let mut lambda = 1e-3;
     let mut c = cost(&th);
     let rmax = 0.24 * form.pitch_mm / shape.cos_psi;
-    for _ in 0..40 {
+    for _ in 0..25 {
         let mut jtj = Matrix6::<f64>::zeros();
         let mut jtr = Vector6::<f64>::zeros();
         for (p, _) in pts.iter().zip(keep).filter(|(_, &k)| k) {
@@ -508,7 +508,7 @@ fn levenberg_marquardt(
                 c = cn;
                 lambda = (lambda * 0.3).max(1e-9);
                 improved = true;
-                if rel < 1e-10 || delta.norm() < 1e-10 {
+                if rel < 1e-9 || delta.norm() < 1e-9 {
                     return Ok(th);
                 }
                 break;
