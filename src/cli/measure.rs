@@ -1,21 +1,440 @@
 //! `threadgauge measure` and `threadgauge replay`: the measurement pipeline on frames.
 
+use crate::calib::model::Calibration;
+use crate::capture::{read_frame, Capture, Truth};
+use crate::optics::rig::Rig;
+use crate::thread::params::{ThreadNominal, Verdict};
+use crate::vision::pipeline::{FrameResult, Pipeline, PipelineOptions};
+use anyhow::{bail, Context};
 use clap::Args;
+use serde_json::{json, Value};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Arguments of `measure`.
 #[derive(Debug, Args)]
-pub struct MeasureArgs {}
+pub struct MeasureArgs {
+    /// The frame (8- or 16-bit greyscale PNG).
+    pub frame: PathBuf,
+    /// Rig file (hw/rigs/*.toml).
+    #[arg(long)]
+    pub rig: PathBuf,
+    /// Calibration file (calib.json).
+    #[arg(long)]
+    pub calib: PathBuf,
+    /// Thread form: api-10rd or api-8rd.
+    #[arg(long, default_value = "api-10rd")]
+    pub thread: String,
+    /// Print one JSON line instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the 3D profiles (probe frame, mm) as a PLY point cloud.
+    #[arg(long)]
+    pub ply: Option<PathBuf>,
+}
 
 /// Arguments of `replay`.
 #[derive(Debug, Args)]
-pub struct ReplayArgs {}
+pub struct ReplayArgs {
+    /// Capture directory (manifest.json, frames/).
+    pub dir: PathBuf,
+    /// Rig file (default: the rig stored in the manifest).
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// Calibration file (default: the capture's calib.json).
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Thread form (default: the manifest's, else api-10rd).
+    #[arg(long)]
+    pub thread: Option<String>,
+    /// One JSON line per frame and a final summary line.
+    #[arg(long)]
+    pub json: bool,
+    /// Add the error of each parameter against the capture's truth.json.
+    #[arg(long)]
+    pub truth: bool,
+}
+
+/// The nominal thread for a form name.
+pub fn thread_nominal(name: &str) -> anyhow::Result<ThreadNominal> {
+    match name {
+        "api-10rd" => Ok(ThreadNominal::api_round(10)),
+        "api-8rd" => Ok(ThreadNominal::api_round(8)),
+        other => bail!("--thread {other}: unknown thread form (expected api-10rd or api-8rd)"),
+    }
+}
+
+/// JSON of one frame's result (the keys of issue 3).
+pub fn frame_json(frame: u64, res: &FrameResult, decode_us: f64) -> Value {
+    let sections: Vec<Value> = res
+        .sections
+        .iter()
+        .map(|s| {
+            json!({
+                "faces": s.faces,
+                "pitch_mm": s.pitch_mm,
+                "lead_error_per_inch_mm": s.lead_error_per_inch_mm,
+                "teeth": s.teeth,
+                "per_tooth_pitch_mm": s.per_tooth_pitch_mm,
+                "thread_height_mm": s.thread_height_mm,
+                "taper_mm_per_m": s.taper_mm_per_m,
+                "pitch_diameter_mm": s.pitch_diameter_mm,
+                "meridian_tilt_deg": s.meridian_tilt_deg,
+                "walls": s.walls.iter().map(|w| json!({
+                    "pitch_mm": w.pitch_mm,
+                    "thread_height_mm": w.thread_height_mm,
+                    "half_taper": w.slope,
+                    "rms_um": w.rms_um,
+                    "points": w.points_used,
+                    "teeth": w.tooth_z_mm.len(),
+                })).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let t = &res.timing;
+    let timing = json!({
+        "decode": decode_us,
+        "extract": t.extract,
+        "stereo": t.stereo,
+        "triangulate": t.triangulate,
+        "params": t.params,
+        "total": t.total,
+    });
+    let failures: Vec<Value> = res
+        .failures
+        .iter()
+        .map(|f| json!({"face": f.face, "stage": f.stage, "reason": f.reason}))
+        .collect();
+    match &res.params {
+        Some(p) => json!({
+            "frame": frame,
+            "pitch_mm": p.pitch_mm,
+            "lead_error_per_inch_mm": p.lead_error_per_inch_mm,
+            "teeth": p.teeth,
+            "thread_height_mm": p.thread_height_mm,
+            "taper_mm_per_m": p.taper_mm_per_m,
+            "verdict": p.verdict.as_str(),
+            "margins": p.verdict,
+            "sections": sections,
+            "failures": failures,
+            "timing_us": timing,
+        }),
+        None => json!({
+            "frame": frame,
+            "pitch_mm": null,
+            "lead_error_per_inch_mm": null,
+            "teeth": 0,
+            "thread_height_mm": null,
+            "taper_mm_per_m": null,
+            "verdict": "no measurement",
+            "sections": sections,
+            "failures": failures,
+            "timing_us": timing,
+        }),
+    }
+}
+
+fn frame_text(frame: u64, res: &FrameResult) -> String {
+    let mut s = match &res.params {
+        Some(p) => format!(
+            "frame {frame}: pitch {:.4} mm (lead error {:+.4} mm/in, {} teeth), height {:.4} mm, taper {:.2} mm/m: {} ({:.0} us)",
+            p.pitch_mm,
+            p.lead_error_per_inch_mm,
+            p.teeth,
+            p.thread_height_mm,
+            p.taper_mm_per_m,
+            p.verdict.as_str(),
+            res.timing.total
+        ),
+        None => format!("frame {frame}: no section measured"),
+    };
+    for f in &res.failures {
+        s.push_str(&format!(
+            "\n  face {} failed at {:?}: {}",
+            f.face, f.stage, f.reason
+        ));
+    }
+    s
+}
 
 /// Runs `measure`.
-pub fn run_measure(_args: MeasureArgs) -> anyhow::Result<()> {
-    anyhow::bail!("measure is not built yet (issue 3)")
+pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
+    let rig = Rig::load(&args.rig)?;
+    let calib = Calibration::load(&args.calib)?;
+    let nominal = thread_nominal(&args.thread)?;
+    let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())?;
+    let t = Instant::now();
+    let img = read_frame(&args.frame)?;
+    let decode_us = t.elapsed().as_secs_f64() * 1e6;
+    let res = pipe
+        .measure_frame(&img)
+        .with_context(|| format!("frame {}", args.frame.display()))?;
+    if let Some(ply) = &args.ply {
+        write_profiles(&pipe, ply)?;
+    }
+    if args.json {
+        println!("{}", frame_json(0, &res, decode_us));
+    } else {
+        println!("{}", frame_text(0, &res));
+        if let Some(p) = &res.params {
+            print_verdict(&p.verdict);
+        }
+    }
+    Ok(())
+}
+
+fn write_profiles(pipe: &Pipeline, path: &Path) -> anyhow::Result<()> {
+    let profiles: Vec<(u8, &[[f64; 3]])> = (0..4u8).map(|k| (k, pipe.profile(k))).collect();
+    crate::vision::triangulate::write_ply(path, &profiles)
+        .with_context(|| format!("cannot write PLY {}", path.display()))
+}
+
+fn print_verdict(v: &Verdict) {
+    for (name, e, unit) in [
+        ("lead per inch", &v.lead, "mm"),
+        ("thread height", &v.height, "mm"),
+        ("taper", &v.taper, "mm/m"),
+    ] {
+        println!(
+            "  {name}: deviation {:+.4} {unit}, margin to low limit {:.4}, to high limit {:.4}: {}",
+            e.deviation,
+            e.margin_low,
+            e.margin_high,
+            if e.pass { "pass" } else { "FAIL" }
+        );
+    }
+}
+
+/// Mean and sample standard deviation.
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let sd = if v.len() > 1 {
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    } else {
+        0.0
+    };
+    (m, sd)
+}
+
+/// Combined result of a capture: the mean of the frames (each frame already combines its
+/// sections), with the spread over frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CaptureSummary {
+    /// Frames in the capture.
+    pub frames: usize,
+    /// Frames with a measurement.
+    pub measured: usize,
+    /// Mean pitch and its spread (SD over frames), mm.
+    pub pitch_mm: (f64, f64),
+    /// Mean thread height and spread, mm.
+    pub thread_height_mm: (f64, f64),
+    /// Mean taper and spread, mm/m.
+    pub taper_mm_per_m: (f64, f64),
+    /// Verdict on the means.
+    pub verdict: Verdict,
+}
+
+/// Combines the frames of a capture.
+pub fn summarize(
+    results: &[Option<crate::thread::params::ThreadParams>],
+    nominal: &ThreadNominal,
+) -> Option<CaptureSummary> {
+    let ok: Vec<_> = results.iter().flatten().collect();
+    if ok.is_empty() {
+        return None;
+    }
+    let p = mean_sd(&ok.iter().map(|r| r.pitch_mm).collect::<Vec<_>>());
+    let h = mean_sd(&ok.iter().map(|r| r.thread_height_mm).collect::<Vec<_>>());
+    let t = mean_sd(&ok.iter().map(|r| r.taper_mm_per_m).collect::<Vec<_>>());
+    Some(CaptureSummary {
+        frames: results.len(),
+        measured: ok.len(),
+        pitch_mm: p,
+        thread_height_mm: h,
+        taper_mm_per_m: t,
+        verdict: Verdict::judge(nominal, p.0, h.0, t.0),
+    })
 }
 
 /// Runs `replay`.
-pub fn run_replay(_args: ReplayArgs) -> anyhow::Result<()> {
-    anyhow::bail!("replay is not built yet (issue 3)")
+pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
+    let cap = Capture::open(&args.dir)?;
+    let rig = match (&args.rig, &cap.manifest.rig) {
+        (Some(p), _) => Rig::load(p)?,
+        (None, Some(r)) => r.clone(),
+        (None, None) => bail!(
+            "capture {}: the manifest holds no rig: pass --rig FILE",
+            args.dir.display()
+        ),
+    };
+    let calib_path = match (&args.calib, cap.calib_path()) {
+        (Some(p), _) => p.clone(),
+        (None, Some(p)) => p,
+        (None, None) => bail!(
+            "capture {}: no calib.json in the capture: pass --calib FILE",
+            args.dir.display()
+        ),
+    };
+    let calib = Calibration::load(&calib_path)?;
+    let thread = args
+        .thread
+        .clone()
+        .or_else(|| cap.manifest.thread.clone())
+        .unwrap_or_else(|| "api-10rd".into());
+    let nominal = thread_nominal(&thread)?;
+    let truth: Option<Truth> = if args.truth {
+        let p = cap.truth_path().with_context(|| {
+            format!("--truth: capture {} has no truth.json", args.dir.display())
+        })?;
+        Some(crate::capture::read_json(&p)?)
+    } else {
+        None
+    };
+    let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())?;
+    let n = cap.manifest.frames.len();
+    let progress = std::io::stderr().is_terminal();
+    let mut results = Vec::with_capacity(n);
+    let mut totals = Vec::with_capacity(n);
+    let stdout = std::io::stdout();
+    for (i, rec) in cap.manifest.frames.iter().enumerate() {
+        if progress {
+            let done = 30 * i / n.max(1);
+            eprint!(
+                "\r[{}{}] {}/{} frames",
+                "#".repeat(done),
+                " ".repeat(30 - done),
+                i,
+                n
+            );
+        }
+        let t = Instant::now();
+        let img = match cap.read_frame(rec) {
+            Ok(img) => img,
+            Err(e) => {
+                let msg = format!("frame {}: {e}", rec.seq);
+                if args.json {
+                    writeln!(stdout.lock(), "{}", json!({"frame": rec.seq, "error": msg}))?;
+                } else {
+                    writeln!(stdout.lock(), "{msg}")?;
+                }
+                results.push(None);
+                continue;
+            }
+        };
+        let decode_us = t.elapsed().as_secs_f64() * 1e6;
+        let res = match pipe.measure_frame(&img) {
+            Ok(r) => r,
+            Err(e) => {
+                let msg = format!("frame {}: {e}", rec.seq);
+                if args.json {
+                    writeln!(stdout.lock(), "{}", json!({"frame": rec.seq, "error": msg}))?;
+                } else {
+                    writeln!(stdout.lock(), "{msg}")?;
+                }
+                results.push(None);
+                continue;
+            }
+        };
+        totals.push(res.timing.total);
+        let mut line = if args.json {
+            frame_json(rec.seq, &res, decode_us).to_string()
+        } else {
+            frame_text(rec.seq, &res)
+        };
+        if let (Some(tr), Some(p)) = (&truth, &res.params) {
+            let err = json!({
+                "pitch_mm": p.pitch_mm - tr.pitch_mm,
+                "thread_height_mm": p.thread_height_mm - tr.thread_height_mm,
+                "taper_mm_per_m": p.taper_mm_per_m - tr.taper_mm_per_m,
+            });
+            if args.json {
+                let mut v: Value = serde_json::from_str(&line)?;
+                v["error"] = err;
+                line = v.to_string();
+            } else {
+                line.push_str(&format!(
+                    "\n  error vs truth: pitch {:+.4} mm, height {:+.4} mm, taper {:+.3} mm/m",
+                    p.pitch_mm - tr.pitch_mm,
+                    p.thread_height_mm - tr.thread_height_mm,
+                    p.taper_mm_per_m - tr.taper_mm_per_m
+                ));
+            }
+        }
+        writeln!(stdout.lock(), "{line}")?;
+        results.push(res.params);
+    }
+    if progress {
+        eprintln!("\r[{}] {n}/{n} frames", "#".repeat(30));
+    }
+    let summary = summarize(&results, &nominal);
+    let mut sv = match &summary {
+        Some(s) => json!({
+            "frames": s.frames,
+            "frames_measured": s.measured,
+            "pitch_mm": s.pitch_mm.0,
+            "lead_error_per_inch_mm": crate::thread::params::lead_error_per_inch(s.pitch_mm.0, nominal.form.pitch_mm),
+            "thread_height_mm": s.thread_height_mm.0,
+            "taper_mm_per_m": s.taper_mm_per_m.0,
+            "verdict": s.verdict.as_str(),
+            "margins": s.verdict,
+            "spread": {
+                "pitch_mm": s.pitch_mm.1,
+                "thread_height_mm": s.thread_height_mm.1,
+                "taper_mm_per_m": s.taper_mm_per_m.1,
+            },
+            "median_total_us": median(&mut totals),
+        }),
+        None => json!({"frames": n, "frames_measured": 0, "verdict": "no measurement"}),
+    };
+    if let (Some(tr), Some(s)) = (&truth, &summary) {
+        sv["error"] = json!({
+            "pitch_mm": s.pitch_mm.0 - tr.pitch_mm,
+            "thread_height_mm": s.thread_height_mm.0 - tr.thread_height_mm,
+            "taper_mm_per_m": s.taper_mm_per_m.0 - tr.taper_mm_per_m,
+        });
+        sv["truth"] = json!({
+            "pitch_mm": tr.pitch_mm,
+            "thread_height_mm": tr.thread_height_mm,
+            "taper_mm_per_m": tr.taper_mm_per_m,
+        });
+    }
+    if args.json {
+        println!("{}", json!({ "summary": sv }));
+    } else {
+        match &summary {
+            Some(s) => {
+                println!(
+                    "summary over {} of {} frames: pitch {:.4} mm (SD {:.4}), thread height {:.4} mm (SD {:.4}), taper {:.2} mm/m (SD {:.2}): {}",
+                    s.measured,
+                    s.frames,
+                    s.pitch_mm.0,
+                    s.pitch_mm.1,
+                    s.thread_height_mm.0,
+                    s.thread_height_mm.1,
+                    s.taper_mm_per_m.0,
+                    s.taper_mm_per_m.1,
+                    s.verdict.as_str()
+                );
+                print_verdict(&s.verdict);
+                if !sv["error"].is_null() {
+                    println!("  error vs truth: {}", sv["error"]);
+                }
+            }
+            None => println!("summary: no frame measured"),
+        }
+    }
+    if summary.is_none() {
+        bail!("no frame of {} could be measured", args.dir.display());
+    }
+    Ok(())
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    Some(v[v.len() / 2])
 }

@@ -4,14 +4,13 @@
 //! called per frame with its buffers reused.
 
 use crate::calib::model::Calibration;
-#[cfg(any())]
 use crate::capture::FrameImage;
 use crate::capture::View;
 use crate::optics::rig::Rig;
 use crate::thread::params::{
     combine_sections, fit_section, SectionParams, SectionScratch, ThreadNominal, ThreadParams,
 };
-use crate::vision::line::Polyline;
+use crate::vision::line::{ExtractParams, ImageView, LineExtractor, Polyline, Region};
 use crate::vision::roi::FaceRegions;
 use crate::vision::stereo::{
     match_face, EpipolarGeometry, MatchStats, NormProfile, StereoMatch, StereoOptions,
@@ -149,6 +148,8 @@ pub struct Pipeline {
     tri: Triangulator,
     line_width_px: f64,
     bit_depth: u8,
+    extractor8: Option<LineExtractor>,
+    extractor16: Option<LineExtractor>,
     lines: [[Vec<Polyline>; 4]; 2],
     // Reused buffers.
     left: NormProfile,
@@ -208,6 +209,8 @@ impl Pipeline {
             nominal: nominal.clone(),
             line_width_px: opts.line_width_px.unwrap_or(5.0),
             bit_depth: 8,
+            extractor8: None,
+            extractor16: None,
             lines: Default::default(),
             opts,
             regions,
@@ -246,7 +249,6 @@ impl Pipeline {
         &self.profiles[face as usize % 4]
     }
 
-    #[cfg(any())]
     /// Extraction parameters for frames of `bits` significant bits (thresholds scale with the
     /// DN range).
     pub fn extract_params(&self, bits: u8) -> ExtractParams {
@@ -258,7 +260,6 @@ impl Pipeline {
         p
     }
 
-    #[cfg(any())]
     /// Measures one frame: stages 1-6. Faces that fail are listed in the result with their
     /// stage; only a frame of the wrong size or depth is an error.
     pub fn measure_frame(&mut self, image: &FrameImage) -> Result<FrameResult, FrameError> {
@@ -520,7 +521,6 @@ pub fn view_slot(view: View) -> usize {
     crate::vision::roi::view_index(view)
 }
 
-#[cfg(any())]
 /// Runs the extractor over the eight regions; a region without a line is a face failure.
 fn extract_all<T: crate::vision::line::Sample>(
     ex: &mut LineExtractor,
