@@ -3,7 +3,9 @@
 //! Owns the geometry of light in the probe; it renders nothing (sim/) and solves nothing from
 //! images (calib/). Conventions: docs/optics.md.
 
+pub mod design;
 pub mod mirror;
+pub mod optimize;
 pub mod prism;
 pub mod probe;
 pub mod rig;
