@@ -20,6 +20,11 @@ const H: u32 = 1080;
 /// A hand-made probe: parallel virtual cameras 60 mm apart, a 45-degree four-face pyramid
 /// (faces at azimuths 45 + k 90 deg) with its apex 120 mm in front of the cameras.
 fn calibration() -> Calibration {
+    calibration_theta(45.0)
+}
+
+/// The hand-made probe with the prism turned by `theta_deg`.
+fn calibration_theta(theta_deg: f64) -> Calibration {
     let f = 12.0 / 0.00345;
     let intr = |cx: f64| Intrinsics {
         fx: f,
@@ -46,7 +51,7 @@ fn calibration() -> Calibration {
     let rfl_t = right_from_probe.r() * probe_from_left.t() + right_from_probe.t();
     let g = 45f64.to_radians();
     let faces = [0, 1, 2, 3].map(|k| {
-        let t = (45.0 + 90.0 * k as f64).to_radians();
+        let t = (theta_deg + 90.0 * k as f64).to_radians();
         let n_probe = Vector3::new(g.sin() * t.cos(), g.sin() * t.sin(), -g.cos());
         let n = left_from_probe.r() * n_probe;
         let apex = left_from_probe.apply(&Point3::origin());
@@ -119,6 +124,7 @@ impl Thread {
 #[allow(clippy::needless_range_loop)]
 fn render_lines(
     calib: &Calibration,
+    theta: f64,
     th: &Thread,
     noise_px: f64,
     seed: u64,
@@ -128,7 +134,7 @@ fn render_lines(
     let left_from_probe = calib.probe_from_left.inverse();
     let mut out: [[Vec<Polyline>; 4]; 2] = Default::default();
     for k in 0..4usize {
-        let phi = (45.0 + 90.0 * k as f64).to_radians();
+        let phi = (theta + 90.0 * k as f64).to_radians();
         let plane = calib.prism_faces[k];
         for (vi, cam) in [(0usize, &calib.left), (1, &calib.right)] {
             let mut pts: Vec<[f64; 2]> = Vec::new();
@@ -192,7 +198,7 @@ fn run(
     } else {
         nominal
     };
-    let lines = render_lines(calib, th, noise, seed);
+    let lines = render_lines(calib, 45.0, th, noise, seed);
     let mut pipe = Pipeline::from_calibration(calib, &nominal, PipelineOptions::default());
     let refs: [[&[Polyline]; 4]; 2] = [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
     pipe.measure_polylines(&refs, 0.0, Vec::new())
@@ -284,4 +290,151 @@ fn centreline_noise_and_deliberate_errors() {
         "{:?}",
         height.verdict
     );
+}
+
+/// The same chain on the reference rig's true calibration (optics), with visibility from the
+/// probe's real light paths: the regions computed from the calibration must contain every
+/// visible centreline point of their face, and the parameters must come out right.
+#[test]
+fn reference_rig_true_calibration_chain() {
+    use threadgauge::capture::View;
+    use threadgauge::optics::rig::Rig;
+    use threadgauge::optics::{true_calibration, Probe};
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+    let rig = Rig::load(std::path::Path::new(path)).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let calib = true_calibration(&rig);
+    let probe = Probe::new(&rig);
+    let th = Thread {
+        radius: 35.0,
+        ..ten_round(2.54, 62.5, 0.0)
+    };
+    let nominal = ThreadNominal::api_round(10);
+    let mut pipe = Pipeline::from_calibration(&calib, &nominal, PipelineOptions::default());
+    let mut lines: [[Vec<Polyline>; 4]; 2] = Default::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let nd = Normal::new(0.0, 0.03).unwrap();
+    for lp in &probe.laser_planes {
+        let k = lp.face;
+        for (vi, view) in [(0usize, View::Left), (1, View::Right)] {
+            // The lit half-plane: try both sides of the axis, keep the visible one.
+            let mut best: Vec<[f64; 2]> = Vec::new();
+            for phi in [
+                lp.fan_azimuth_rad,
+                lp.fan_azimuth_rad + std::f64::consts::PI,
+            ] {
+                let mut pts = Vec::new();
+                let mut z = 20.0;
+                while z < 140.0 {
+                    let r = th.radius_at(z, phi);
+                    let p = Point3::new(r * phi.cos(), r * phi.sin(), z);
+                    if let Some(px) = probe.project(&p, view, Some(k)) {
+                        pts.push([px.x, px.y]);
+                    }
+                    z += 0.02;
+                }
+                if pts.len() > best.len() {
+                    best = pts;
+                }
+            }
+            assert!(
+                best.len() > 200,
+                "face {k} {view:?}: only {} visible points",
+                best.len()
+            );
+            let reg = pipe.regions().get(view, k);
+            let inside = best
+                .iter()
+                .filter(|p| {
+                    let (u, v) = (
+                        p[0].round() as isize - reg.x as isize,
+                        p[1].round() as isize - reg.y as isize,
+                    );
+                    u >= 0
+                        && v >= 0
+                        && (u as usize) < reg.width
+                        && (v as usize) < reg.height
+                        && reg.mask[v as usize * reg.width + u as usize] != 0
+                })
+                .count();
+            assert!(
+                inside as f64 >= 0.97 * best.len() as f64,
+                "face {k} {view:?}: {inside} of {} points in its region",
+                best.len()
+            );
+            let poly = Polyline {
+                points: best
+                    .iter()
+                    .map(|p| LinePoint {
+                        u: p[0] + nd.sample(&mut rng),
+                        v: p[1] + nd.sample(&mut rng),
+                        normal: [0.0, 1.0],
+                        width_px: 5.0,
+                        strength: 1.0,
+                    })
+                    .collect(),
+            };
+            lines[vi][k as usize].push(poly);
+        }
+    }
+    let refs: [[&[Polyline]; 4]; 2] = [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
+    let res = pipe.measure_polylines(&refs, 0.0, Vec::new());
+    assert!(res.failures.is_empty(), "{:?}", res.failures);
+    let p = res.params.expect("params");
+    eprintln!(
+        "reference rig: pitch {:.5} height {:.5} taper {:.3}, points {:?}",
+        p.pitch_mm, p.thread_height_mm, p.taper_mm_per_m, res.points_per_face
+    );
+    assert!((p.pitch_mm - 2.54).abs() < 0.002, "pitch {}", p.pitch_mm);
+    assert!(
+        (p.thread_height_mm - th.height()).abs() < 0.005,
+        "height {}",
+        p.thread_height_mm
+    );
+    assert!(
+        (p.taper_mm_per_m - 62.5).abs() < 1.0,
+        "taper {}",
+        p.taper_mm_per_m
+    );
+}
+
+/// With the prism not turned (theta = 0) the laser planes of faces 0 and 2 contain the stereo
+/// baseline: their epipolar lines run along the profiles. Those faces are reported degenerate,
+/// the other section is still measured, and the 3D profiles export as PLY.
+#[test]
+fn degenerate_faces_are_reported_and_profiles_export_as_ply() {
+    use threadgauge::vision::pipeline::Stage;
+    let calib = calibration_theta(0.0);
+    let th = ten_round(2.54, 62.5, 0.0);
+    let lines = render_lines(&calib, 0.0, &th, 0.02, 5);
+    let nominal = ThreadNominal::api_round(10);
+    let mut pipe = Pipeline::from_calibration(&calib, &nominal, PipelineOptions::default());
+    let refs: [[&[Polyline]; 4]; 2] = [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
+    let res = pipe.measure_polylines(&refs, 0.0, Vec::new());
+    let degenerate: Vec<u8> = res
+        .failures
+        .iter()
+        .filter(|f| f.stage == Stage::Stereo && f.reason.contains("degenerate"))
+        .map(|f| f.face)
+        .collect();
+    assert_eq!(degenerate, vec![0, 2], "failures: {:?}", res.failures);
+    assert_eq!(res.sections.len(), 1);
+    assert_eq!(res.sections[0].faces, [1, 3]);
+    let p = res.params.expect("the other section is measured");
+    assert!(
+        (p.thread_height_mm - th.height()).abs() < 0.005,
+        "height {}",
+        p.thread_height_mm
+    );
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ply = dir.path().join("profiles.ply");
+    let profiles: Vec<(u8, &[[f64; 3]])> = (0..4u8).map(|k| (k, pipe.profile(k))).collect();
+    threadgauge::vision::triangulate::write_ply(&ply, &profiles).expect("ply");
+    let text = std::fs::read_to_string(&ply).expect("read ply");
+    let n: usize = res.points_per_face.iter().sum();
+    assert!(text.starts_with("ply\nformat ascii 1.0"));
+    assert!(
+        text.contains(&format!("element vertex {n}\n")),
+        "vertex count {n}"
+    );
+    assert_eq!(text.lines().count(), n + 9);
 }
