@@ -114,7 +114,8 @@ fn main() {
     ] {
         let med = pct(v, 0.5);
         let p90 = pct(v, 0.9);
-        println!("  {name:8} median {:8.1} us   p90 {:8.1} us", med, p90);
+        let min = pct(v, 0.0);
+        println!("  {name:8} median {med:8.1} us   p90 {p90:8.1} us   min {min:8.1} us");
     }
     // Whole frame as one region (no ROI from geometry).
     let mut ex2 = LineExtractor::new({

@@ -68,7 +68,7 @@ def main():
     times.sort()
     med = times[len(times) // 2]
     p90 = times[int(0.9 * (len(times) - 1))]
-    print(f"opencv peer ({cv2.__version__}): 8 ROIs, {npts} points, median {med:.1f} us  p90 {p90:.1f} us")
+    print(f"opencv peer ({cv2.__version__}): 8 ROIs, {npts} points, median {med:.1f} us  p90 {p90:.1f} us  min {times[0]:.1f} us")
     # Whole frame, as a scripted peer without ROIs would do it.
     full = []
     for it in range(15):
@@ -77,7 +77,7 @@ def main():
         if it >= 3:
             full.append((time.perf_counter() - t0) * 1e6)
     full.sort()
-    print(f"opencv peer full frame: median {full[len(full) // 2]:.1f} us")
+    print(f"opencv peer full frame: median {full[len(full) // 2]:.1f} us  min {full[0]:.1f} us")
 
 
 if __name__ == "__main__":
