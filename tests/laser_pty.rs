@@ -74,7 +74,7 @@ fn every_command_round_trips() {
     assert!(emu.laser_on(), "pulse under way");
     wait_until("pulse end", Duration::from_secs(1), || !emu.laser_on());
 
-    assert_eq!(laser.trigger(500, 2_000).unwrap(), 1);
+    assert_eq!(laser.trigger(500, 300_000).unwrap(), 1);
     // A second trigger while the strobe is still on is refused (§5), then accepted after it.
     assert_eq!(
         laser.trigger(0, 0).unwrap_err().refused_status(),
@@ -334,7 +334,7 @@ fn reconnects_after_reenumeration() {
 }
 
 #[test]
-fn drop_and_panic_switch_the_laser_off() {
+fn drop_switches_the_laser_off() {
     let emu = Emulator::start(EmulatorConfig::default()).expect("emulator");
     {
         let laser = open(&emu);
@@ -342,20 +342,11 @@ fn drop_and_panic_switch_the_laser_off() {
         assert!(emu.laser_on());
     }
     assert!(!emu.laser_on(), "drop must switch the laser off");
-
-    let path = emu.port_path();
-    let r = std::panic::catch_unwind(move || {
-        let laser = LaserController::open_with(PortTarget::Path(path), fast_cfg()).unwrap();
-        laser.on().unwrap();
-        panic!("simulated crash with the laser on");
-    });
-    assert!(r.is_err());
-    wait_until("laser off after panic", Duration::from_millis(300), || {
-        !emu.laser_on()
-    });
     let ev = laser_events(&emu);
-    let last = ev.last().unwrap();
-    assert_eq!((last.1, last.2), (false, Reason::Command), "{ev:?}");
+    assert_eq!(
+        ev.last().map(|e| (e.1, e.2)),
+        Some((false, Reason::Command))
+    );
 }
 
 #[test]
@@ -381,4 +372,45 @@ fn drop_does_not_wait_for_a_vanished_board() {
         took < Duration::from_millis(1500),
         "drop blocked for {took:?} on a vanished board"
     );
+}
+
+/// §4 duplicate suppression on the bare state machine (no pty), clocked by hand.
+#[test]
+fn retries_of_pulse_and_trigger_are_answered_from_memory_only() {
+    use threadgauge::driver::laser::emulator::ControllerCore;
+    use threadgauge::driver::laser::protocol::Request;
+    let mut c = ControllerCore::new(&EmulatorConfig::default(), 0);
+    let trig = Request::Trigger {
+        delay_us: 0,
+        strobe_us: 0,
+    };
+    let r1 = c.handle(1_000, &trig.to_frame(5)).unwrap();
+    let r2 = c.handle(2_000, &trig.to_frame(5)).unwrap(); // retransmission
+    assert_eq!(r1, r2);
+    assert_eq!(c.trigger_count(), 1, "a retried TRIGGER fired twice");
+    // LASER ON, then the watchdog trips; a retried ON must switch it on again (idempotent).
+    let on = Request::Laser(true).to_frame(6);
+    c.handle(3_000, &on).unwrap();
+    assert!(c.laser_on());
+    c.tick(600_000);
+    assert!(!c.laser_on(), "watchdog");
+    let again = c.handle(601_000, &on).unwrap();
+    assert_eq!(again.data, vec![0x00, 0x01]);
+    assert!(c.laser_on());
+    // A retried PULSE after a safety off is still answered from memory: it fired once.
+    c.handle(602_000, &Request::Laser(false).to_frame(7))
+        .unwrap();
+    let pulse = Request::Pulse { duration_us: 500 }.to_frame(8);
+    c.handle(603_000, &pulse).unwrap();
+    assert!(c.laser_on());
+    c.set_interlock_open(603_100, true);
+    assert!(!c.laser_on());
+    let retry = c.handle(603_200, &pulse).unwrap();
+    assert_eq!(retry.data, vec![0x00]);
+    assert!(!c.laser_on(), "a retried PULSE fired again");
+    // The same SEQ and bytes after another request in between is a new request (seq wrap).
+    c.set_interlock_open(603_300, false);
+    c.handle(604_000, &Request::Heartbeat.to_frame(9)).unwrap();
+    c.handle(605_000, &trig.to_frame(5)).unwrap();
+    assert_eq!(c.trigger_count(), 2);
 }

@@ -114,7 +114,7 @@ static uint16_t faults() {
 
 static void safetyOff(uint8_t reason) {
   bool was = laser;
-  continuous = false; timedActive = false; memoValid = false;
+  continuous = false; timedActive = false;
   if (!was) return;
   setLaser(false, reason);
   uint16_t f = faults();
@@ -202,14 +202,15 @@ static void handleBody(const uint8_t *b, uint8_t n) {
   uint8_t seq = b[0], type = b[1], len = b[2];
   if (seq == 0 || (type & 0x80)) return;  // not a request (section 4)
   lastRxMs = millis();                    // any good request feeds the watchdog (section 8)
-  if (type != T_HELLO && memoValid && memcmp(memoReq, b, 3 + len) == 0) {
+  // Section 4: only PULSE/TRIGGER are remembered; a retry is the identical next frame.
+  if (memoValid && memcmp(memoReq, b, 3 + len) == 0) {
     sendFrame(memoResp[0], memoResp[1], memoResp + 3, memoResp[2]);
     return;
   }
+  memoValid = false;
   uint8_t r[MAX_DATA];
   uint8_t rl = execute(type, b + 3, len, r);
-  if (type == T_HELLO) memoValid = false;
-  else {
+  if (type == T_PULSE || type == T_TRIGGER) {
     memcpy(memoReq, b, 3 + len);
     memoResp[0] = seq; memoResp[1] = type | 0x80; memoResp[2] = rl; memcpy(memoResp + 3, r, rl);
     memoValid = true;

@@ -178,6 +178,7 @@ pub struct ControllerCore {
     last_rx_us: u64,
     memo: Option<(Frame, Frame)>,
     events: Vec<EmulatorEvent>,
+    sink: Option<Sender<EmulatorEvent>>,
 }
 
 fn ms(t_us: u64) -> f64 {
@@ -213,6 +214,22 @@ impl ControllerCore {
             last_rx_us: now_us,
             memo: None,
             events: Vec::new(),
+            sink: None,
+        }
+    }
+
+    /// Sends every later event to `sink` at the moment it happens (while the state changes), instead
+    /// of keeping it for [`ControllerCore::take_events`].
+    pub fn set_sink(&mut self, sink: Sender<EmulatorEvent>) {
+        self.sink = Some(sink);
+    }
+
+    fn record(&mut self, e: EmulatorEvent) {
+        match &self.sink {
+            Some(tx) => {
+                let _ = tx.send(e);
+            }
+            None => self.events.push(e),
         }
     }
 
@@ -285,7 +302,7 @@ impl ControllerCore {
     fn set_laser(&mut self, now_us: u64, on: bool, reason: Reason) {
         if self.laser != on {
             self.laser = on;
-            self.events.push(EmulatorEvent::Laser {
+            self.record(EmulatorEvent::Laser {
                 t_ms: ms(now_us),
                 on,
                 reason,
@@ -299,7 +316,6 @@ impl ControllerCore {
         let was_emitting = self.laser;
         self.continuous = false;
         self.timed = None;
-        self.memo = None;
         if !was_emitting {
             return None;
         }
@@ -323,7 +339,7 @@ impl ControllerCore {
             return None;
         }
         self.interlock_open = open;
-        self.events.push(EmulatorEvent::Interlock {
+        self.record(EmulatorEvent::Interlock {
             t_ms: ms(now_us),
             open,
         });
@@ -370,7 +386,6 @@ impl ControllerCore {
         }
         if let Some(t) = self.timed {
             if now_us >= t.ends_us {
-                // The memo stays: this is the remembered request's own doing (§4).
                 self.timed = None;
                 if !self.continuous {
                     self.set_laser(now_us, false, t.reason);
@@ -386,7 +401,7 @@ impl ControllerCore {
         if !due.is_empty() {
             self.camera_line_due_us.retain(|&d| d > now_us);
             for _ in due {
-                self.events.push(EmulatorEvent::CameraTrigger {
+                self.record(EmulatorEvent::CameraTrigger {
                     t_ms: ms(now_us),
                     count: self.trigger_count,
                 });
@@ -414,12 +429,18 @@ impl ControllerCore {
             return None;
         }
         self.last_rx_us = now_us;
-        if frame.kind != super::protocol::kind::HELLO {
-            if let Some((req, resp)) = &self.memo {
-                if req == frame {
-                    return Some(resp.clone());
-                }
+        // §4 duplicate suppression: only PULSE and TRIGGER are remembered; a retry is the identical
+        // frame with nothing in between, so any other request forgets the memory.
+        let remembered = matches!(
+            frame.kind,
+            super::protocol::kind::PULSE | super::protocol::kind::TRIGGER
+        );
+        match self.memo.take() {
+            Some((req, resp)) if req == *frame => {
+                self.memo = Some((req, resp.clone()));
+                return Some(resp);
             }
+            _ => {}
         }
         let kind = frame.kind | RESPONSE_FLAG;
         let data = match Request::from_frame(frame) {
@@ -433,9 +454,7 @@ impl ControllerCore {
             Ok(req) => self.execute(now_us, req),
         };
         let resp = Frame::new(frame.seq, kind, data);
-        if frame.kind == super::protocol::kind::HELLO {
-            self.memo = None;
-        } else {
+        if remembered {
             self.memo = Some((frame.clone(), resp.clone()));
         }
         Some(resp)
@@ -651,6 +670,8 @@ impl Emulator {
             t_ms: 0.0,
             path: pty.path.clone(),
         });
+        // Events go out under the state lock, so whoever sees a state change finds its event.
+        shared.core().set_sink(tx.clone());
         let link = cfg.link.clone();
         let sh = shared.clone();
         let thread = std::thread::Builder::new()
