@@ -1,2 +1,11 @@
 //! The digital twin: renders what the probe's camera sees inside a threaded pipe (laser
 //! profiles, calibration targets) and writes captures with ground truth.
+//! Owns the wall intersection, laser sheets, speckle and sensor model; uses `optics` for every
+//! ray through lens, mirrors and prism (never its own optics) and `capture` for the files.
+
+pub mod render;
+pub mod sensor;
+pub mod surface;
+
+pub use render::{LitSection, SimError, SimOptions, Simulator};
+pub use surface::{ProbePose, WallMarcher};

@@ -1,0 +1,635 @@
+//! The renderer: what the probe's camera sees of the lit thread wall, with ground truth.
+//!
+//! Every pixel ray goes through `optics::Probe` (lens, adapter mirrors, prism face) and meets
+//! the thread wall exactly ([`WallMarcher`]). Pixels near where the lit wall projects (found by
+//! projecting the true lit curves) are supersampled and traced exactly, with the laser sheet's
+//! Gaussian cross-profile and shadowing of the laser by the teeth; the rest of the frame (wall
+//! under ambient light only) is traced on a coarse grid and interpolated.
+
+use super::sensor::{gaussian_blur, hash_words, SensorModel, Speckle};
+use super::surface::{ProbePose, WallMarcher};
+use crate::capture::{CentrelineTruth, FrameImage, FrameTruth, SectionTruth, Truth, View};
+use crate::optics::mirror::Ray;
+use crate::optics::probe::LASER_ORIGIN_Z_MM;
+use crate::optics::rig::Rig;
+use crate::optics::Probe;
+use crate::thread::spec::InternalThread;
+use nalgebra::{Isometry3, Point2, Point3, Vector3};
+
+/// Errors of the renderer.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The rig cannot image the thread (no face lit, nothing visible).
+    #[error("rig `{rig}`: {reason}")]
+    Geometry {
+        /// Rig name.
+        rig: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// An option is out of range.
+    #[error("simulation option {name} = {value} is out of range: expected {expected}")]
+    Option {
+        /// Option name.
+        name: String,
+        /// Value given.
+        value: f64,
+        /// Allowed range.
+        expected: String,
+    },
+}
+
+/// Rendering options (levels as fractions of the output's full scale, noise in DN).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimOptions {
+    /// Seed of every random quantity (noise, speckle).
+    pub seed: u64,
+    /// Read noise, 1-sigma, DN of the output depth.
+    pub noise_dn: f64,
+    /// Photon shot noise on or off.
+    pub shot_noise: bool,
+    /// Speckle contrast (std / mean); 0 turns speckle off.
+    pub speckle_contrast: f64,
+    /// Speckle grain size (FWHM of the intensity autocorrelation), pixels.
+    pub speckle_grain_px: f64,
+    /// Lens blur, Gaussian 1-sigma, pixels.
+    pub blur_sigma_px: f64,
+    /// Ambient light on a wall facing the camera, fraction of full scale.
+    pub ambient_level: f64,
+    /// Laser peak on a wall facing the laser (before speckle), fraction of full scale.
+    pub laser_peak_level: f64,
+    /// Supersampling per axis near the laser lines.
+    pub supersample: u32,
+    /// Probe rotation about its axis between frames, degrees.
+    pub rotate_deg_per_frame: f64,
+    /// Full-well capacity at full scale, electrons (sets the shot noise).
+    pub full_well_e: f64,
+    /// Exposure time written to the manifest, microseconds.
+    pub exposure_us: f64,
+    /// Spacing of the coarse ambient grid, pixels.
+    pub ambient_grid_px: u32,
+    /// Worker threads; 0 uses every core.
+    pub threads: usize,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        SimOptions {
+            seed: 0,
+            noise_dn: 2.0,
+            shot_noise: true,
+            speckle_contrast: 0.25,
+            speckle_grain_px: 1.5,
+            blur_sigma_px: 0.5,
+            ambient_level: 0.035,
+            laser_peak_level: 0.75,
+            supersample: 2,
+            rotate_deg_per_frame: 0.0,
+            full_well_e: 10000.0,
+            exposure_us: 2000.0,
+            ambient_grid_px: 4,
+            threads: 0,
+        }
+    }
+}
+
+impl SimOptions {
+    /// Options for an ideal render: no noise, no speckle (for tests of geometry).
+    pub fn noise_free(seed: u64) -> SimOptions {
+        SimOptions {
+            seed,
+            noise_dn: 0.0,
+            shot_noise: false,
+            speckle_contrast: 0.0,
+            ..SimOptions::default()
+        }
+    }
+
+    fn check(&self) -> Result<(), SimError> {
+        let bad = |name: &str, value: f64, expected: &str| SimError::Option {
+            name: name.into(),
+            value,
+            expected: expected.into(),
+        };
+        if !(self.noise_dn >= 0.0 && self.noise_dn <= 1000.0) {
+            return Err(bad("noise_dn", self.noise_dn, "0 to 1000 DN"));
+        }
+        if !(0.0..=1.0).contains(&self.speckle_contrast) {
+            return Err(bad("speckle_contrast", self.speckle_contrast, "0 to 1"));
+        }
+        if !(self.supersample >= 1 && self.supersample <= 8) {
+            return Err(bad("supersample", self.supersample as f64, "1 to 8"));
+        }
+        if !(self.ambient_grid_px >= 1 && self.ambient_grid_px <= 64) {
+            return Err(bad("ambient_grid_px", self.ambient_grid_px as f64, "1 to 64"));
+        }
+        if !(self.rotate_deg_per_frame.is_finite() && self.rotate_deg_per_frame.abs() <= 360.0) {
+            return Err(bad(
+                "rotate_deg_per_frame",
+                self.rotate_deg_per_frame,
+                "-360 to 360 degrees",
+            ));
+        }
+        if !(self.blur_sigma_px >= 0.0 && self.blur_sigma_px <= 10.0) {
+            return Err(bad("blur_sigma_px", self.blur_sigma_px, "0 to 10 px"));
+        }
+        Ok(())
+    }
+}
+
+/// One lit curve on the wall: the laser sheet of one face meeting the thread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LitSection {
+    /// Prism face 0..3.
+    pub face: u8,
+    /// Fan azimuth about the probe axis, radians.
+    pub azimuth_rad: f64,
+    /// Lit wall points in the probe frame, mm, in sweep order (gaps where teeth shadow).
+    pub points_probe: Vec<Point3<f64>>,
+}
+
+/// The digital twin of one rig in one threaded pipe.
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    rig: Rig,
+    probe: Probe,
+    thread: InternalThread,
+    options: SimOptions,
+    sensor: SensorModel,
+}
+
+/// Target spacing of the truth profiles along the wall, mm.
+const TRUTH_SPACING_MM: f64 = 0.01;
+
+impl Simulator {
+    /// A simulator of `rig` (its placement places the probe) looking at `thread`.
+    pub fn new(rig: &Rig, thread: InternalThread, options: SimOptions) -> Result<Simulator, SimError> {
+        options.check()?;
+        let probe = Probe::new(rig);
+        if probe.laser_planes.is_empty() {
+            return Err(SimError::Geometry {
+                rig: rig.name.clone(),
+                reason: "no laser fan hits a prism face".into(),
+            });
+        }
+        let sensor = SensorModel {
+            bit_depth: rig.camera.bit_depth,
+            read_noise_dn: options.noise_dn,
+            shot_noise: options.shot_noise,
+            full_well_e: options.full_well_e,
+        };
+        Ok(Simulator {
+            rig: rig.clone(),
+            probe,
+            thread,
+            options,
+            sensor,
+        })
+    }
+
+    /// The rig.
+    pub fn rig(&self) -> &Rig {
+        &self.rig
+    }
+
+    /// The probe optics.
+    pub fn probe(&self) -> &Probe {
+        &self.probe
+    }
+
+    /// The thread surface.
+    pub fn thread(&self) -> &InternalThread {
+        &self.thread
+    }
+
+    /// The options.
+    pub fn options(&self) -> &SimOptions {
+        &self.options
+    }
+
+    /// Pose of the probe at frame `seq` (rotated `rotate_deg_per_frame` per frame).
+    pub fn pose(&self, seq: u64) -> ProbePose {
+        let p = &self.rig.placement;
+        ProbePose {
+            axial_position_mm: p.axial_position_mm,
+            prism_base_z_mm: self.rig.prism.height_mm,
+            radial_offset_mm: p.radial_offset_mm,
+            tilt_deg: p.tilt_deg,
+            rotation_deg: self.options.rotate_deg_per_frame * seq as f64,
+        }
+    }
+
+    /// The capture-level truth for the given frames.
+    pub fn truth(&self, frames: Vec<FrameTruth>) -> Truth {
+        Truth {
+            thread: self.thread.spec.form.name().to_string(),
+            pitch_mm: self.thread.pitch_mm(),
+            thread_height_mm: self.thread.thread_height_mm(),
+            taper_mm_per_m: self.thread.taper_mm_per_m(),
+            frames,
+        }
+    }
+
+    fn marcher(&self) -> WallMarcher<'_> {
+        WallMarcher::new(&self.thread)
+    }
+
+    /// First wall hit of a probe-frame ray: distance along it, mm.
+    fn hit_t(&self, pipe: &Isometry3<f64>, ray: &Ray) -> Option<f64> {
+        let o = pipe * ray.origin;
+        let d = pipe * ray.dir;
+        self.marcher().first_hit(&o, &d, 400.0).map(|h| h.t_mm)
+    }
+
+    /// The lit curves of every laser sheet at a pose (exact, shadowing included).
+    pub fn lit_sections(&self, pose: &ProbePose) -> Vec<LitSection> {
+        let pipe = pose.pipe_from_probe();
+        let w = self.probe.prism.w_mm;
+        let h = self.probe.prism.h_mm;
+        let e_max = (1.6 * w / h.max(1.0)).atan();
+        self.probe
+            .laser_planes
+            .iter()
+            .map(|lp| {
+                let cast = |e: f64| -> Option<Point3<f64>> {
+                    let (face, ray) = self.probe.trace_laser_ray(lp.fan_azimuth_rad, e)?;
+                    if face != lp.face {
+                        return None;
+                    }
+                    let t = self.hit_t(&pipe, &ray)?;
+                    Some(ray.at(t))
+                };
+                let n0 = 600;
+                let samples: Vec<(f64, Option<Point3<f64>>)> = (0..=n0)
+                    .map(|i| {
+                        let e = e_max * i as f64 / n0 as f64;
+                        (e, cast(e))
+                    })
+                    .collect();
+                let mut pts = Vec::new();
+                for win in samples.windows(2) {
+                    let (ea, pa) = win[0];
+                    let (eb, pb) = win[1];
+                    if let Some(a) = pa {
+                        if pts.is_empty() {
+                            pts.push(a);
+                        }
+                    }
+                    refine(&cast, ea, pa, eb, pb, 0, &mut pts);
+                    if let Some(b) = pb {
+                        pts.push(b);
+                    }
+                }
+                // Order along the probe axis.
+                if pts.len() > 1 && pts[0].z > pts[pts.len() - 1].z {
+                    pts.reverse();
+                }
+                LitSection {
+                    face: lp.face,
+                    azimuth_rad: lp.fan_azimuth_rad,
+                    points_probe: pts,
+                }
+            })
+            .collect()
+    }
+
+    /// True image-plane centrelines: the visible part of each lit curve in each view, one
+    /// entry per continuous visible run.
+    pub fn centrelines(&self, pose: &ProbePose, sections: &[LitSection]) -> Vec<CentrelineTruth> {
+        let pipe = pose.pipe_from_probe();
+        let mut out = Vec::new();
+        for s in sections {
+            for view in [View::Right, View::Left] {
+                let mut run: Vec<[f64; 2]> = Vec::new();
+                let mut prev: Option<Point3<f64>> = None;
+                for p in &s.points_probe {
+                    let vis = self.visible_pixel(&pipe, p, view, s.face);
+                    let jump = prev.is_some_and(|q| (q - p).norm() > 5.0 * TRUTH_SPACING_MM);
+                    prev = Some(*p);
+                    match vis {
+                        Some(px) if !jump => run.push([px.x, px.y]),
+                        Some(px) => {
+                            flush(&mut out, &mut run, s.face, view);
+                            run.push([px.x, px.y]);
+                        }
+                        None => flush(&mut out, &mut run, s.face, view),
+                    }
+                }
+                flush(&mut out, &mut run, s.face, view);
+            }
+        }
+        out
+    }
+
+    /// Pixel where `view` sees probe-frame wall point `p` through `face`, if not occluded.
+    fn visible_pixel(&self, pipe: &Isometry3<f64>, p: &Point3<f64>, view: View, face: u8) -> Option<Point2<f64>> {
+        let px = self.probe.project(p, view, Some(face))?;
+        let pr = self.probe.cast(px.x, px.y, true)?;
+        if pr.face != Some(face) || pr.view != view {
+            return None;
+        }
+        let t = self.hit_t(pipe, &pr.ray)?;
+        ((pr.ray.at(t) - p).norm() < 2e-3).then_some(px)
+    }
+
+    /// Renders frame `seq`; with `laser_on` false the frame holds ambient light only.
+    pub fn render_frame(&self, seq: u64, laser_on: bool) -> (FrameImage, FrameTruth) {
+        let pose = self.pose(seq);
+        let pipe = pose.pipe_from_probe();
+        let sections = self.lit_sections(&pose);
+        let centrelines = if laser_on {
+            self.centrelines(&pose, &sections)
+        } else {
+            Vec::new()
+        };
+        let (w, h) = (self.probe.width_px as usize, self.probe.height_px as usize);
+        let full = self.sensor.max_dn() as f32;
+        let threads = if self.options.threads == 0 {
+            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+        } else {
+            self.options.threads
+        };
+
+        // 1. Ambient everywhere from a coarse grid of exact traces.
+        let g = self.options.ambient_grid_px as usize;
+        let (gw, gh) = ((w - 1) / g + 2, (h - 1) / g + 2);
+        let grid: Vec<f32> = par_map(gh, threads, |j| {
+            (0..gw)
+                .map(|i| self.ambient_at(&pipe, (i * g) as f64, (j * g) as f64) as f32)
+                .collect::<Vec<f32>>()
+        })
+        .into_iter()
+        .flatten()
+        .collect();
+        let mut img = vec![0f32; w * h];
+        for y in 0..h {
+            let (j, fy) = (y / g, (y % g) as f32 / g as f32);
+            for x in 0..w {
+                let (i, fx) = (x / g, (x % g) as f32 / g as f32);
+                let a = grid[j * gw + i] * (1.0 - fx) + grid[j * gw + i + 1] * fx;
+                let b = grid[(j + 1) * gw + i] * (1.0 - fx) + grid[(j + 1) * gw + i + 1] * fx;
+                img[y * w + x] = (a * (1.0 - fy) + b * fy) * full;
+            }
+        }
+
+        // 2. Exact supersampled laser + ambient near where the lit curves project.
+        if laser_on {
+            let mask = self.laser_mask(&pipe, &sections);
+            let speckle = Speckle::new(
+                hash_words(&[
+                    self.options.seed,
+                    pose.rotation_deg.to_bits(),
+                    pose.radial_offset_mm.to_bits(),
+                    pose.tilt_deg.to_bits(),
+                    pose.axial_position_mm.to_bits(),
+                ]),
+                self.options.speckle_contrast,
+                self.options.speckle_grain_px,
+            );
+            let chunk = mask.len().div_ceil(threads.max(1) * 8).max(1);
+            let pieces: Vec<Vec<(usize, f32)>> = par_map(mask.len().div_ceil(chunk), threads, |c| {
+                mask[c * chunk..((c + 1) * chunk).min(mask.len())]
+                    .iter()
+                    .map(|&idx| {
+                        let (x, y) = (idx % w, idx / w);
+                        let (amb, laser) = self.pixel_exact(&pipe, x as f64, y as f64);
+                        let sp = speckle.at(x as i64, y as i64);
+                        (idx, ((amb + laser * sp) as f32) * full)
+                    })
+                    .collect()
+            });
+            for (idx, val) in pieces.into_iter().flatten() {
+                img[idx] = val;
+            }
+        }
+
+        // 3. Lens blur, then the sensor.
+        gaussian_blur(&mut img, w, h, self.options.blur_sigma_px);
+        let frame = self.sensor.expose(
+            &img,
+            w as u32,
+            h as u32,
+            hash_words(&[self.options.seed, seq, 0xF7A3E]),
+        );
+        let truth = FrameTruth {
+            seq,
+            sections: sections
+                .iter()
+                .map(|s| SectionTruth {
+                    face: s.face,
+                    azimuth_deg: s.azimuth_rad.to_degrees(),
+                    points_mm: s.points_probe.iter().map(|p| [p.x, p.y, p.z]).collect(),
+                })
+                .collect(),
+            centrelines,
+        };
+        (frame, truth)
+    }
+
+    /// Ambient radiance (fraction of full scale) seen by one ray through pixel (u, v).
+    fn ambient_at(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> f64 {
+        self.trace_pixel(pipe, u, v).map(|s| s.ambient).unwrap_or(0.0)
+    }
+
+    fn trace_pixel(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> Option<Sample> {
+        let pr = self.probe.cast(u, v, true)?;
+        pr.face?;
+        let o = pipe * pr.ray.origin;
+        let d = pipe * pr.ray.dir;
+        let m = self.marcher();
+        let hit = m.first_hit(&o, &d, 400.0)?;
+        let n = m.normal(&hit.point);
+        // Lambertian wall lit from the probe side: brighter where it faces the camera.
+        let ambient = self.options.ambient_level * (-d.dot(&n)).max(0.0);
+        Some(Sample {
+            ambient,
+            point_probe: pr.ray.at(hit.t_mm),
+            normal_pipe: n,
+        })
+    }
+
+    /// Mean ambient and laser radiance over the supersamples of pixel (u, v).
+    fn pixel_exact(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> (f64, f64) {
+        let ss = self.options.supersample;
+        let (mut amb, mut las) = (0.0, 0.0);
+        for j in 0..ss {
+            for i in 0..ss {
+                let du = (i as f64 + 0.5) / ss as f64 - 0.5;
+                let dv = (j as f64 + 0.5) / ss as f64 - 0.5;
+                if let Some(s) = self.trace_pixel(pipe, u + du, v + dv) {
+                    amb += s.ambient;
+                    las += self.laser_irradiance(pipe, &s);
+                }
+            }
+        }
+        let n = (ss * ss) as f64;
+        (amb / n, las / n)
+    }
+
+    /// Laser radiance (fraction of full scale) at a wall sample: Gaussian cross-profile of the
+    /// sheet, Lambertian, zero where the teeth shadow the point from the laser.
+    fn laser_irradiance(&self, pipe: &Isometry3<f64>, s: &Sample) -> f64 {
+        let wl = self.rig.laser.line_width_mm;
+        let mut total = 0.0;
+        for lp in &self.probe.laser_planes {
+            let n = Vector3::from(lp.plane.normal);
+            let dist = n.dot(&s.point_probe.coords) - lp.plane.d;
+            if dist.abs() > 1.25 * wl {
+                continue;
+            }
+            // The sheet leaves the face as if from the laser origin's mirror image.
+            let face = &self.probe.prism.faces[lp.face as usize];
+            let src = face
+                .mirror
+                .reflect_point(&Point3::new(0.0, 0.0, LASER_ORIGIN_Z_MM));
+            let to_p = s.point_probe - src;
+            let len = to_p.norm();
+            let dir = to_p / len;
+            let Some(tf) = face.intersect(&Ray { origin: src, dir }) else {
+                continue;
+            };
+            if tf >= len {
+                continue;
+            }
+            let q = src + dir * tf;
+            let ray = Ray { origin: q, dir };
+            let Some(t) = self.hit_t(pipe, &ray) else {
+                continue;
+            };
+            if (t - (len - tf)).abs() > 2e-3 {
+                continue; // shadowed by a tooth
+            }
+            let cos_inc = (-(pipe * dir).dot(&s.normal_pipe)).max(0.0);
+            total += self.options.laser_peak_level * (-8.0 * dist * dist / (wl * wl)).exp() * cos_inc;
+        }
+        total
+    }
+
+    /// Pixels (row-major indices) near where the lit curves project in either view.
+    fn laser_mask(&self, pipe: &Isometry3<f64>, sections: &[LitSection]) -> Vec<usize> {
+        let _ = pipe;
+        let (w, h) = (self.probe.width_px as i64, self.probe.height_px as i64);
+        let mut bits = vec![false; (w * h) as usize];
+        let wl = self.rig.laser.line_width_mm;
+        for s in sections {
+            let Some(lp) = self.probe.laser_plane(s.face) else {
+                continue;
+            };
+            let n = Vector3::from(lp.plane.normal);
+            for view in [View::Right, View::Left] {
+                let proj: Vec<Point2<f64>> = s
+                    .points_probe
+                    .iter()
+                    .filter_map(|p| self.probe.project_unchecked(p, view, Some(s.face)).map(|x| x.0))
+                    .collect();
+                // Image half-width of the sheet (out to 1 line width from its centre plane).
+                let mut half_px: f64 = 1.0;
+                for p in s.points_probe.iter().step_by(25) {
+                    let a = self.probe.project_unchecked(p, view, Some(s.face));
+                    let b = self.probe.project_unchecked(&(p + n * wl), view, Some(s.face));
+                    if let (Some(a), Some(b)) = (a, b) {
+                        half_px = half_px.max((a.0 - b.0).norm());
+                    }
+                }
+                let r = (half_px + 3.0 * self.options.blur_sigma_px + 2.0).ceil() as i64;
+                let cols = self.probe.columns(view);
+                for p in proj {
+                    let (cu, cv) = (p.x.round() as i64, p.y.round() as i64);
+                    if cu < cols[0] as i64 - r || cu > cols[1] as i64 + r || cv < -r || cv > h + r {
+                        continue;
+                    }
+                    for y in (cv - r).max(0)..=(cv + r).min(h - 1) {
+                        for x in (cu - r).max(cols[0] as i64)..=(cu + r).min(cols[1] as i64 - 1) {
+                            bits[(y * w + x) as usize] = true;
+                        }
+                    }
+                }
+            }
+        }
+        bits.iter()
+            .enumerate()
+            .filter_map(|(i, &b)| b.then_some(i))
+            .collect()
+    }
+}
+
+/// One traced sample of the wall.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    ambient: f64,
+    point_probe: Point3<f64>,
+    normal_pipe: Vector3<f64>,
+}
+
+fn flush(out: &mut Vec<CentrelineTruth>, run: &mut Vec<[f64; 2]>, face: u8, view: View) {
+    if run.len() >= 2 {
+        out.push(CentrelineTruth {
+            face,
+            view,
+            points_px: std::mem::take(run),
+        });
+    }
+    run.clear();
+}
+
+/// Inserts points between two laser elevations until the wall spacing is fine enough.
+fn refine<F: Fn(f64) -> Option<Point3<f64>>>(
+    cast: &F,
+    ea: f64,
+    pa: Option<Point3<f64>>,
+    eb: f64,
+    pb: Option<Point3<f64>>,
+    depth: u32,
+    out: &mut Vec<Point3<f64>>,
+) {
+    if depth >= 14 {
+        return;
+    }
+    let need = match (pa, pb) {
+        (Some(a), Some(b)) => (a - b).norm() > TRUTH_SPACING_MM,
+        (None, None) => false,
+        _ => depth < 10, // find the edge of the face / of a shadow
+    };
+    if !need {
+        return;
+    }
+    let em = 0.5 * (ea + eb);
+    let pm = cast(em);
+    refine(cast, ea, pa, em, pm, depth + 1, out);
+    if let Some(m) = pm {
+        out.push(m);
+    }
+    refine(cast, em, pm, eb, pb, depth + 1, out);
+}
+
+/// Maps `f` over 0..n on `threads` scoped threads, keeping the order.
+fn par_map<T: Send, F: Fn(usize) -> T + Sync>(n: usize, threads: usize, f: F) -> Vec<T> {
+    let threads = threads.clamp(1, n.max(1));
+    if threads == 1 {
+        return (0..n).map(&f).collect();
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut results: Vec<(usize, T)> = std::thread::scope(|sc| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                sc.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if i >= n {
+                            break;
+                        }
+                        mine.push((i, f(i)));
+                    }
+                    mine
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    });
+    results.sort_by_key(|r| r.0);
+    results.into_iter().map(|r| r.1).collect()
+}
