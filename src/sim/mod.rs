@@ -3,9 +3,11 @@
 //! Owns the wall intersection, laser sheets, speckle and sensor model; uses `optics` for every
 //! ray through lens, mirrors and prism (never its own optics) and `capture` for the files.
 
+pub mod capture;
 pub mod render;
 pub mod sensor;
 pub mod surface;
 
 pub use render::{LitSection, SimError, SimOptions, Simulator};
 pub use surface::{ProbePose, WallMarcher};
+pub use capture::{write_capture, LaserMode};

@@ -334,6 +334,19 @@ impl Simulator {
 
     /// Renders frame `seq`; with `laser_on` false the frame holds ambient light only.
     pub fn render_frame(&self, seq: u64, laser_on: bool) -> (FrameImage, FrameTruth) {
+        let (signal, truth) = self.render_signal(seq, laser_on);
+        let frame = self.sensor.expose(
+            &signal,
+            self.probe.width_px,
+            self.probe.height_px,
+            hash_words(&[self.options.seed, seq, 0xF7A3E]),
+        );
+        (frame, truth)
+    }
+
+    /// The irradiance image of frame `seq` in DN of the output depth, before noise,
+    /// quantisation and saturation (row-major), with its truth.
+    pub fn render_signal(&self, seq: u64, laser_on: bool) -> (Vec<f32>, FrameTruth) {
         let pose = self.pose(seq);
         let pipe = pose.pipe_from_probe();
         let sections = self.lit_sections(&pose);
@@ -405,12 +418,6 @@ impl Simulator {
 
         // 3. Lens blur, then the sensor.
         gaussian_blur(&mut img, w, h, self.options.blur_sigma_px);
-        let frame = self.sensor.expose(
-            &img,
-            w as u32,
-            h as u32,
-            hash_words(&[self.options.seed, seq, 0xF7A3E]),
-        );
         let truth = FrameTruth {
             seq,
             sections: sections
@@ -423,7 +430,7 @@ impl Simulator {
                 .collect(),
             centrelines,
         };
-        (frame, truth)
+        (img, truth)
     }
 
     /// Ambient radiance (fraction of full scale) seen by one ray through pixel (u, v).
