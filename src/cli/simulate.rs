@@ -54,7 +54,7 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Read noise, 1-sigma, DN of the output depth.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
     pub noise: f64,
     /// Radial offset of the probe axis from the pipe axis, mm (overrides the rig's placement).
     #[arg(long, allow_hyphen_values = true)]
