@@ -387,7 +387,7 @@ impl Simulator {
 
         // 2. Exact supersampled laser + ambient near where the lit curves project.
         if laser_on {
-            let mask = self.laser_mask(&pipe, &sections);
+            let (mask, footprint_mm) = self.laser_mask(&pipe, &sections);
             let speckle = Speckle::new(
                 hash_words(&[
                     self.options.seed,
@@ -405,7 +405,7 @@ impl Simulator {
                     .iter()
                     .map(|&idx| {
                         let (x, y) = (idx % w, idx / w);
-                        let (amb, laser) = self.pixel_exact(&pipe, x as f64, y as f64);
+                        let (amb, laser) = self.pixel_exact(&pipe, x as f64, y as f64, footprint_mm);
                         let sp = speckle.at(x as i64, y as i64);
                         (idx, ((amb + laser * sp) as f32) * full)
                     })
@@ -456,8 +456,24 @@ impl Simulator {
     }
 
     /// Mean ambient and laser radiance over the supersamples of pixel (u, v).
-    fn pixel_exact(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> (f64, f64) {
+    ///
+    /// A pixel whose centre sees the wall farther from every sheet than the sheet's reach plus
+    /// two pixel footprints (`footprint_mm`) gets no laser light and is not supersampled.
+    fn pixel_exact(&self, pipe: &Isometry3<f64>, u: f64, v: f64, footprint_mm: f64) -> (f64, f64) {
         let ss = self.options.supersample;
+        let reach = 1.25 * self.rig.laser.line_width_mm + 2.0 * footprint_mm;
+        match self.trace_pixel(pipe, u, v) {
+            None => return (0.0, 0.0),
+            Some(c) => {
+                let near = self.probe.laser_planes.iter().any(|lp| {
+                    let n = Vector3::from(lp.plane.normal);
+                    (n.dot(&c.point_probe.coords) - lp.plane.d).abs() < reach
+                });
+                if !near {
+                    return (c.ambient, 0.0);
+                }
+            }
+        }
         let (mut amb, mut las) = (0.0, 0.0);
         for j in 0..ss {
             for i in 0..ss {
@@ -512,12 +528,14 @@ impl Simulator {
         total
     }
 
-    /// Pixels (row-major indices) near where the lit curves project in either view.
-    fn laser_mask(&self, pipe: &Isometry3<f64>, sections: &[LitSection]) -> Vec<usize> {
+    /// Pixels (row-major indices) near where the lit curves project in either view, and the
+    /// largest wall footprint of a pixel along them, mm.
+    fn laser_mask(&self, pipe: &Isometry3<f64>, sections: &[LitSection]) -> (Vec<usize>, f64) {
         let _ = pipe;
         let (w, h) = (self.probe.width_px as i64, self.probe.height_px as i64);
         let mut bits = vec![false; (w * h) as usize];
         let wl = self.rig.laser.line_width_mm;
+        let mut footprint: f64 = 0.0;
         for s in sections {
             let Some(lp) = self.probe.laser_plane(s.face) else {
                 continue;
@@ -535,7 +553,10 @@ impl Simulator {
                     let a = self.probe.project_unchecked(p, view, Some(s.face));
                     let b = self.probe.project_unchecked(&(p + n * wl), view, Some(s.face));
                     if let (Some(a), Some(b)) = (a, b) {
-                        half_px = half_px.max((a.0 - b.0).norm());
+                        let d = (a.0 - b.0).norm();
+                        half_px = half_px.max(d);
+                        // Along the sheet normal a pixel spans at least this much wall.
+                        footprint = footprint.max(wl / d.max(1e-3));
                     }
                 }
                 let r = (half_px + 3.0 * self.options.blur_sigma_px + 2.0).ceil() as i64;
@@ -553,10 +574,12 @@ impl Simulator {
                 }
             }
         }
-        bits.iter()
+        let idx = bits
+            .iter()
             .enumerate()
             .filter_map(|(i, &b)| b.then_some(i))
-            .collect()
+            .collect();
+        (idx, footprint.max(1e-3))
     }
 }
 

@@ -1,0 +1,66 @@
+//! Speed of the digital twin: one 1440x1080 reference frame (target: under 3 s on the
+//! project's 2-core machine). Run: `cargo bench --bench sim_render`.
+
+use std::time::Instant;
+use threadgauge::optics::rig::Rig;
+use threadgauge::sim::{SimOptions, Simulator};
+use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
+
+fn main() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+    let rig = match Rig::load(std::path::Path::new(path)) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("sim_render bench: {e}");
+            std::process::exit(1);
+        }
+    };
+    let thread = match InternalThread::new(ThreadForm::Api10Rd, PipeSize::Tubing2_7_8, ThreadErrors::default()) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("sim_render bench: {e}");
+            std::process::exit(1);
+        }
+    };
+    let opts = SimOptions {
+        seed: 1,
+        rotate_deg_per_frame: 5.0,
+        ..SimOptions::default()
+    };
+    let sim = match Simulator::new(&rig, thread, opts) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("sim_render bench: {e}");
+            std::process::exit(1);
+        }
+    };
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let n = 5;
+    let mut total = Vec::new();
+    let mut truth = Vec::new();
+    for seq in 0..n {
+        let pose = sim.pose(seq);
+        let t0 = Instant::now();
+        let sections = sim.lit_sections(&pose);
+        let _ = sim.centrelines(&pose, &sections);
+        truth.push(t0.elapsed().as_secs_f64());
+        let t1 = Instant::now();
+        let (img, _) = sim.render_frame(seq, true);
+        total.push(t1.elapsed().as_secs_f64());
+        assert_eq!(img.width(), 1440);
+    }
+    let t2 = Instant::now();
+    let _ = sim.render_frame(0, false);
+    let off = t2.elapsed().as_secs_f64();
+    total.sort_by(f64::total_cmp);
+    truth.sort_by(f64::total_cmp);
+    println!(
+        "sim_render: 1440x1080 reference frame, {cores} threads, {n} frames: median {:.3} s (min {:.3}, max {:.3}); \
+         of which lit curves + true centrelines {:.3} s; laser-off frame {:.3} s",
+        total[n as usize / 2],
+        total[0],
+        total[n as usize - 1],
+        truth[n as usize / 2],
+        off
+    );
+}
