@@ -6,6 +6,15 @@ use threadgauge::optics::rig::Rig;
 use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
 
+/// CPU time of this process (user + system), seconds, from /proc/self/stat.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 fn main() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
     let rig = match Rig::load(std::path::Path::new(path)) {
@@ -37,6 +46,7 @@ fn main() {
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let n = 5;
     let mut total = Vec::new();
+    let cpu0 = cpu_seconds();
     let mut truth = Vec::new();
     for seq in 0..n {
         let pose = sim.pose(seq);
@@ -49,6 +59,10 @@ fn main() {
         total.push(t1.elapsed().as_secs_f64());
         assert_eq!(img.width(), 1440);
     }
+    let cpu_per_frame = match (cpu0, cpu_seconds()) {
+        (Some(a), Some(b)) => (b - a) / n as f64,
+        _ => f64::NAN,
+    };
     let t2 = Instant::now();
     let _ = sim.render_frame(0, false);
     let off = t2.elapsed().as_secs_f64();
@@ -56,11 +70,12 @@ fn main() {
     truth.sort_by(f64::total_cmp);
     println!(
         "sim_render: 1440x1080 reference frame, {cores} threads, {n} frames: median {:.3} s (min {:.3}, max {:.3}); \
-         of which lit curves + true centrelines {:.3} s; laser-off frame {:.3} s",
+         of which lit curves + true centrelines {:.3} s; laser-off frame {:.3} s; CPU {:.3} s per frame (wall time grows with other load on the machine)",
         total[n as usize / 2],
         total[0],
         total[n as usize - 1],
         truth[n as usize / 2],
-        off
+        off,
+        cpu_per_frame
     );
 }
