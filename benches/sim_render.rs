@@ -24,7 +24,11 @@ fn main() {
             std::process::exit(1);
         }
     };
-    let thread = match InternalThread::new(ThreadForm::Api10Rd, PipeSize::Tubing2_7_8, ThreadErrors::default()) {
+    let thread = match InternalThread::new(
+        ThreadForm::Api10Rd,
+        PipeSize::Tubing2_7_8,
+        ThreadErrors::default(),
+    ) {
         Ok(t) => t,
         Err(e) => {
             eprintln!("sim_render bench: {e}");
@@ -43,7 +47,9 @@ fn main() {
             std::process::exit(1);
         }
     };
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     let n = 5;
     let mut total = Vec::new();
     let cpu0 = cpu_seconds();

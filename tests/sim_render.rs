@@ -72,7 +72,10 @@ fn reference_frame_shows_eight_laser_profiles() {
                         continue;
                     }
                     let j = ny as usize * W + nx as usize;
-                    if label[j] == 0 && img[j] >= thr && region(nx as usize, ny as usize) == Some(reg) {
+                    if label[j] == 0
+                        && img[j] >= thr
+                        && region(nx as usize, ny as usize) == Some(reg)
+                    {
                         label[j] = next;
                         stack.push(j);
                     }
@@ -88,10 +91,18 @@ fn reference_frame_shows_eight_laser_profiles() {
                 .get(&(view, face))
                 .map(|v| v.iter().copied().filter(|&a| a >= 50).collect())
                 .unwrap_or_default();
-            assert_eq!(big.len(), 1, "{view:?} face {face}: bright components {:?}", comps.get(&(view, face)));
+            assert_eq!(
+                big.len(),
+                1,
+                "{view:?} face {face}: bright components {:?}",
+                comps.get(&(view, face))
+            );
             profiles += 1;
             // The truth lists this profile too.
-            assert!(truth.centrelines.iter().any(|c| c.view == view && c.face == face));
+            assert!(truth
+                .centrelines
+                .iter()
+                .any(|c| c.view == view && c.face == face));
         }
     }
     assert_eq!(profiles, 8);
@@ -101,7 +112,9 @@ fn reference_frame_shows_eight_laser_profiles() {
 fn laser_only() -> &'static Vec<f32> {
     static F: OnceLock<Vec<f32>> = OnceLock::new();
     F.get_or_init(|| {
-        let off = simulator(SimOptions::noise_free(1)).render_signal(0, false).0;
+        let off = simulator(SimOptions::noise_free(1))
+            .render_signal(0, false)
+            .0;
         clean().0.iter().zip(&off).map(|(a, b)| a - b).collect()
     })
 }
@@ -187,21 +200,28 @@ fn true_centrelines_lie_on_intensity_maxima_across_the_line() {
 
 #[test]
 fn rendering_is_deterministic_per_seed_and_laser_off_has_no_lines() {
-    let mut opts = SimOptions::default();
-    opts.seed = 5;
     // A small, fast variant: coarse supersampling is enough to compare frames.
-    opts.supersample = 1;
+    let opts = SimOptions {
+        seed: 5,
+        supersample: 1,
+        ..SimOptions::default()
+    };
     let sim = simulator(opts);
     let (a, ta) = sim.render_frame(0, true);
     let (b, tb) = sim.render_frame(0, true);
     assert_eq!(a, b, "same seed and frame must give the same image");
     assert_eq!(ta, tb);
-    let other = simulator(SimOptions { seed: 6, ..opts }).render_frame(0, true).0;
+    let other = simulator(SimOptions { seed: 6, ..opts })
+        .render_frame(0, true)
+        .0;
     assert_ne!(a, other, "another seed must change noise and speckle");
     let (off, toff) = sim.render_frame(0, false);
     let max_off = off.to_f32().into_iter().fold(0f32, f32::max);
     let max_on = a.to_f32().into_iter().fold(0f32, f32::max);
-    assert!(max_on > 150.0 && max_off < 60.0, "laser on max {max_on}, off max {max_off}");
+    assert!(
+        max_on > 150.0 && max_off < 60.0,
+        "laser on max {max_on}, off max {max_off}"
+    );
     assert!(toff.centrelines.is_empty());
     assert_eq!(toff.sections.len(), 4);
 }

@@ -63,18 +63,36 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .with_context(|| format!("writing capture {}", capture.display()))?;
     let t = sim.thread();
     println!("rendered in {:.1} s; wrote:", t0.elapsed().as_secs_f64());
-    println!("  {}  the rig (camera, mirrors, prism, laser, placement)", rig_path.display());
-    println!("  {}/manifest.json  frames, camera settings, laser state", capture.display());
-    println!("  {}/frames/000000.png  the camera frame: 4 laser tooth profiles per sensor half", capture.display());
-    println!("  {}/truth.json  true pitch, height, taper, 3D profiles and image centrelines", capture.display());
-    println!("  {}/calib.json  the exact calibration of this rig", capture.display());
+    println!(
+        "  {}  the rig (camera, mirrors, prism, laser, placement)",
+        rig_path.display()
+    );
+    println!(
+        "  {}/manifest.json  frames, camera settings, laser state",
+        capture.display()
+    );
+    println!(
+        "  {}/frames/000000.png  the camera frame: 4 laser tooth profiles per sensor half",
+        capture.display()
+    );
+    println!(
+        "  {}/truth.json  true pitch, height, taper, 3D profiles and image centrelines",
+        capture.display()
+    );
+    println!(
+        "  {}/calib.json  the exact calibration of this rig",
+        capture.display()
+    );
     println!(
         "truth: pitch {:.4} mm, thread height {:.4} mm, taper {:.2} mm/m",
         t.pitch_mm(),
         t.thread_height_mm(),
         t.taper_mm_per_m()
     );
-    println!("look at the frame with any image viewer, e.g.  xdg-open {}/frames/000000.png", capture.display());
+    println!(
+        "look at the frame with any image viewer, e.g.  xdg-open {}/frames/000000.png",
+        capture.display()
+    );
     println!("render your own:  threadgauge simulate --rig {} --thread api-8rd --frames 8 --rotate-deg-per-frame 5 --out DIR", rig_path.display());
     Ok(())
 }

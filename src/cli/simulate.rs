@@ -108,7 +108,10 @@ pub fn build_simulator(args: &SimulateArgs) -> anyhow::Result<Simulator> {
     }
     rig.validate(&args.rig)?;
     if !(args.noise.is_finite() && args.noise >= 0.0 && args.noise <= 100.0) {
-        bail!("--noise {}: expected a read noise between 0 and 100 DN", args.noise);
+        bail!(
+            "--noise {}: expected a read noise between 0 and 100 DN",
+            args.noise
+        );
     }
     if args.frames == 0 || args.frames > 100_000 {
         bail!("--frames {}: expected 1 to 100000 frames", args.frames);
@@ -170,7 +173,12 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let n = args.frames;
     let manifest = write_capture(&sim, &args.out, n, laser, |seq| {
-        eprintln!("rendered frame {}/{} ({:.1} s)", seq + 1, n, t0.elapsed().as_secs_f64());
+        eprintln!(
+            "rendered frame {}/{} ({:.1} s)",
+            seq + 1,
+            n,
+            t0.elapsed().as_secs_f64()
+        );
     })
     .with_context(|| format!("writing capture {}", args.out.display()))?;
     println!(

@@ -22,7 +22,7 @@ impl LaserMode {
         match self {
             LaserMode::On => true,
             LaserMode::Off => false,
-            LaserMode::Alternate => seq % 2 == 0,
+            LaserMode::Alternate => seq.is_multiple_of(2),
         }
     }
 }

@@ -8,6 +8,6 @@ pub mod render;
 pub mod sensor;
 pub mod surface;
 
+pub use capture::{write_capture, LaserMode};
 pub use render::{LitSection, SimError, SimOptions, Simulator};
 pub use surface::{ProbePose, WallMarcher};
-pub use capture::{write_capture, LaserMode};

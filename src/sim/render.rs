@@ -121,7 +121,11 @@ impl SimOptions {
             return Err(bad("supersample", self.supersample as f64, "1 to 8"));
         }
         if !(self.ambient_grid_px >= 1 && self.ambient_grid_px <= 64) {
-            return Err(bad("ambient_grid_px", self.ambient_grid_px as f64, "1 to 64"));
+            return Err(bad(
+                "ambient_grid_px",
+                self.ambient_grid_px as f64,
+                "1 to 64",
+            ));
         }
         if !(self.rotate_deg_per_frame.is_finite() && self.rotate_deg_per_frame.abs() <= 360.0) {
             return Err(bad(
@@ -163,7 +167,11 @@ const TRUTH_SPACING_MM: f64 = 0.01;
 
 impl Simulator {
     /// A simulator of `rig` (its placement places the probe) looking at `thread`.
-    pub fn new(rig: &Rig, thread: InternalThread, options: SimOptions) -> Result<Simulator, SimError> {
+    pub fn new(
+        rig: &Rig,
+        thread: InternalThread,
+        options: SimOptions,
+    ) -> Result<Simulator, SimError> {
         options.check()?;
         let probe = Probe::new(rig);
         if probe.laser_planes.is_empty() {
@@ -322,7 +330,13 @@ impl Simulator {
     }
 
     /// Pixel where `view` sees probe-frame wall point `p` through `face`, if not occluded.
-    fn visible_pixel(&self, pipe: &Isometry3<f64>, p: &Point3<f64>, view: View, face: u8) -> Option<Point2<f64>> {
+    fn visible_pixel(
+        &self,
+        pipe: &Isometry3<f64>,
+        p: &Point3<f64>,
+        view: View,
+        face: u8,
+    ) -> Option<Point2<f64>> {
         let px = self.probe.project(p, view, Some(face))?;
         let pr = self.probe.cast(px.x, px.y, true)?;
         if pr.face != Some(face) || pr.view != view {
@@ -358,7 +372,9 @@ impl Simulator {
         let (w, h) = (self.probe.width_px as usize, self.probe.height_px as usize);
         let full = self.sensor.max_dn() as f32;
         let threads = if self.options.threads == 0 {
-            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
         } else {
             self.options.threads
         };
@@ -400,17 +416,19 @@ impl Simulator {
                 self.options.speckle_grain_px,
             );
             let chunk = mask.len().div_ceil(threads.max(1) * 8).max(1);
-            let pieces: Vec<Vec<(usize, f32)>> = par_map(mask.len().div_ceil(chunk), threads, |c| {
-                mask[c * chunk..((c + 1) * chunk).min(mask.len())]
-                    .iter()
-                    .map(|&idx| {
-                        let (x, y) = (idx % w, idx / w);
-                        let (amb, laser) = self.pixel_exact(&pipe, x as f64, y as f64, footprint_mm);
-                        let sp = speckle.at(x as i64, y as i64);
-                        (idx, ((amb + laser * sp) as f32) * full)
-                    })
-                    .collect()
-            });
+            let pieces: Vec<Vec<(usize, f32)>> =
+                par_map(mask.len().div_ceil(chunk), threads, |c| {
+                    mask[c * chunk..((c + 1) * chunk).min(mask.len())]
+                        .iter()
+                        .map(|&idx| {
+                            let (x, y) = (idx % w, idx / w);
+                            let (amb, laser) =
+                                self.pixel_exact(&pipe, x as f64, y as f64, footprint_mm);
+                            let sp = speckle.at(x as i64, y as i64);
+                            (idx, ((amb + laser * sp) as f32) * full)
+                        })
+                        .collect()
+                });
             for (idx, val) in pieces.into_iter().flatten() {
                 img[idx] = val;
             }
@@ -435,7 +453,9 @@ impl Simulator {
 
     /// Ambient radiance (fraction of full scale) seen by one ray through pixel (u, v).
     fn ambient_at(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> f64 {
-        self.trace_pixel(pipe, u, v).map(|s| s.ambient).unwrap_or(0.0)
+        self.trace_pixel(pipe, u, v)
+            .map(|s| s.ambient)
+            .unwrap_or(0.0)
     }
 
     fn trace_pixel(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> Option<Sample> {
@@ -523,7 +543,8 @@ impl Simulator {
                 continue; // shadowed by a tooth
             }
             let cos_inc = (-(pipe * dir).dot(&s.normal_pipe)).max(0.0);
-            total += self.options.laser_peak_level * (-8.0 * dist * dist / (wl * wl)).exp() * cos_inc;
+            total +=
+                self.options.laser_peak_level * (-8.0 * dist * dist / (wl * wl)).exp() * cos_inc;
         }
         total
     }
@@ -545,13 +566,19 @@ impl Simulator {
                 let proj: Vec<Point2<f64>> = s
                     .points_probe
                     .iter()
-                    .filter_map(|p| self.probe.project_unchecked(p, view, Some(s.face)).map(|x| x.0))
+                    .filter_map(|p| {
+                        self.probe
+                            .project_unchecked(p, view, Some(s.face))
+                            .map(|x| x.0)
+                    })
                     .collect();
                 // Image half-width of the sheet (out to 1 line width from its centre plane).
                 let mut half_px: f64 = 1.0;
                 for p in s.points_probe.iter().step_by(25) {
                     let a = self.probe.project_unchecked(p, view, Some(s.face));
-                    let b = self.probe.project_unchecked(&(p + n * wl), view, Some(s.face));
+                    let b = self
+                        .probe
+                        .project_unchecked(&(p + n * wl), view, Some(s.face));
                     if let (Some(a), Some(b)) = (a, b) {
                         let d = (a.0 - b.0).norm();
                         half_px = half_px.max(d);

@@ -17,7 +17,9 @@ pub fn mix64(mut x: u64) -> u64 {
 
 /// Hash of several words.
 pub fn hash_words(words: &[u64]) -> u64 {
-    words.iter().fold(0x5EED_0F_7A5E_u64, |h, &w| mix64(h ^ mix64(w)))
+    words
+        .iter()
+        .fold(0x005E_ED0F_7A5E_u64, |h, &w| mix64(h ^ mix64(w)))
 }
 
 fn unit_f64(h: u64) -> f64 {
@@ -168,7 +170,8 @@ impl SensorModel {
         if self.bit_depth <= 8 {
             let raw: Vec<u8> = out.iter().map(|&v| v as u8).collect();
             FrameImage::Mono8(
-                GrayImage::from_raw(width, height, raw).unwrap_or_else(|| GrayImage::new(width, height)),
+                GrayImage::from_raw(width, height, raw)
+                    .unwrap_or_else(|| GrayImage::new(width, height)),
             )
         } else {
             FrameImage::Mono16(
@@ -187,7 +190,9 @@ mod tests {
     fn speckle_has_the_requested_contrast_and_grain() {
         let sp = Speckle::new(7, 0.25, 1.5);
         let n = 200;
-        let vals: Vec<f64> = (0..n * n).map(|i| sp.at((i % n) as i64, (i / n) as i64)).collect();
+        let vals: Vec<f64> = (0..n * n)
+            .map(|i| sp.at((i % n) as i64, (i / n) as i64))
+            .collect();
         let mean = vals.iter().sum::<f64>() / vals.len() as f64;
         let var = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / vals.len() as f64;
         let c = var.sqrt() / mean;
@@ -205,9 +210,13 @@ mod tests {
             }
             acc / cnt / var
         };
-        let s = 1.5 / 2.355;
-        let expect = (-1.0 / (2.0 * s * s) as f64).exp();
-        assert!((lag(1) - expect).abs() < 0.08, "lag1 {} vs {expect}", lag(1));
+        let s: f64 = 1.5 / 2.355;
+        let expect = (-1.0 / (2.0 * s * s)).exp();
+        assert!(
+            (lag(1) - expect).abs() < 0.08,
+            "lag1 {} vs {expect}",
+            lag(1)
+        );
         assert!(lag(4).abs() < 0.08, "lag4 {}", lag(4));
         // Deterministic: the same seed gives the same field.
         assert_eq!(Speckle::new(7, 0.25, 1.5).at(13, 17), sp.at(13, 17));
@@ -228,10 +237,21 @@ mod tests {
         let v = img.to_f32();
         let mean = v.iter().sum::<f32>() / v.len() as f32;
         let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / v.len() as f32).sqrt();
-        assert!((mean - 100.0).abs() < 0.1 && (sd - 2.0).abs() < 0.1, "{mean} {sd}");
-        let hot = m.expose(&[400.0, -5.0], 2, 1, 1).to_f32();
+        assert!(
+            (mean - 100.0).abs() < 0.1 && (sd - 2.0).abs() < 0.1,
+            "{mean} {sd}"
+        );
+        let quiet = SensorModel {
+            read_noise_dn: 0.0,
+            ..m
+        };
+        let hot = quiet.expose(&[400.0, -5.0], 2, 1, 1).to_f32();
         assert_eq!(hot, vec![255.0, 0.0]);
-        let m16 = SensorModel { bit_depth: 12, read_noise_dn: 0.0, ..m };
+        let m16 = SensorModel {
+            bit_depth: 12,
+            read_noise_dn: 0.0,
+            ..m
+        };
         let img16 = m16.expose(&[5000.0, 1234.4], 2, 1, 1);
         assert!(img16.is_16bit());
         assert_eq!(img16.to_f32(), vec![4095.0, 1234.0]);

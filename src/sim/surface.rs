@@ -25,7 +25,8 @@ impl ProbePose {
     /// The probe is first turned about its own axis, then tilted about the axis through the
     /// prism base centre, then offset radially and placed axially.
     pub fn pipe_from_probe(&self) -> Isometry3<f64> {
-        let spin = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.rotation_deg.to_radians());
+        let spin =
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.rotation_deg.to_radians());
         let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), self.tilt_deg.to_radians());
         let to_base = Translation3::new(0.0, 0.0, -self.prism_base_z_mm);
         let place = Translation3::new(self.radial_offset_mm, 0.0, self.axial_position_mm);
@@ -72,7 +73,12 @@ impl WallMarcher<'_> {
     /// Sphere tracing with a Lipschitz bound of the gap along the ray, so no tooth is skipped
     /// (the first hit is the visible one: shadowing by the teeth is exact), then a bracketed
     /// secant polish. `None` if the ray leaves the threaded length or never reaches the wall.
-    pub fn first_hit(&self, origin: &Point3<f64>, dir: &Vector3<f64>, t_max: f64) -> Option<WallHit> {
+    pub fn first_hit(
+        &self,
+        origin: &Point3<f64>,
+        dir: &Vector3<f64>,
+        t_max: f64,
+    ) -> Option<WallHit> {
         let th = self.thread;
         // Lipschitz bound of g(t) = rho(t) - r_wall(z(t), phi(t)).
         let slope = th.max_section_slope();
@@ -133,7 +139,11 @@ impl WallMarcher<'_> {
             if (b - a) < 1e-10 {
                 break;
             }
-            let s = if gb > ga { a - ga * (b - a) / (gb - ga) } else { 0.5 * (a + b) };
+            let s = if gb > ga {
+                a - ga * (b - a) / (gb - ga)
+            } else {
+                0.5 * (a + b)
+            };
             let m = if s > a && s < b { s } else { 0.5 * (a + b) };
             // Alternate secant and bisection for guaranteed shrinkage.
             let m = if k % 2 == 0 { m } else { 0.5 * (a + b) };
@@ -160,9 +170,12 @@ impl WallMarcher<'_> {
     /// Outward unit normal of the wall (pointing into the bore) at a point on it.
     pub fn normal(&self, p: &Point3<f64>) -> Vector3<f64> {
         let h = 1e-5;
-        let gx = self.gap_mm(&Point3::new(p.x + h, p.y, p.z)) - self.gap_mm(&Point3::new(p.x - h, p.y, p.z));
-        let gy = self.gap_mm(&Point3::new(p.x, p.y + h, p.z)) - self.gap_mm(&Point3::new(p.x, p.y - h, p.z));
-        let gz = self.gap_mm(&Point3::new(p.x, p.y, p.z + h)) - self.gap_mm(&Point3::new(p.x, p.y, p.z - h));
+        let gx = self.gap_mm(&Point3::new(p.x + h, p.y, p.z))
+            - self.gap_mm(&Point3::new(p.x - h, p.y, p.z));
+        let gy = self.gap_mm(&Point3::new(p.x, p.y + h, p.z))
+            - self.gap_mm(&Point3::new(p.x, p.y - h, p.z));
+        let gz = self.gap_mm(&Point3::new(p.x, p.y, p.z + h))
+            - self.gap_mm(&Point3::new(p.x, p.y, p.z - h));
         -Vector3::new(gx, gy, gz).normalize()
     }
 }
@@ -172,7 +185,12 @@ mod tests {
     use super::*;
     use crate::thread::spec::{PipeSize, ThreadErrors, ThreadForm};
 
-    fn brute_first_hit(m: &WallMarcher, o: &Point3<f64>, d: &Vector3<f64>, t_max: f64) -> Option<f64> {
+    fn brute_first_hit(
+        m: &WallMarcher,
+        o: &Point3<f64>,
+        d: &Vector3<f64>,
+        t_max: f64,
+    ) -> Option<f64> {
         let n = 400_000;
         let mut prev = m.gap_mm(o);
         for i in 1..=n {
@@ -189,7 +207,8 @@ mod tests {
     #[test]
     fn first_hit_matches_a_brute_force_scan_including_grazing_rays() {
         for form in [ThreadForm::Api10Rd, ThreadForm::Buttress] {
-            let th = InternalThread::new(form, PipeSize::Tubing2_7_8, ThreadErrors::default()).expect("ok");
+            let th = InternalThread::new(form, PipeSize::Tubing2_7_8, ThreadErrors::default())
+                .expect("ok");
             let m = WallMarcher::new(&th);
             let mut worst: f64 = 0.0;
             for k in 0..40 {

@@ -139,10 +139,10 @@ const fn inch(x: f64) -> f64 {
 pub const SPEC_TABLE: [ThreadSpec; 3] = [
     ThreadSpec {
         form: ThreadForm::Api10Rd,
-        tpi: 10.0,                        // [S]
-        pitch_mm: inch(0.100),            // [S] 2.540 mm
-        thread_height_mm: inch(0.0556),   // [S] 1.412 mm (= 0.626 p - 0.007 in [U])
-        included_angle_deg: 60.0,         // [S]
+        tpi: 10.0,                      // [S]
+        pitch_mm: inch(0.100),          // [S] 2.540 mm
+        thread_height_mm: inch(0.0556), // [S] 1.412 mm (= 0.626 p - 0.007 in [U])
+        included_angle_deg: 60.0,       // [S]
         shape: ToothShape::Round {
             crest_truncation_mm: inch(0.120 * 0.100 + 0.005), // [U] 0.120 p + 0.005 in
             root_truncation_mm: inch(0.120 * 0.100 + 0.002),  // [U] 0.120 p + 0.002 in
@@ -152,10 +152,10 @@ pub const SPEC_TABLE: [ThreadSpec; 3] = [
     },
     ThreadSpec {
         form: ThreadForm::Api8Rd,
-        tpi: 8.0,                       // [S]
-        pitch_mm: inch(0.125),          // [S] 3.175 mm
+        tpi: 8.0,                        // [S]
+        pitch_mm: inch(0.125),           // [S] 3.175 mm
         thread_height_mm: inch(0.07125), // [S] 1.810 mm
-        included_angle_deg: 60.0,       // [S]
+        included_angle_deg: 60.0,        // [S]
         shape: ToothShape::Round {
             crest_truncation_mm: inch(0.120 * 0.125 + 0.005), // [U]
             root_truncation_mm: inch(0.120 * 0.125 + 0.002),  // [U]
@@ -175,12 +175,12 @@ pub const SPEC_TABLE: [ThreadSpec; 3] = [
         },
         taper_mm_per_m: 62.5, // [S] 1:16 up to 13-3/8 in
         tolerances: Tolerances {
-            lead_per_in_mm: inch(0.003),      // [S]
-            lead_cumulative_mm: inch(0.004),  // [U]
-            taper_plus_mm_per_m: 3.5,         // [U] +0.0035 in/in
-            taper_minus_mm_per_m: 1.5,        // [U] -0.0015 in/in
-            height_plus_mm: inch(0.001),      // [U]
-            height_minus_mm: inch(0.001),     // [U]
+            lead_per_in_mm: inch(0.003),     // [S]
+            lead_cumulative_mm: inch(0.004), // [U]
+            taper_plus_mm_per_m: 3.5,        // [U] +0.0035 in/in
+            taper_minus_mm_per_m: 1.5,       // [U] -0.0015 in/in
+            height_plus_mm: inch(0.001),     // [U]
+            height_minus_mm: inch(0.001),    // [U]
         },
     },
 ];
@@ -301,14 +301,14 @@ impl InternalThread {
             value,
             expected: expected.into(),
         };
-        if !(errors.lead_error_mm_per_in.abs() <= 2.0) {
+        if errors.lead_error_mm_per_in.is_nan() || errors.lead_error_mm_per_in.abs() > 2.0 {
             return Err(impossible(
                 "lead error (mm/in)",
                 errors.lead_error_mm_per_in,
                 "-2 to 2",
             ));
         }
-        if !(errors.taper_error_mm_per_m.abs() <= 100.0) {
+        if errors.taper_error_mm_per_m.is_nan() || errors.taper_error_mm_per_m.abs() > 100.0 {
             return Err(impossible(
                 "taper error (mm/m)",
                 errors.taper_error_mm_per_m,
@@ -469,9 +469,7 @@ impl InternalThread {
     fn profile_max_slope(&self) -> f64 {
         match self.profile {
             Profile::Round { .. } => 3f64.sqrt(),
-            Profile::Buttress {
-                height, load_w, ..
-            } => height / load_w,
+            Profile::Buttress { height, load_w, .. } => height / load_w,
         }
     }
 
@@ -532,7 +530,11 @@ mod tests {
 
     #[test]
     fn round_section_is_continuous_and_spans_the_height() {
-        for form in [ThreadForm::Api10Rd, ThreadForm::Api8Rd, ThreadForm::Buttress] {
+        for form in [
+            ThreadForm::Api10Rd,
+            ThreadForm::Api8Rd,
+            ThreadForm::Buttress,
+        ] {
             let t = InternalThread::new(form, PipeSize::Tubing2_7_8, ThreadErrors::default())
                 .expect("nominal thread");
             let p = t.pitch_mm();
@@ -614,7 +616,10 @@ mod tests {
         // Crest radius shrinks into the box at half the taper on diameter.
         let d = t.crest_radius_mm(0.0) - t.crest_radius_mm(1000.0);
         assert!((d - 31.25).abs() < 1e-9);
-        assert_eq!(ThreadForm::parse("api-8rd").expect("known"), ThreadForm::Api8Rd);
+        assert_eq!(
+            ThreadForm::parse("api-8rd").expect("known"),
+            ThreadForm::Api8Rd
+        );
         assert!(ThreadForm::parse("m10").is_err());
     }
 }
