@@ -8,6 +8,8 @@ pub mod lm;
 pub mod model;
 pub mod stereo;
 pub mod target;
+pub mod verify;
+pub mod workflow;
 
 use std::path::PathBuf;
 
