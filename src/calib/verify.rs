@@ -79,12 +79,20 @@ fn epipolar_cost(cal: &Calibration, l: &[Point2<f64>], r: &[Point2<f64>]) -> f64
         .map(|(a, b)| {
             let (xl, yl) = cal.left.intrinsics.undistort_pixel(a.x, a.y);
             let (xr, yr) = cal.right.intrinsics.undistort_pixel(b.x, b.y);
-            Vector3::new(xr, yr, 1.0).dot(&(e * Vector3::new(xl, yl, 1.0))).abs()
+            Vector3::new(xr, yr, 1.0)
+                .dot(&(e * Vector3::new(xl, yl, 1.0)))
+                .abs()
         })
         .sum()
 }
 
-fn correct(k: &Intrinsics, pose: &Pose, obj: &[Point3<f64>], pts: &[Point2<f64>], radius: f64) -> Vec<Point2<f64>> {
+fn correct(
+    k: &Intrinsics,
+    pose: &Pose,
+    obj: &[Point3<f64>],
+    pts: &[Point2<f64>],
+    radius: f64,
+) -> Vec<Point2<f64>> {
     obj.iter()
         .zip(pts)
         .map(|(o, p)| match perspective_bias(k, pose, o, radius) {
@@ -95,7 +103,11 @@ fn correct(k: &Intrinsics, pose: &Pose, obj: &[Point3<f64>], pts: &[Point2<f64>]
 }
 
 /// Runs the dot-target check on rig images of a dot grid.
-pub fn verify_dots(set: &ImageSet, dots: &DotGrid, cal: &Calibration) -> Result<VerifyReport, CalibError> {
+pub fn verify_dots(
+    set: &ImageSet,
+    dots: &DotGrid,
+    cal: &Calibration,
+) -> Result<VerifyReport, CalibError> {
     let target = Target::Dots(dots.clone());
     let obj = target.object_points();
     let (cols, rows) = (dots.cols as usize, dots.rows as usize);
@@ -123,16 +135,27 @@ pub fn verify_dots(set: &ImageSet, dots: &DotGrid, cal: &Calibration) -> Result<
         }
         // Two passes: triangulate, fit the target pose, remove each centre's perspective bias.
         let (raw_l, raw_r) = (pl.clone(), pr.clone());
-        let mut pts3: Vec<Point3<f64>> = pl.iter().zip(&pr).map(|(a, b)| triangulate(cal, a, b)).collect();
+        let mut pts3: Vec<Point3<f64>> = pl
+            .iter()
+            .zip(&pr)
+            .map(|(a, b)| triangulate(cal, a, b))
+            .collect();
         for _ in 0..2 {
             let Some(pose_l) = kabsch(&obj, &pts3) else {
                 break;
             };
             let rr = cal.right_from_left.r() * pose_l.rotation();
-            let pose_r = Pose::from_parts(&rr, &(cal.right_from_left.r() * pose_l.t + cal.right_from_left.t()));
+            let pose_r = Pose::from_parts(
+                &rr,
+                &(cal.right_from_left.r() * pose_l.t + cal.right_from_left.t()),
+            );
             pl = correct(&cal.left.intrinsics, &pose_l, &obj, &raw_l, radius);
             pr = correct(&cal.right.intrinsics, &pose_r, &obj, &raw_r, radius);
-            pts3 = pl.iter().zip(&pr).map(|(a, b)| triangulate(cal, a, b)).collect();
+            pts3 = pl
+                .iter()
+                .zip(&pr)
+                .map(|(a, b)| triangulate(cal, a, b))
+                .collect();
         }
         for rr in 0..rows {
             for cc in 0..cols {
@@ -155,7 +178,10 @@ pub fn verify_dots(set: &ImageSet, dots: &DotGrid, cal: &Calibration) -> Result<
                 cols,
                 rows,
                 set.images.len(),
-                rejected.first().map(|(n, r)| format!(" ({n}: {r})")).unwrap_or_default()
+                rejected
+                    .first()
+                    .map(|(n, r)| format!(" ({n}: {r})"))
+                    .unwrap_or_default()
             ),
         });
     }

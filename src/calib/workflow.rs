@@ -63,7 +63,11 @@ pub fn load_image_set(dir: &Path) -> Result<ImageSet, CalibError> {
             })?;
             let (w, h) = (img.width() as usize, img.height() as usize);
             let scale = if img.is_16bit() { 255.0 / 65535.0 } else { 1.0 };
-            set.images.push(GreyImage::new(w, h, img.to_f32().into_iter().map(|v| v * scale).collect()));
+            set.images.push(GreyImage::new(
+                w,
+                h,
+                img.to_f32().into_iter().map(|v| v * scale).collect(),
+            ));
             set.names.push(rec.file.clone());
         }
     } else {
@@ -82,13 +86,18 @@ pub fn load_image_set(dir: &Path) -> Result<ImageSet, CalibError> {
         files.sort();
         for f in files {
             set.images.push(GreyImage::load(&f)?);
-            set.names.push(f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+            set.names.push(
+                f.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+            );
         }
     }
     let Some(first) = set.images.first() else {
         return Err(CalibError::NoUsableImages {
             dir: dir.to_path_buf(),
-            detail: "no image files (.png, .jpg, .jpeg, .bmp, .tif) and no capture manifest.json".into(),
+            detail: "no image files (.png, .jpg, .jpeg, .bmp, .tif) and no capture manifest.json"
+                .into(),
         });
     };
     set.size = [first.width as u32, first.height as u32];
@@ -96,7 +105,10 @@ pub fn load_image_set(dir: &Path) -> Result<ImageSet, CalibError> {
         if [i.width as u32, i.height as u32] != set.size {
             return Err(CalibError::Image {
                 path: dir.join(n),
-                message: format!("size {}x{} differs from the first image's {}x{}", i.width, i.height, set.size[0], set.size[1]),
+                message: format!(
+                    "size {}x{} differs from the first image's {}x{}",
+                    i.width, i.height, set.size[0], set.size[1]
+                ),
             });
         }
     }
@@ -105,21 +117,38 @@ pub fn load_image_set(dir: &Path) -> Result<ImageSet, CalibError> {
 
 /// Detects the target's features in an image (or in sensor columns [start, end) of it),
 /// returned in full-image pixels, target order.
-pub fn detect_target(img: &GreyImage, target: &Target, columns: Option<[u32; 2]>) -> Result<Vec<Point2<f64>>, DetectError> {
+pub fn detect_target(
+    img: &GreyImage,
+    target: &Target,
+    columns: Option<[u32; 2]>,
+) -> Result<Vec<Point2<f64>>, DetectError> {
     let (sub, off) = match columns {
         Some([a, b]) => (img.crop_columns(a as usize, b as usize), f64::from(a)),
         None => (img.clone(), 0.0),
     };
     let (cols, rows) = target.grid();
     let det = match target {
-        Target::Checkerboard(_) => detect_checkerboard(&sub, cols as usize, rows as usize, &CheckerboardOptions::default())?,
+        Target::Checkerboard(_) => detect_checkerboard(
+            &sub,
+            cols as usize,
+            rows as usize,
+            &CheckerboardOptions::default(),
+        )?,
         Target::Dots(d) => detect_dots(&sub, d, &DotOptions::default())?,
     };
-    Ok(det.points.into_iter().map(|p| Point2::new(p.x + off, p.y)).collect())
+    Ok(det
+        .points
+        .into_iter()
+        .map(|p| Point2::new(p.x + off, p.y))
+        .collect())
 }
 
 /// Views found in a set, and the images rejected with the reason.
-pub fn detect_views(set: &ImageSet, target: &Target, columns: Option<[u32; 2]>) -> (Vec<View>, Vec<(String, String)>) {
+pub fn detect_views(
+    set: &ImageSet,
+    target: &Target,
+    columns: Option<[u32; 2]>,
+) -> (Vec<View>, Vec<(String, String)>) {
     let obj = target.object_points();
     let mut views = Vec::new();
     let mut rejected = Vec::new();
@@ -137,7 +166,10 @@ pub fn detect_views(set: &ImageSet, target: &Target, columns: Option<[u32; 2]>) 
 }
 
 fn too_few(dir: &Path, found: usize, rejected: &[(String, String)], total: usize) -> CalibError {
-    let mut detail = format!("target found in {found} of {total} images, need at least {}", super::camera::MIN_VIEWS);
+    let mut detail = format!(
+        "target found in {found} of {total} images, need at least {}",
+        super::camera::MIN_VIEWS
+    );
     for (n, r) in rejected.iter().take(5) {
         detail.push_str(&format!("; {n}: {r}"));
     }
@@ -151,12 +183,19 @@ fn too_few(dir: &Path, found: usize, rejected: &[(String, String)], total: usize
 }
 
 /// Single-camera calibration of a folder.
-pub fn solve_mono(set: &ImageSet, target: &Target, opts: &SolveOptions) -> Result<(MonoCalibration, Vec<View>, Vec<(String, String)>), CalibError> {
+pub fn solve_mono(
+    set: &ImageSet,
+    target: &Target,
+    opts: &SolveOptions,
+) -> Result<(MonoCalibration, Vec<View>, Vec<(String, String)>), CalibError> {
     let (views, rejected) = detect_views(set, target, None);
     if views.len() < super::camera::MIN_VIEWS {
         return Err(too_few(&set.dir, views.len(), &rejected, set.images.len()));
     }
-    let centre = [(f64::from(set.size[0]) - 1.0) / 2.0, (f64::from(set.size[1]) - 1.0) / 2.0];
+    let centre = [
+        (f64::from(set.size[0]) - 1.0) / 2.0,
+        (f64::from(set.size[1]) - 1.0) / 2.0,
+    ];
     let cal = calibrate_camera(&views, set.size, centre, opts)?;
     Ok((cal, views, rejected))
 }
@@ -174,10 +213,17 @@ pub fn solve_stereo(
     let mut pairs = Vec::new();
     for (i, n) in left.0.names.iter().enumerate() {
         let rn = right.0.names.get(i);
-        let (Some(a), Some(b)) = (vl.iter().find(|v| &v.name == n), rn.and_then(|rn| vr.iter().find(|v| &v.name == rn))) else {
+        let (Some(a), Some(b)) = (
+            vl.iter().find(|v| &v.name == n),
+            rn.and_then(|rn| vr.iter().find(|v| &v.name == rn)),
+        ) else {
             continue;
         };
-        let name = if Some(n) == rn { n.clone() } else { format!("{n}+{}", rn.map(String::as_str).unwrap_or("")) };
+        let name = if Some(n) == rn {
+            n.clone()
+        } else {
+            format!("{n}+{}", rn.map(String::as_str).unwrap_or(""))
+        };
         pairs.push(StereoView {
             name,
             left: a.image_points.clone(),
@@ -189,10 +235,21 @@ pub fn solve_stereo(
         return Err(too_few(&left.0.dir, pairs.len(), &rej, left.0.images.len()));
     }
     let centre = |s: &ImageSet, c: Option<[u32; 2]>| match c {
-        Some([a, b]) => [(f64::from(a) + f64::from(b) - 1.0) / 2.0, (f64::from(s.size[1]) - 1.0) / 2.0],
-        None => [(f64::from(s.size[0]) - 1.0) / 2.0, (f64::from(s.size[1]) - 1.0) / 2.0],
+        Some([a, b]) => [
+            (f64::from(a) + f64::from(b) - 1.0) / 2.0,
+            (f64::from(s.size[1]) - 1.0) / 2.0,
+        ],
+        None => [
+            (f64::from(s.size[0]) - 1.0) / 2.0,
+            (f64::from(s.size[1]) - 1.0) / 2.0,
+        ],
     };
-    let cal = calibrate_stereo(&pairs, left.0.size, [centre(left.0, left.1), centre(right.0, right.1)], opts)?;
+    let cal = calibrate_stereo(
+        &pairs,
+        left.0.size,
+        [centre(left.0, left.1), centre(right.0, right.1)],
+        opts,
+    )?;
     Ok((cal, pairs, rej))
 }
 
@@ -227,7 +284,10 @@ pub fn build_calibration(
 ) -> Calibration {
     let (prism_faces, probe_from_left, note) = design_prism(rig);
     provenance.notes.push(note);
-    let cam = |k: Intrinsics, c: [u32; 2]| VirtualCameraCalib { columns: c, intrinsics: k };
+    let cam = |k: Intrinsics, c: [u32; 2]| VirtualCameraCalib {
+        columns: c,
+        intrinsics: k,
+    };
     Calibration {
         format_version: CALIBRATION_FORMAT_VERSION,
         image_size,
@@ -241,6 +301,6 @@ pub fn build_calibration(
 }
 
 /// The rig's design calibration (optics' true calibration of the nominal rig).
-fn design_calibration(_rig: &Rig) -> Calibration {
-    todo!("optics::true_calibration")
+fn design_calibration(rig: &Rig) -> Calibration {
+    crate::optics::true_calibration(rig)
 }

@@ -11,7 +11,6 @@ use crate::calib::target::{parse_pattern_size, Checkerboard, Target};
 use crate::calib::workflow;
 use crate::optics::rig::Rig;
 
-
 /// Calibration subcommands.
 #[derive(Debug, Subcommand)]
 pub enum CalibCommand {
@@ -107,7 +106,12 @@ fn options(a: &SolveArgs) -> anyhow::Result<SolveOptions> {
     Ok(base.fix(&names)?)
 }
 
-fn resolve_target(file: Option<&Path>, cb: Option<&str>, square: f64, recorded: Option<&Target>) -> anyhow::Result<(Target, String)> {
+fn resolve_target(
+    file: Option<&Path>,
+    cb: Option<&str>,
+    square: f64,
+    recorded: Option<&Target>,
+) -> anyhow::Result<(Target, String)> {
     if let Some(f) = file {
         let t = Target::load(f)?;
         return Ok((t, f.display().to_string()));
@@ -117,12 +121,20 @@ fn resolve_target(file: Option<&Path>, cb: Option<&str>, square: f64, recorded: 
         if !(square > 0.0) {
             bail!("--square {square}: expected a positive size in mm");
         }
-        let t = Target::Checkerboard(Checkerboard { cols, rows, square_mm: square, accuracy_um: None });
+        let t = Target::Checkerboard(Checkerboard {
+            cols,
+            rows,
+            square_mm: square,
+            accuracy_um: None,
+        });
         let d = t.describe();
         return Ok((t, d));
     }
     if let Some(t) = recorded {
-        return Ok((t.clone(), format!("{} (recorded in the capture manifest)", t.describe())));
+        return Ok((
+            t.clone(),
+            format!("{} (recorded in the capture manifest)", t.describe()),
+        ));
     }
     bail!("no target: pass --target FILE or --checkerboard COLSxROWS --square MM (the images record none)")
 }
@@ -130,31 +142,74 @@ fn resolve_target(file: Option<&Path>, cb: Option<&str>, square: f64, recorded: 
 fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
     let opts = options(&a)?;
     if a.out.exists() && !a.force {
-        bail!("{} exists: refusing to overwrite it (pass --force to replace it)", a.out.display());
+        bail!(
+            "{} exists: refusing to overwrite it (pass --force to replace it)",
+            a.out.display()
+        );
     }
     let date = crate::capture::now_iso8601();
     if let (Some(l), Some(r)) = (&a.left, &a.right) {
         let sl = workflow::load_image_set(l)?;
         let sr = workflow::load_image_set(r)?;
-        let (target, tdesc) = resolve_target(a.target.as_deref(), a.checkerboard.as_deref(), a.square, sl.target.as_ref())?;
+        let (target, tdesc) = resolve_target(
+            a.target.as_deref(),
+            a.checkerboard.as_deref(),
+            a.square,
+            sl.target.as_ref(),
+        )?;
         let rig = load_rig(a.rig.as_deref(), sl.rig.as_ref())?;
-        let (st, pairs, rejected) = workflow::solve_stereo((&sl, None), (&sr, None), &target, &opts)?;
+        let (st, pairs, rejected) =
+            workflow::solve_stereo((&sl, None), (&sr, None), &target, &opts)?;
         let full = [0, sl.size[0]];
-        return finish_stereo(&a, st, pairs, rejected, sl.size, (full, full), rig.as_ref(), tdesc, date);
+        return finish_stereo(
+            &a,
+            st,
+            pairs,
+            rejected,
+            sl.size,
+            (full, full),
+            rig.as_ref(),
+            tdesc,
+            date,
+        );
     }
     let Some(dir) = &a.images else {
         bail!("no images: pass --images DIR, or --left DIR --right DIR");
     };
     let set = workflow::load_image_set(dir)?;
-    let (target, tdesc) = resolve_target(a.target.as_deref(), a.checkerboard.as_deref(), a.square, set.target.as_ref())?;
+    let (target, tdesc) = resolve_target(
+        a.target.as_deref(),
+        a.checkerboard.as_deref(),
+        a.square,
+        set.target.as_ref(),
+    )?;
     if a.split_halves {
-        let rig = load_rig(a.rig.as_deref(), set.rig.as_ref())?.context("--split-halves needs the rig: pass --rig FILE (the capture records none)")?;
+        let rig = load_rig(a.rig.as_deref(), set.rig.as_ref())?
+            .context("--split-halves needs the rig: pass --rig FILE (the capture records none)")?;
         if rig.camera.width_px != set.size[0] || rig.camera.height_px != set.size[1] {
-            bail!("rig `{}` has a {}x{} sensor but the images are {}x{}", rig.name, rig.camera.width_px, rig.camera.height_px, set.size[0], set.size[1]);
+            bail!(
+                "rig `{}` has a {}x{} sensor but the images are {}x{}",
+                rig.name,
+                rig.camera.width_px,
+                rig.camera.height_px,
+                set.size[0],
+                set.size[1]
+            );
         }
         let cols = workflow::split_columns(&rig);
-        let (st, pairs, rejected) = workflow::solve_stereo((&set, Some(cols.0)), (&set, Some(cols.1)), &target, &opts)?;
-        return finish_stereo(&a, st, pairs, rejected, set.size, cols, Some(&rig), tdesc, date);
+        let (st, pairs, rejected) =
+            workflow::solve_stereo((&set, Some(cols.0)), (&set, Some(cols.1)), &target, &opts)?;
+        return finish_stereo(
+            &a,
+            st,
+            pairs,
+            rejected,
+            set.size,
+            cols,
+            Some(&rig),
+            tdesc,
+            date,
+        );
     }
     let (cal, views, rejected) = workflow::solve_mono(&set, &target, &opts)?;
     let k = cal.intrinsics;
@@ -166,14 +221,21 @@ fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
         per_image_rms_px: cal.per_image_rms_px.clone(),
         date,
         command: command_line(),
-        notes: rejected.iter().map(|(n, r)| format!("rejected {n}: {r}")).collect(),
+        notes: rejected
+            .iter()
+            .map(|(n, r)| format!("rejected {n}: {r}"))
+            .collect(),
     };
     let std: serde_json::Map<String, serde_json::Value> = crate::calib::camera::INTRINSIC_NAMES
         .iter()
         .zip(cal.std_devs)
         .map(|(n, s)| (n.to_string(), json!(s)))
         .collect();
-    let outliers: Vec<&str> = cal.outliers.iter().map(|&i| views[i].name.as_str()).collect();
+    let outliers: Vec<&str> = cal
+        .outliers
+        .iter()
+        .map(|&i| views[i].name.as_str())
+        .collect();
     let file = json!({
         "format_version": 1,
         "kind": "camera",
@@ -195,8 +257,16 @@ fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!("camera calibration from {} of {} images ({})", views.len(), set.images.len(), file["provenance"]["target"]);
-        println!("  fx {:.3} fy {:.3} cx {:.3} cy {:.3} skew {:.4}", k.fx, k.fy, k.cx, k.cy, k.skew);
+        println!(
+            "camera calibration from {} of {} images ({})",
+            views.len(),
+            set.images.len(),
+            file["provenance"]["target"]
+        );
+        println!(
+            "  fx {:.3} fy {:.3} cx {:.3} cy {:.3} skew {:.4}",
+            k.fx, k.fy, k.cx, k.cy, k.skew
+        );
         println!("  dist [k1 k2 p1 p2 k3] {:?}", k.dist);
         println!("  std  {:?}", cal.std_devs);
         println!("  rms {:.4} px; outlier images: {:?}", cal.rms_px, outliers);
@@ -235,12 +305,19 @@ fn finish_stereo(
         per_image_rms_px: st.per_view_rms_px.clone(),
         date,
         command: command_line(),
-        notes: rejected.iter().map(|(n, r)| format!("rejected {n}: {r}")).collect(),
+        notes: rejected
+            .iter()
+            .map(|(n, r)| format!("rejected {n}: {r}"))
+            .collect(),
     };
     let cal = workflow::build_calibration(&st, size, cols, rig, prov);
     cal.save(&a.out, a.force)?;
     let rvec = nalgebra::Rotation3::from_matrix_unchecked(st.right_from_left.r()).scaled_axis();
-    let outliers: Vec<&str> = st.outliers.iter().map(|&i| pairs[i].name.as_str()).collect();
+    let outliers: Vec<&str> = st
+        .outliers
+        .iter()
+        .map(|&i| pairs[i].name.as_str())
+        .collect();
     let report = json!({
         "left": st.left, "right": st.right,
         "rotation_vector": [rvec.x, rvec.y, rvec.z],
@@ -260,10 +337,20 @@ fn finish_stereo(
     } else {
         println!("stereo calibration from {} views", pairs.len());
         for (n, k) in [("left ", st.left), ("right", st.right)] {
-            println!("  {n} fx {:.3} fy {:.3} cx {:.3} cy {:.3} dist {:?}", k.fx, k.fy, k.cx, k.cy, k.dist);
+            println!(
+                "  {n} fx {:.3} fy {:.3} cx {:.3} cy {:.3} dist {:?}",
+                k.fx, k.fy, k.cx, k.cy, k.dist
+            );
         }
-        println!("  R (rotation vector, rad) {:?}  T (mm) {:?}", [rvec.x, rvec.y, rvec.z], st.right_from_left.translation);
-        println!("  baseline {:.4} mm; rms {:.4} px; outlier views: {:?}", st.baseline_mm, st.rms_px, outliers);
+        println!(
+            "  R (rotation vector, rad) {:?}  T (mm) {:?}",
+            [rvec.x, rvec.y, rvec.z],
+            st.right_from_left.translation
+        );
+        println!(
+            "  baseline {:.4} mm; rms {:.4} px; outlier views: {:?}",
+            st.baseline_mm, st.rms_px, outliers
+        );
         for (n, r) in &rejected {
             println!("  rejected {n}: {r}");
         }
@@ -276,20 +363,37 @@ fn run_verify(a: VerifyArgs) -> anyhow::Result<()> {
     let set = workflow::load_image_set(&a.images)?;
     let (target, _) = resolve_target(a.target.as_deref(), None, 0.0, set.target.as_ref())?;
     let Target::Dots(dots) = &target else {
-        bail!("calib verify needs a dot-grid target (kind = \"dots\"), got {}", target.describe());
+        bail!(
+            "calib verify needs a dot-grid target (kind = \"dots\"), got {}",
+            target.describe()
+        );
     };
     let cal = crate::calib::model::Calibration::load(&a.calib)?;
     let rep = crate::calib::verify::verify_dots(&set, dots, &cal)?;
-    let plot = a.plot.clone().unwrap_or_else(|| a.calib.with_file_name("verify-histogram.png"));
+    let plot = a
+        .plot
+        .clone()
+        .unwrap_or_else(|| a.calib.with_file_name("verify-histogram.png"));
     crate::calib::verify::histogram_png(&rep.errors_um, &plot)?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&json!({
-            "distances": rep.errors_um.len(), "max_error_um": rep.max_error_um, "mean_error_um": rep.mean_error_um,
-            "rms_error_um": rep.rms_error_um, "images_used": rep.images_used, "rejected": rep.rejected, "histogram": plot,
-        }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({
+                "distances": rep.errors_um.len(), "max_error_um": rep.max_error_um, "mean_error_um": rep.mean_error_um,
+                "rms_error_um": rep.rms_error_um, "images_used": rep.images_used, "rejected": rep.rejected, "histogram": plot,
+            }))?
+        );
     } else {
-        println!("dot-target check of {} on {} images: {} distances", a.calib.display(), rep.images_used.len(), rep.errors_um.len());
-        println!("  max {:.2} um, mean {:.2} um, rms {:.2} um", rep.max_error_um, rep.mean_error_um, rep.rms_error_um);
+        println!(
+            "dot-target check of {} on {} images: {} distances",
+            a.calib.display(),
+            rep.images_used.len(),
+            rep.errors_um.len()
+        );
+        println!(
+            "  max {:.2} um, mean {:.2} um, rms {:.2} um",
+            rep.max_error_um, rep.mean_error_um, rep.rms_error_um
+        );
         println!("  histogram: {}", plot.display());
     }
     Ok(())

@@ -33,7 +33,11 @@ impl Default for DotOptions {
 }
 
 /// Finds the dots of a dot-grid target, in grid order (row-major, right-handed in the image).
-pub fn detect_dots(img: &GreyImage, target: &DotGrid, opts: &DotOptions) -> Result<Detection, DetectError> {
+pub fn detect_dots(
+    img: &GreyImage,
+    target: &DotGrid,
+    opts: &DotOptions,
+) -> Result<Detection, DetectError> {
     let (w, h) = (img.width, img.height);
     // Integral image for the local mean.
     let mut ii = vec![0f64; (w + 1) * (h + 1)];
@@ -47,7 +51,8 @@ pub fn detect_dots(img: &GreyImage, target: &DotGrid, opts: &DotOptions) -> Resu
     let mean = |x: usize, y: usize| -> f64 {
         let (x0, y0) = (x.saturating_sub(opts.window), y.saturating_sub(opts.window));
         let (x1, y1) = ((x + opts.window + 1).min(w), (y + opts.window + 1).min(h));
-        let s = ii[y1 * (w + 1) + x1] - ii[y0 * (w + 1) + x1] - ii[y1 * (w + 1) + x0] + ii[y0 * (w + 1) + x0];
+        let s = ii[y1 * (w + 1) + x1] - ii[y0 * (w + 1) + x1] - ii[y1 * (w + 1) + x0]
+            + ii[y0 * (w + 1) + x0];
         s / ((x1 - x0) * (y1 - y0)) as f64
     };
     let mut dark = vec![false; w * h];
@@ -155,13 +160,22 @@ pub fn detect_dots(img: &GreyImage, target: &DotGrid, opts: &DotOptions) -> Resu
 
 /// Image offset (ellipse area centroid minus the projected circle centre) of a dot of
 /// `radius_mm` centred at `centre` on the target, seen at `pose` through `k`.
-pub fn perspective_bias(k: &Intrinsics, pose: &Pose, centre: &Point3<f64>, radius_mm: f64) -> Option<nalgebra::Vector2<f64>> {
+pub fn perspective_bias(
+    k: &Intrinsics,
+    pose: &Pose,
+    centre: &Point3<f64>,
+    radius_mm: f64,
+) -> Option<nalgebra::Vector2<f64>> {
     let c = k.project(&pose.apply(centre))?;
     let n = 96;
     let pts: Vec<Point2<f64>> = (0..n)
         .map(|i| {
             let a = std::f64::consts::TAU * f64::from(i) / f64::from(n);
-            let p = Point3::new(centre.x + radius_mm * a.cos(), centre.y + radius_mm * a.sin(), 0.0);
+            let p = Point3::new(
+                centre.x + radius_mm * a.cos(),
+                centre.y + radius_mm * a.sin(),
+                0.0,
+            );
             k.project(&pose.apply(&p))
         })
         .collect::<Option<Vec<_>>>()?;

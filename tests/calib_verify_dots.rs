@@ -1,0 +1,85 @@
+//! The dot-target check (paper Fig. 15) on the twin: rendered dot-grid views of the reference
+//! rig, reconstructed with the twin's true calibration, every grid-adjacent distance vs nominal.
+//! (With a calibration solved from rendered checkerboards: see calib/reference/README.md.)
+
+use threadgauge::calib::target::{DotGrid, Target};
+use threadgauge::calib::{verify, workflow};
+use threadgauge::optics::rig::Rig;
+use threadgauge::optics::{true_calibration, Probe};
+use threadgauge::sim::target::{poses_with_tilt, render_target_capture, TargetRenderOptions};
+
+const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+
+#[test]
+fn dot_distances_match_nominal_with_the_true_calibration() {
+    let rig = Rig::load(std::path::Path::new(RIG)).expect("hw/rigs/reference.toml");
+    let dots = DotGrid {
+        cols: 7,
+        rows: 9,
+        pitch_mm: 2.0,
+        dot_diameter_mm: 0.8,
+        accuracy_um: Some(1.5),
+    };
+    let target = Target::Dots(dots.clone());
+    // Verification views: tilted 10-25 deg (the calibration views go to 45).
+    let poses = poses_with_tilt(&Probe::new(&rig), &target, 8, 21, [10.0, 25.0]);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("dots");
+    render_target_capture(
+        &rig,
+        &target,
+        &poses,
+        &TargetRenderOptions::default(),
+        500,
+        &cap,
+    )
+    .expect("render");
+    let set = workflow::load_image_set(&cap).expect("load");
+    let cal = true_calibration(&rig);
+    let rep = verify::verify_dots(&set, &dots, &cal).expect("verify");
+    eprintln!(
+        "{} distances from {} images (rejected {:?}): max {:.2} um, mean {:.2} um, rms {:.2} um",
+        rep.errors_um.len(),
+        rep.images_used.len(),
+        rep.rejected,
+        rep.max_error_um,
+        rep.mean_error_um,
+        rep.rms_error_um
+    );
+    assert!(
+        rep.errors_um.len() >= 400,
+        "only {} distances",
+        rep.errors_um.len()
+    );
+    assert!(rep.mean_error_um <= 2.5, "mean {} um", rep.mean_error_um);
+    assert!(rep.max_error_um <= 5.0, "max {} um", rep.max_error_um);
+    let png = dir.path().join("hist.png");
+    verify::histogram_png(&rep.errors_um, &png).expect("histogram");
+    assert!(image::open(&png).is_ok());
+}
+
+#[test]
+fn a_checkerboard_capture_is_refused_by_verify() {
+    let rig = Rig::load(std::path::Path::new(RIG)).expect("rig");
+    let dots = DotGrid {
+        cols: 7,
+        rows: 9,
+        pitch_mm: 2.0,
+        dot_diameter_mm: 0.8,
+        accuracy_um: None,
+    };
+    let set = workflow::ImageSet {
+        dir: "blank".into(),
+        names: vec!["blank.png".into()],
+        images: vec![threadgauge::calib::detect::GreyImage::new(
+            64,
+            48,
+            vec![128.0; 64 * 48],
+        )],
+        target: None,
+        rig: None,
+        size: [64, 48],
+    };
+    let e = verify::verify_dots(&set, &dots, &true_calibration(&rig)).expect_err("no dots");
+    assert!(e.to_string().contains("none of 1 images"), "{e}");
+}
