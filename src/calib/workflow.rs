@@ -182,12 +182,15 @@ fn too_few(dir: &Path, found: usize, rejected: &[(String, String)], total: usize
     }
 }
 
+/// Images rejected by detection: (image name, reason).
+pub type Rejected = Vec<(String, String)>;
+
 /// Single-camera calibration of a folder.
 pub fn solve_mono(
     set: &ImageSet,
     target: &Target,
     opts: &SolveOptions,
-) -> Result<(MonoCalibration, Vec<View>, Vec<(String, String)>), CalibError> {
+) -> Result<(MonoCalibration, Vec<View>, Rejected), CalibError> {
     let (views, rejected) = detect_views(set, target, None);
     if views.len() < super::camera::MIN_VIEWS {
         return Err(too_few(&set.dir, views.len(), &rejected, set.images.len()));
@@ -206,7 +209,7 @@ pub fn solve_stereo(
     right: (&ImageSet, Option<[u32; 2]>),
     target: &Target,
     opts: &SolveOptions,
-) -> Result<(StereoCalibration, Vec<StereoView>, Vec<(String, String)>), CalibError> {
+) -> Result<(StereoCalibration, Vec<StereoView>, Rejected), CalibError> {
     let (vl, mut rej) = detect_views(left.0, target, left.1);
     let (vr, rej_r) = detect_views(right.0, target, right.1);
     rej.extend(rej_r);

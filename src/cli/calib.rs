@@ -118,7 +118,7 @@ fn resolve_target(
     }
     if let Some(s) = cb {
         let (cols, rows) = parse_pattern_size(s)?;
-        if !(square > 0.0) {
+        if square.is_nan() || square <= 0.0 {
             bail!("--square {square}: expected a positive size in mm");
         }
         let t = Target::Checkerboard(Checkerboard {
