@@ -18,6 +18,34 @@ pub enum CalibCommand {
     Solve(SolveArgs),
     /// Check a calibration against a dot target: dot-to-dot distances vs nominal.
     Verify(VerifyArgs),
+    /// Record a calibration capture (only `--camera sim` so far: the twin renders the target).
+    Capture(CaptureArgs),
+}
+
+/// Arguments of `calib capture`.
+#[derive(Debug, Args)]
+pub struct CaptureArgs {
+    /// Camera id; only `sim` (the digital twin) is supported yet.
+    #[arg(long)]
+    pub camera: String,
+    /// Target TOML file.
+    #[arg(long)]
+    pub target: PathBuf,
+    /// Rig file (the twin's optics).
+    #[arg(long, default_value = "hw/rigs/reference.toml")]
+    pub rig: PathBuf,
+    /// Output capture directory (must not hold a capture).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of views.
+    #[arg(long, default_value_t = 20)]
+    pub frames: usize,
+    /// Tilt range of the views, degrees (min,max).
+    #[arg(long, value_delimiter = ',', default_values_t = [28.0, 45.0])]
+    pub tilt_deg: Vec<f64>,
+    /// Seed of the poses and the noise.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
 }
 
 /// Arguments of `calib solve`.
@@ -89,6 +117,7 @@ pub fn run(cmd: CalibCommand) -> anyhow::Result<()> {
     match cmd {
         CalibCommand::Solve(a) => run_solve(a),
         CalibCommand::Verify(a) => run_verify(a),
+        CalibCommand::Capture(a) => run_capture(a),
     }
 }
 
@@ -396,5 +425,36 @@ fn run_verify(a: VerifyArgs) -> anyhow::Result<()> {
         );
         println!("  histogram: {}", plot.display());
     }
+    Ok(())
+}
+
+fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
+    if a.camera != "sim" {
+        bail!("calib capture --camera {}: only `sim` is supported yet (live capture from real cameras is not built)", a.camera);
+    }
+    let [t0, t1] = a.tilt_deg[..] else {
+        bail!(
+            "--tilt-deg: expected MIN,MAX in degrees, got {:?}",
+            a.tilt_deg
+        );
+    };
+    let target = Target::load(&a.target)?;
+    let rig = Rig::load(&a.rig)?;
+    let probe = crate::optics::Probe::new(&rig);
+    let poses = crate::sim::target::poses_with_tilt(&probe, &target, a.frames, a.seed, [t0, t1]);
+    let m = crate::sim::target::render_target_capture(
+        &rig,
+        &target,
+        &poses,
+        &crate::sim::target::TargetRenderOptions::default(),
+        a.seed * 1000,
+        &a.out,
+    )?;
+    println!(
+        "rendered {} views of {} into {}",
+        m.frames.len(),
+        target.describe(),
+        a.out.display()
+    );
     Ok(())
 }
