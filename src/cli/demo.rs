@@ -89,6 +89,61 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         t.thread_height_mm(),
         t.taper_mm_per_m()
     );
+    // Measure the frame with the pipeline, as `threadgauge replay` would.
+    let cap = crate::capture::Capture::open(&capture)?;
+    let calib = crate::calib::model::Calibration::load(&capture.join("calib.json"))?;
+    let nominal = crate::thread::params::ThreadNominal::from_spec(t.spec.form.spec());
+    let mut pipe = crate::vision::pipeline::Pipeline::new(
+        &calib,
+        sim.rig(),
+        &nominal,
+        crate::vision::pipeline::PipelineOptions::default(),
+    )?;
+    let rec = cap
+        .manifest
+        .frames
+        .first()
+        .context("the demo capture holds no frame")?;
+    let img = cap.read_frame(rec)?;
+    let res = pipe.measure_frame(&img)?;
+    match &res.params {
+        Some(p) => {
+            println!(
+                "measured from the frame ({:.1} ms):",
+                res.timing.total / 1000.0
+            );
+            println!(
+                "  {:<14} {:>10} {:>10} {:>10}",
+                "", "measured", "truth", "error"
+            );
+            for (name, m, tr, unit) in [
+                ("pitch", p.pitch_mm, t.pitch_mm(), "mm"),
+                (
+                    "thread height",
+                    p.thread_height_mm,
+                    t.thread_height_mm(),
+                    "mm",
+                ),
+                ("taper", p.taper_mm_per_m, t.taper_mm_per_m(), "mm/m"),
+            ] {
+                println!("  {name:<14} {m:>10.4} {tr:>10.4} {:>+10.4} {unit}", m - tr);
+            }
+            println!(
+                "  verdict: {} (lead error {:+.4} mm/in, {} teeth)",
+                p.verdict.as_str(),
+                p.lead_error_per_inch_mm,
+                p.teeth
+            );
+        }
+        None => println!("the frame could not be measured"),
+    }
+    for f in &res.failures {
+        println!("  face {} failed at {:?}: {}", f.face, f.stage, f.reason);
+    }
+    println!(
+        "measure it yourself:  threadgauge replay {} --truth",
+        capture.display()
+    );
     println!(
         "look at the frame with any image viewer, e.g.  xdg-open {}/frames/000000.png",
         capture.display()

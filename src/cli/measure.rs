@@ -58,10 +58,12 @@ pub struct ReplayArgs {
 
 /// The nominal thread for a form name.
 pub fn thread_nominal(name: &str) -> anyhow::Result<ThreadNominal> {
-    match name {
-        "api-10rd" => Ok(ThreadNominal::api_round(10)),
-        "api-8rd" => Ok(ThreadNominal::api_round(8)),
-        other => bail!("--thread {other}: unknown thread form (expected api-10rd or api-8rd)"),
+    match crate::thread::spec::ThreadForm::parse(name) {
+        Ok(crate::thread::spec::ThreadForm::Buttress) => {
+            bail!("--thread buttress: the measurement fits round-thread forms only (api-10rd, api-8rd)")
+        }
+        Ok(form) => Ok(ThreadNominal::from_spec(form.spec())),
+        Err(e) => bail!("--thread {name}: {e}"),
     }
 }
 

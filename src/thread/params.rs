@@ -101,7 +101,6 @@ pub struct ThreadNominal {
 }
 
 impl ThreadNominal {
-    #[cfg(any())]
     /// From the project's thread table ([`crate::thread::spec`]). Round threads only: the
     /// tooth-form fit models symmetric flanks with crest and root arcs.
     pub fn from_spec(spec: &crate::thread::spec::ThreadSpec) -> ThreadNominal {

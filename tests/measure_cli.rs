@@ -1,0 +1,144 @@
+//! `threadgauge replay` and `measure` end to end on a capture rendered by `threadgauge simulate`:
+//! one JSON line per frame with the listed keys, a frame that is not an image reported while the
+//! replay goes on, the summary with the truth's errors, and a PLY from `measure`.
+
+use serde_json::Value;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_threadgauge"))
+}
+
+#[test]
+fn replay_and_measure_a_simulated_capture() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("cap");
+    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+    let out = bin()
+        .args([
+            "simulate", "--rig", rig, "--thread", "api-10rd", "--frames", "3", "--seed", "4",
+        ])
+        .args(["--rotate-deg-per-frame", "5", "--out"])
+        .arg(&cap)
+        .output()
+        .expect("run simulate");
+    assert!(
+        out.status.success(),
+        "simulate: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Keep a good frame for `measure`, then break frame 1.
+    let good = dir.path().join("good.png");
+    std::fs::copy(cap.join("frames/000000.png"), &good).expect("copy frame");
+    std::fs::write(cap.join("frames/000001.png"), b"not a png").expect("corrupt frame");
+
+    let out = bin()
+        .arg("replay")
+        .arg(&cap)
+        .args(["--json", "--truth"])
+        .output()
+        .expect("replay");
+    assert!(
+        out.status.success(),
+        "replay: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    assert_eq!(lines.len(), 4, "3 frames + summary: {text}");
+    for (i, l) in lines[..3].iter().enumerate() {
+        assert_eq!(l["frame"].as_u64(), Some(i as u64));
+    }
+    assert!(
+        lines[1]["error"]
+            .as_str()
+            .unwrap_or("")
+            .contains("not a readable image"),
+        "{}",
+        lines[1]
+    );
+    for l in [&lines[0], &lines[2]] {
+        for key in [
+            "pitch_mm",
+            "lead_error_per_inch_mm",
+            "teeth",
+            "thread_height_mm",
+            "taper_mm_per_m",
+            "verdict",
+            "sections",
+        ] {
+            assert!(!l[key].is_null(), "missing {key}: {l}");
+        }
+        for stage in [
+            "decode",
+            "extract",
+            "stereo",
+            "triangulate",
+            "params",
+            "total",
+        ] {
+            assert!(
+                l["timing_us"][stage].as_f64().is_some(),
+                "timing {stage}: {l}"
+            );
+        }
+        assert_eq!(l["verdict"], "pass", "{l}");
+        assert!(
+            l["error"]["thread_height_mm"]
+                .as_f64()
+                .map(|e| e.abs() < 0.015)
+                .unwrap_or(false),
+            "{l}"
+        );
+    }
+    let s = &lines[3]["summary"];
+    assert_eq!(s["frames_measured"].as_u64(), Some(2), "{s}");
+    for key in ["pitch_mm", "thread_height_mm", "taper_mm_per_m"] {
+        assert!(
+            s[key].as_f64().is_some() && s["spread"][key].as_f64().is_some(),
+            "{key}: {s}"
+        );
+        assert!(s["error"][key].as_f64().is_some(), "{key}: {s}");
+    }
+    assert_eq!(s["verdict"], "pass");
+
+    let ply = dir.path().join("p.ply");
+    let out = bin()
+        .arg("measure")
+        .arg(&good)
+        .args(["--rig", rig, "--calib"])
+        .arg(cap.join("calib.json"))
+        .args(["--thread", "api-10rd", "--json", "--ply"])
+        .arg(&ply)
+        .output()
+        .expect("measure");
+    assert!(
+        out.status.success(),
+        "measure: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["verdict"], "pass", "{v}");
+    let ply_text = std::fs::read_to_string(&ply).expect("ply");
+    assert!(ply_text.starts_with("ply\n"));
+
+    // A frame of the wrong size is refused with the reason.
+    let small = dir.path().join("small.png");
+    image::GrayImage::new(64, 48).save(&small).expect("save");
+    let out = bin()
+        .arg("measure")
+        .arg(&small)
+        .args(["--rig", rig, "--calib"])
+        .arg(cap.join("calib.json"))
+        .output()
+        .expect("measure small");
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("64x48"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
