@@ -7,6 +7,7 @@ pub mod capture;
 pub mod render;
 pub mod sensor;
 pub mod surface;
+pub mod target;
 
 pub use capture::{write_capture, LaserMode};
 pub use render::{LitSection, SimError, SimOptions, Simulator};
