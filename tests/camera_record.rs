@@ -54,7 +54,11 @@ fn write_capture(out: &Path, n: u64) {
 #[test]
 fn cameras_json_lists_sim_with_all_fields() {
     let out = bin().args(["cameras", "--json"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     let cams: Vec<serde_json::Value> = text
         .lines()
@@ -79,7 +83,11 @@ fn record_from_replay_writes_a_valid_capture_and_refuses_overwrite() {
         .arg(&out)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let cap = Capture::open(&out).unwrap();
     let m = &cap.manifest;
     assert!(m.complete);
@@ -124,7 +132,10 @@ fn record_with_unknown_camera_names_the_problem() {
 #[cfg(feature = "genicam")]
 #[test]
 fn record_from_the_aravis_fake_camera() {
-    let list = bin().args(["cameras", "--json", "--fake"]).output().unwrap();
+    let list = bin()
+        .args(["cameras", "--json", "--fake"])
+        .output()
+        .unwrap();
     let text = String::from_utf8(list.stdout).unwrap();
     let id = text
         .lines()
@@ -135,14 +146,23 @@ fn record_from_the_aravis_fake_camera() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("rec");
     let run = bin()
-        .args(["record", "--fake", "--camera", &id, "--frames", "5", "--fps", "20", "--out"])
+        .args([
+            "record", "--fake", "--camera", &id, "--frames", "5", "--fps", "20", "--out",
+        ])
         .arg(&out)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let cap = Capture::open(&out).unwrap();
     assert!(cap.manifest.complete);
-    assert_eq!(cap.manifest.frames.len() as u64 + cap.manifest.frames_failed, 5);
+    assert_eq!(
+        cap.manifest.frames.len() as u64 + cap.manifest.frames_failed,
+        5
+    );
     assert!(!cap.manifest.frames.is_empty());
     cap.read_frame(&cap.manifest.frames[0]).unwrap();
 }
