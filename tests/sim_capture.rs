@@ -136,7 +136,7 @@ fn bad_flags_give_clear_errors() {
         (&["--frames", "0"], "--frames 0"),
         (&["--height-error-mm", "0.6"], "height error"),
         (&["--laser", "blink"], "invalid value 'blink'"),
-        (&["--target", "dots"], "--target"),
+        (&["--target", "grid"], "invalid value 'grid'"),
     ];
     for (extra, expect) in cases {
         let mut args = vec!["simulate", "--rig", RIG, "--out", out];
@@ -257,4 +257,36 @@ fn deliberate_errors_are_rendered_into_the_true_profiles() {
     assert!((t0 - 62.5).abs() < 1.5, "taper {t0}");
     assert!((t1 - 70.5).abs() < 1.5, "taper {t1}");
     assert!((h0 - h1 - 0.15).abs() < 0.01 && (t1 - t0 - 8.0).abs() < 0.5);
+}
+
+#[test]
+fn simulate_target_renders_a_calibration_capture() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("dots");
+    let o = threadgauge(&[
+        "simulate",
+        "--rig",
+        RIG,
+        "--target",
+        "dots",
+        "--frames",
+        "1",
+        "--seed",
+        "2",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(
+        o.status.success(),
+        "simulate --target failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let cap = Capture::open(&out).expect("capture");
+    assert_eq!(cap.manifest.frames.len(), 1);
+    assert!(cap
+        .manifest
+        .target
+        .as_deref()
+        .is_some_and(|t| t.contains("dots")));
+    assert!(cap.calib_path().is_some());
 }

@@ -159,10 +159,7 @@ pub fn build_simulator(args: &SimulateArgs) -> anyhow::Result<Simulator> {
 /// Runs `simulate`.
 pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
     if let Some(t) = args.target {
-        bail!(
-            "--target {t:?}: calibration target rendering (src/sim/target.rs) is not available yet \
-             in this build"
-        );
+        return run_target(&args, t);
     }
     let sim = build_simulator(&args)?;
     let laser = match args.laser {
@@ -185,6 +182,62 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
         "wrote {} frames of {} to {} (manifest.json, frames/, truth.json, calib.json)",
         manifest.frames.len(),
         args.thread,
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Renders calibration target images (laser off) with `sim::target`, one target pose per frame.
+fn run_target(args: &SimulateArgs, kind: TargetArg) -> anyhow::Result<()> {
+    use crate::calib::target::{Checkerboard, DotGrid, Target};
+    use crate::sim::target::{
+        calibration_poses, poses_with_tilt, render_target_capture, TargetRenderOptions,
+    };
+    let rig = Rig::load(&args.rig)?;
+    if !(args.noise.is_finite() && args.noise >= 0.0 && args.noise <= 100.0) {
+        bail!(
+            "--noise {}: expected a read noise between 0 and 100 DN",
+            args.noise
+        );
+    }
+    if args.frames == 0 || args.frames > 1000 {
+        bail!("--frames {}: expected 1 to 1000 target frames", args.frames);
+    }
+    let probe = crate::optics::Probe::new(&rig);
+    let n = args.frames as usize;
+    let (target, poses) = match kind {
+        TargetArg::Checkerboard => {
+            let t = Target::Checkerboard(Checkerboard {
+                cols: 9,
+                rows: 13,
+                square_mm: 1.8,
+                accuracy_um: Some(1.0),
+            });
+            let poses = calibration_poses(&probe, &t, n, args.seed);
+            (t, poses)
+        }
+        TargetArg::Dots => {
+            let t = Target::Dots(DotGrid {
+                cols: 7,
+                rows: 9,
+                pitch_mm: 2.0,
+                dot_diameter_mm: 0.8,
+                accuracy_um: Some(1.5),
+            });
+            let poses = poses_with_tilt(&probe, &t, n, args.seed, [0.0, 15.0]);
+            (t, poses)
+        }
+    };
+    let opts = TargetRenderOptions {
+        noise_dn: args.noise,
+        ..TargetRenderOptions::default()
+    };
+    let m = render_target_capture(&rig, &target, &poses, &opts, args.seed, &args.out)
+        .with_context(|| format!("writing target capture {}", args.out.display()))?;
+    println!(
+        "wrote {} target frames ({}) to {}",
+        m.frames.len(),
+        target.describe(),
         args.out.display()
     );
     Ok(())
