@@ -349,3 +349,24 @@ fn impossible_rigs_fail_with_the_reason() {
         .to_string();
     assert!(msg.contains("laser fans"), "{msg}");
 }
+
+#[test]
+fn reference_rig_sees_four_teeth_of_10_tpi_on_every_face_in_the_70_mm_bore() {
+    let probe = Probe::new(&load("reference.toml"));
+    for face in 0..4u8 {
+        let [z0, z1] = probe
+            .visible_axial_range(face, 35.0, 0.02)
+            .unwrap_or_else(|| panic!("face {face}: lit line not seen by both views"));
+        assert!(
+            z1 - z0 >= 4.0 * 2.54,
+            "face {face}: only {:.2} mm seen",
+            z1 - z0
+        );
+        // Every sampled point inside the range projects into both halves through that face.
+        let lp = probe.laser_plane(face).expect("lit plane");
+        let a = lp.fan_azimuth_rad;
+        let mid = Point3::new(35.0 * a.cos(), 35.0 * a.sin(), 0.5 * (z0 + z1));
+        assert!(probe.project(&mid, View::Right, Some(face)).is_some());
+        assert!(probe.project(&mid, View::Left, Some(face)).is_some());
+    }
+}

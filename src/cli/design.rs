@@ -203,6 +203,21 @@ fn print_design(args: &DesignArgs) -> anyhow::Result<()> {
             note
         );
     }
+    if let Some(p) = &args.common.rig {
+        let rig = Rig::load(p)?;
+        let probe = crate::optics::Probe::new(&rig);
+        for k in 0..4u8 {
+            match probe.visible_axial_range(k, inp.r_mm, 0.02) {
+                Some([z0, z1]) => println!(
+                    "face {k}: lit line on a {:.1} mm bore seen by both views for z = {z0:.2}..{z1:.2} mm: {:.2} mm = {:.1} teeth of 10 TPI (rig optics with distortion, smooth bore)",
+                    2.0 * inp.r_mm,
+                    z1 - z0,
+                    (z1 - z0) / 2.54
+                ),
+                None => println!("face {k}: lit line on a {:.1} mm bore is not seen by both views", 2.0 * inp.r_mm),
+            }
+        }
+    }
     println!(
         "virtual camera centres: O_r = ({:.4}, {:.4}, {:.4}) mm, O_l = ({:.4}, {:.4}, {:.4}) mm",
         o_r.x, o_r.y, o_r.z, o_l.x, o_l.y, o_l.z

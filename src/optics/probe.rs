@@ -247,6 +247,43 @@ impl Probe {
         out
     }
 
+    /// Axial range [z0, z1] (mm, probe frame) of the lit line on a coaxial bore of radius
+    /// `radius_mm` through face `face` that both virtual cameras see (smooth bore, no tooth
+    /// shadowing), sampled every `step_mm`; the longest contiguous run.
+    pub fn visible_axial_range(&self, face: u8, radius_mm: f64, step_mm: f64) -> Option<[f64; 2]> {
+        let lp = self.laser_plane(face)?;
+        let az = lp.fan_azimuth_rad;
+        let z_lo = self.prism.apex().z - 4.0 * radius_mm;
+        let z_hi = self.prism.h_mm + 4.0 * radius_mm;
+        let n = ((z_hi - z_lo) / step_mm).ceil() as usize;
+        let (mut best, mut run): (Option<[f64; 2]>, Option<f64>) = (None, None);
+        for i in 0..=n {
+            let z = z_lo + i as f64 * step_mm;
+            let p = Point3::new(radius_mm * az.cos(), radius_mm * az.sin(), z);
+            let seen = [View::Right, View::Left]
+                .iter()
+                .all(|&v| self.project(&p, v, Some(face)).is_some());
+            match (seen, run) {
+                (true, None) => run = Some(z),
+                (false, Some(z0)) => {
+                    let cand = [z0, z - step_mm];
+                    if best.is_none_or(|b| cand[1] - cand[0] > b[1] - b[0]) {
+                        best = Some(cand);
+                    }
+                    run = None;
+                }
+                _ => {}
+            }
+        }
+        if let Some(z0) = run {
+            let cand = [z0, z_hi];
+            if best.is_none_or(|b| cand[1] - cand[0] > b[1] - b[0]) {
+                best = Some(cand);
+            }
+        }
+        best
+    }
+
     /// The lit plane of prism face `face`, if a fan hits it.
     pub fn laser_plane(&self, face: u8) -> Option<&LaserPlane> {
         self.laser_planes.iter().find(|l| l.face == face)
