@@ -120,13 +120,85 @@ impl SimCamera {
     }
 }
 
-/// The digital twin's reference scene, once `crate::sim` provides a renderer.
+/// Reference rig of the default scene, built in so `sim` opens from anywhere.
+const REFERENCE_RIG: &str = include_str!("../../../hw/rigs/reference.toml");
+
+/// The digital twin's reference scene: the reference rig in a 2-7/8 in API 10-round box.
 fn default_renderer() -> Result<Box<dyn SimRenderer>, CameraError> {
-    Err(CameraError::Unsupported {
+    let unsupported = |detail: String| CameraError::Unsupported {
         id: "sim".into(),
-        what: "the digital-twin scene".into(),
-        detail: "crate::sim has no frame renderer on main yet; pass SimOptions::renderer".into(),
-    })
+        what: "the digital-twin reference scene".into(),
+        detail,
+    };
+    let rig = crate::optics::rig::Rig::parse(
+        REFERENCE_RIG,
+        std::path::Path::new("hw/rigs/reference.toml"),
+    )
+    .map_err(|e| unsupported(e.to_string()))?;
+    let thread = crate::thread::spec::InternalThread::new(
+        crate::thread::spec::ThreadForm::Api10Rd,
+        crate::thread::spec::PipeSize::Tubing2_7_8,
+        crate::thread::spec::ThreadErrors::default(),
+    )
+    .map_err(|e| unsupported(e.to_string()))?;
+    let sim = crate::sim::Simulator::new(&rig, thread, crate::sim::SimOptions::default())
+        .map_err(|e| unsupported(e.to_string()))?;
+    Ok(Box::new(TwinRenderer { sim }))
+}
+
+/// [`SimRenderer`] over the digital twin's [`crate::sim::Simulator`].
+pub struct TwinRenderer {
+    sim: crate::sim::Simulator,
+}
+
+impl TwinRenderer {
+    /// Serves frames of an already configured simulator.
+    pub fn new(sim: crate::sim::Simulator) -> TwinRenderer {
+        TwinRenderer { sim }
+    }
+}
+
+impl SimRenderer for TwinRenderer {
+    fn size(&self) -> (u32, u32) {
+        let c = &self.sim.rig().camera;
+        (c.width_px, c.height_px)
+    }
+
+    fn render_lit(&mut self, seq: u64, format: PixelFormat, dst: &mut [u8]) {
+        let (image, _truth) = self.sim.render_frame(seq, true);
+        copy_frame(&image, format, dst);
+    }
+
+    fn probe_rotation_deg(&self, seq: u64) -> Option<f64> {
+        Some(self.sim.pose(seq).rotation_deg)
+    }
+}
+
+/// Copies a rendered frame into a buffer of `format`, rescaling the bit depth.
+fn copy_frame(image: &crate::capture::FrameImage, format: PixelFormat, dst: &mut [u8]) {
+    use crate::capture::FrameImage;
+    match (image, format) {
+        (FrameImage::Mono8(i), PixelFormat::Mono8) => {
+            let n = dst.len().min(i.as_raw().len());
+            dst[..n].copy_from_slice(&i.as_raw()[..n]);
+        }
+        (FrameImage::Mono8(i), f) => {
+            let shift = f.bit_depth() - 8;
+            for (d, &v) in dst.chunks_exact_mut(2).zip(i.as_raw()) {
+                d.copy_from_slice(&((v as u16) << shift).to_le_bytes());
+            }
+        }
+        (FrameImage::Mono16(i), PixelFormat::Mono8) => {
+            for (d, &v) in dst.iter_mut().zip(i.as_raw()) {
+                *d = (v >> 8) as u8;
+            }
+        }
+        (FrameImage::Mono16(i), _) => {
+            for (d, &v) in dst.chunks_exact_mut(2).zip(i.as_raw()) {
+                d.copy_from_slice(&v.to_le_bytes());
+            }
+        }
+    }
 }
 
 impl Camera for SimCamera {
