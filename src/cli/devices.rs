@@ -70,6 +70,15 @@ pub struct RunArgs {
     /// Calibration file (JSON).
     #[arg(long)]
     pub calib: PathBuf,
+    /// Thread form measured: api-10rd or api-8rd.
+    #[arg(long, default_value = "api-10rd")]
+    pub thread: String,
+    /// Stop after this many frames (default: run until Ctrl-C).
+    #[arg(long)]
+    pub frames: Option<u64>,
+    /// Free-run frame rate, frames per second.
+    #[arg(long)]
+    pub fps: Option<f64>,
     /// Results as JSON lines.
     #[arg(long)]
     pub json: bool,
@@ -278,13 +287,85 @@ fn report_event(ev: &AcqEvent) {
     }
 }
 
-/// Runs `run`.
+/// Runs `run`: laser on, camera free-running, every frame measured in the real-time thread.
 pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
-    let _ = (&args.rig, &args.calib, args.json, &args.laser);
-    bail!(
-        "run --camera {}: the rig loop needs the digital twin's frame renderer (crate::sim) and \
-         the measurement pipeline's per-frame entry point, which are not on main yet; the frame \
-         path (acquire), cameras and laser driver are ready (see docs/acquisition.md)",
-        args.camera
+    let rig = crate::optics::rig::Rig::load(&args.rig)?;
+    let calib = crate::calib::model::Calibration::load(&args.calib)?;
+    let nominal = super::measure::thread_nominal(&args.thread)?;
+    let mut pipeline = crate::vision::pipeline::Pipeline::new(
+        &calib,
+        &rig,
+        &nominal,
+        crate::vision::pipeline::PipelineOptions::default(),
     )
+    .with_context(|| {
+        format!(
+            "setting up the measurement for rig {} and calibration {}",
+            args.rig.display(),
+            args.calib.display()
+        )
+    })?;
+    let mut cam = camera::open(&args.camera)?;
+    cam.configure(&CameraConfig {
+        frame_rate_hz: args.fps,
+        ..CameraConfig::default()
+    })?;
+    let laser_line = LaserLine::new(LaserState::Unknown);
+    cam.attach_laser(laser_line.clone());
+    let laser = open_laser(&args.laser)?;
+    laser.controller.on().context("switching the laser on")?;
+    laser_line.set(LaserState::On);
+
+    // The real-time thread measures; results go back over the frame path's results channel.
+    let processor = move |f: &Frame| pipeline.measure_frame(&f.to_frame_image());
+    let path = FramePath::start(
+        cam,
+        processor,
+        AcquireConfig {
+            max_frames: args.frames,
+            channel_capacity: 4,
+            frame_timeout: Duration::from_secs(5),
+            ..AcquireConfig::default()
+        },
+        None,
+    );
+    let path = match path {
+        Ok(p) => p,
+        Err(e) => {
+            let _ = laser.controller.off();
+            return Err(e.into());
+        }
+    };
+    let interrupted = Arc::new(AtomicBool::new(false));
+    let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, interrupted.clone());
+    let print = |r: crate::acquire::Processed<
+        Result<crate::vision::pipeline::FrameResult, crate::vision::pipeline::FrameError>,
+    >| match r.output {
+        Ok(res) if args.json => println!("{}", super::measure::frame_json(r.meta.seq, &res, 0.0)),
+        Ok(res) => println!("{}", super::measure::frame_text(r.meta.seq, &res)),
+        Err(e) => eprintln!("frame {}: {e}", r.meta.seq),
+    };
+    while !path.acquisition_finished() && !interrupted.load(Ordering::Relaxed) {
+        for ev in path.events().try_iter() {
+            report_event(&ev);
+        }
+        while let Ok(r) = path.results().recv_timeout(Duration::from_millis(50)) {
+            print(r);
+        }
+    }
+    // Frames already queued are still measured: drain until the processing thread goes quiet.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        match path.results().recv_timeout(Duration::from_millis(500)) {
+            Ok(r) => print(r),
+            Err(_) => break,
+        }
+    }
+    for ev in path.events().try_iter() {
+        report_event(&ev);
+    }
+    let (_, report) = path.stop();
+    laser.controller.off().context("switching the laser off")?;
+    eprintln!("{report}");
+    Ok(())
 }

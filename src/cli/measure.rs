@@ -137,7 +137,8 @@ pub fn frame_json(frame: u64, res: &FrameResult, decode_us: f64) -> Value {
     }
 }
 
-fn frame_text(frame: u64, res: &FrameResult) -> String {
+/// One-line text of one frame's result.
+pub fn frame_text(frame: u64, res: &FrameResult) -> String {
     let mut s = match &res.params {
         Some(p) => format!(
             "frame {frame}: pitch {:.4} mm (lead error {:+.4} mm/in, {} teeth), height {:.4} mm, taper {:.2} mm/m: {} ({:.0} us)",
