@@ -371,11 +371,7 @@ struct MonoProblem<'a> {
 
 impl MonoProblem<'_> {
     fn full(&self, p: &[f64]) -> Vec<f64> {
-        let mut f = self.base.clone();
-        for (k, &i) in self.free.iter().enumerate() {
-            f[i] = p[k];
-        }
-        f
+        super::lm::expand_free(&self.base, &self.free, p)
     }
 
     fn view_res(&self, f: &[f64], i: usize, out: &mut Vec<f64>) {

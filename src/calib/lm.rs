@@ -77,6 +77,15 @@ impl LmResult {
     }
 }
 
+/// The full parameter vector: `base` with the free entries (indices `free`) set from `p`.
+pub fn expand_free(base: &[f64], free: &[usize], p: &[f64]) -> Vec<f64> {
+    let mut f = base.to_vec();
+    for (k, &i) in free.iter().enumerate() {
+        f[i] = p[k];
+    }
+    f
+}
+
 fn sse(r: &[f64]) -> f64 {
     r.iter().map(|x| x * x).sum()
 }

@@ -7,8 +7,7 @@ use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 
-/// The reference rig, built in so the demo runs from anywhere.
-const REFERENCE_RIG: &str = include_str!("../../hw/rigs/reference.toml");
+use crate::optics::rig::REFERENCE_RIG_TOML as REFERENCE_RIG;
 
 /// Arguments of `demo`.
 #[derive(Debug, Args)]

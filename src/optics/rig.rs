@@ -3,6 +3,9 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// The reference rig's file (`hw/rigs/reference.toml`), built in so it is available anywhere.
+pub const REFERENCE_RIG_TOML: &str = include_str!("../../hw/rigs/reference.toml");
+
 /// Errors from reading or checking a rig file.
 #[derive(Debug, thiserror::Error)]
 pub enum RigError {
@@ -144,6 +147,11 @@ impl Rig {
             source,
         })?;
         Self::parse(&text, path)
+    }
+
+    /// The built-in reference rig.
+    pub fn reference() -> Result<Rig, RigError> {
+        Self::parse(REFERENCE_RIG_TOML, Path::new("hw/rigs/reference.toml"))
     }
 
     /// Parses rig TOML text; `path` is only used in error messages.

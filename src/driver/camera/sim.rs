@@ -120,9 +120,6 @@ impl SimCamera {
     }
 }
 
-/// Reference rig of the default scene, built in so `sim` opens from anywhere.
-const REFERENCE_RIG: &str = include_str!("../../../hw/rigs/reference.toml");
-
 /// The digital twin's reference scene: the reference rig in a 2-7/8 in API 10-round box.
 fn default_renderer() -> Result<Box<dyn SimRenderer>, CameraError> {
     let unsupported = |detail: String| CameraError::Unsupported {
@@ -130,11 +127,7 @@ fn default_renderer() -> Result<Box<dyn SimRenderer>, CameraError> {
         what: "the digital-twin reference scene".into(),
         detail,
     };
-    let rig = crate::optics::rig::Rig::parse(
-        REFERENCE_RIG,
-        std::path::Path::new("hw/rigs/reference.toml"),
-    )
-    .map_err(|e| unsupported(e.to_string()))?;
+    let rig = crate::optics::rig::Rig::reference().map_err(|e| unsupported(e.to_string()))?;
     let thread = crate::thread::spec::InternalThread::new(
         crate::thread::spec::ThreadForm::Api10Rd,
         crate::thread::spec::PipeSize::Tubing2_7_8,
