@@ -69,6 +69,25 @@ pub enum FrameError {
     Extract(String),
 }
 
+/// A borrowed greyscale frame the pipeline measures without copying it.
+#[derive(Debug, Clone, Copy)]
+pub enum FrameView<'a> {
+    /// 8-bit samples.
+    Mono8(ImageView<'a, u8>),
+    /// 16-bit samples (10-16 significant bits, LSB-aligned).
+    Mono16(ImageView<'a, u16>),
+}
+
+impl FrameView<'_> {
+    /// Width and height, pixels.
+    pub fn size(&self) -> (usize, usize) {
+        match self {
+            FrameView::Mono8(v) => (v.width(), v.height()),
+            FrameView::Mono16(v) => (v.width(), v.height()),
+        }
+    }
+}
+
 /// The stage of the pipeline where a face failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -263,11 +282,28 @@ impl Pipeline {
     /// Measures one frame: stages 1-6. Faces that fail are listed in the result with their
     /// stage; only a frame of the wrong size or depth is an error.
     pub fn measure_frame(&mut self, image: &FrameImage) -> Result<FrameResult, FrameError> {
+        let (w, h) = (image.width() as usize, image.height() as usize);
+        let view = match image {
+            FrameImage::Mono8(img) => FrameView::Mono8(
+                ImageView::new(img.as_raw(), w, h, w)
+                    .map_err(|e| FrameError::Extract(e.to_string()))?,
+            ),
+            FrameImage::Mono16(img) => FrameView::Mono16(
+                ImageView::new(img.as_raw(), w, h, w)
+                    .map_err(|e| FrameError::Extract(e.to_string()))?,
+            ),
+        };
+        self.measure_view(&view)
+    }
+
+    /// Measures one borrowed frame (no copy): stages 1-6, as [`Pipeline::measure_frame`].
+    pub fn measure_view(&mut self, view: &FrameView<'_>) -> Result<FrameResult, FrameError> {
         let [w, h] = self.calib.image_size;
-        if image.width() != w || image.height() != h {
+        let (vw, vh) = view.size();
+        if vw != w as usize || vh != h as usize {
             return Err(FrameError::Size {
-                width: image.width(),
-                height: image.height(),
+                width: vw as u32,
+                height: vh as u32,
                 expected_w: w,
                 expected_h: h,
             });
@@ -275,8 +311,8 @@ impl Pipeline {
         let t0 = Instant::now();
         let mut lines = std::mem::take(&mut self.lines);
         let mut failures = Vec::new();
-        let res = match image {
-            FrameImage::Mono8(img) => {
+        let res = match view {
+            FrameView::Mono8(img) => {
                 if self.bit_depth > 8 {
                     return Err(FrameError::BitDepth {
                         found: 8,
@@ -288,15 +324,13 @@ impl Pipeline {
                         .map_err(|e| FrameError::Extract(e.to_string()))?;
                     self.extractor8 = Some(ex);
                 }
-                let view = ImageView::new(img.as_raw(), w as usize, h as usize, w as usize)
-                    .map_err(|e| FrameError::Extract(e.to_string()))?;
                 let ex = self
                     .extractor8
                     .as_mut()
                     .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                extract_all(ex, &view, &self.regions, &mut lines, &mut failures)
+                extract_all(ex, img, &self.regions, &mut lines, &mut failures)
             }
-            FrameImage::Mono16(img) => {
+            FrameView::Mono16(img) => {
                 if self.bit_depth <= 8 {
                     return Err(FrameError::BitDepth {
                         found: 16,
@@ -308,16 +342,17 @@ impl Pipeline {
                         .map_err(|e| FrameError::Extract(e.to_string()))?;
                     self.extractor16 = Some(ex);
                 }
-                let view = ImageView::new(img.as_raw(), w as usize, h as usize, w as usize)
-                    .map_err(|e| FrameError::Extract(e.to_string()))?;
                 let ex = self
                     .extractor16
                     .as_mut()
                     .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                extract_all(ex, &view, &self.regions, &mut lines, &mut failures)
+                extract_all(ex, img, &self.regions, &mut lines, &mut failures)
             }
         };
-        res?;
+        if let Err(e) = res {
+            self.lines = lines;
+            return Err(e);
+        }
         let extract_us = t0.elapsed().as_secs_f64() * 1e6;
         let refs: [[&[Polyline]; 4]; 2] =
             [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
