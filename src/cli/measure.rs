@@ -3,7 +3,7 @@
 use crate::calib::model::Calibration;
 use crate::capture::{read_frame, Capture, Truth};
 use crate::optics::rig::Rig;
-use crate::thread::params::{ThreadNominal, Verdict};
+use crate::thread::params::{combine_frames, ThreadNominal, Verdict};
 use crate::vision::pipeline::{FrameResult, Pipeline, PipelineOptions};
 use anyhow::{bail, Context};
 use clap::Args;
@@ -23,7 +23,7 @@ pub struct MeasureArgs {
     /// Calibration file (calib.json).
     #[arg(long)]
     pub calib: PathBuf,
-    /// Thread form: api-10rd or api-8rd.
+    /// Thread form: api-10rd, api-8rd or buttress.
     #[arg(long, default_value = "api-10rd")]
     pub thread: String,
     /// Print one JSON line instead of text.
@@ -59,9 +59,6 @@ pub struct ReplayArgs {
 /// The nominal thread for a form name.
 pub fn thread_nominal(name: &str) -> anyhow::Result<ThreadNominal> {
     match crate::thread::spec::ThreadForm::parse(name) {
-        Ok(crate::thread::spec::ThreadForm::Buttress) => {
-            bail!("--thread buttress: the measurement fits round-thread forms only (api-10rd, api-8rd)")
-        }
         Ok(form) => Ok(ThreadNominal::from_spec(form.spec())),
         Err(e) => bail!("--thread {name}: {e}"),
     }
@@ -83,6 +80,11 @@ pub fn frame_json(frame: u64, res: &FrameResult, decode_us: f64) -> Value {
                 "taper_mm_per_m": s.taper_mm_per_m,
                 "pitch_diameter_mm": s.pitch_diameter_mm,
                 "meridian_tilt_deg": s.meridian_tilt_deg,
+                "uncertainty": {
+                    "pitch_mm": s.u_pitch_mm,
+                    "thread_height_mm": s.u_thread_height_mm,
+                    "taper_mm_per_m": s.u_taper_mm_per_m,
+                },
                 "walls": s.walls.iter().map(|w| json!({
                     "pitch_mm": w.pitch_mm,
                     "thread_height_mm": w.thread_height_mm,
@@ -116,6 +118,11 @@ pub fn frame_json(frame: u64, res: &FrameResult, decode_us: f64) -> Value {
             "teeth": p.teeth,
             "thread_height_mm": p.thread_height_mm,
             "taper_mm_per_m": p.taper_mm_per_m,
+            "uncertainty": {
+                "pitch_mm": p.u_pitch_mm,
+                "thread_height_mm": p.u_thread_height_mm,
+                "taper_mm_per_m": p.u_taper_mm_per_m,
+            },
             "verdict": p.verdict.as_str(),
             "margins": p.verdict,
             "sections": sections,
@@ -209,58 +216,6 @@ fn print_verdict(v: &Verdict) {
     }
 }
 
-/// Mean and sample standard deviation.
-fn mean_sd(v: &[f64]) -> (f64, f64) {
-    let n = v.len() as f64;
-    let m = v.iter().sum::<f64>() / n;
-    let sd = if v.len() > 1 {
-        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
-    } else {
-        0.0
-    };
-    (m, sd)
-}
-
-/// Combined result of a capture: the mean of the frames (each frame already combines its
-/// sections), with the spread over frames.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CaptureSummary {
-    /// Frames in the capture.
-    pub frames: usize,
-    /// Frames with a measurement.
-    pub measured: usize,
-    /// Mean pitch and its spread (SD over frames), mm.
-    pub pitch_mm: (f64, f64),
-    /// Mean thread height and spread, mm.
-    pub thread_height_mm: (f64, f64),
-    /// Mean taper and spread, mm/m.
-    pub taper_mm_per_m: (f64, f64),
-    /// Verdict on the means.
-    pub verdict: Verdict,
-}
-
-/// Combines the frames of a capture.
-pub fn summarize(
-    results: &[Option<crate::thread::params::ThreadParams>],
-    nominal: &ThreadNominal,
-) -> Option<CaptureSummary> {
-    let ok: Vec<_> = results.iter().flatten().collect();
-    if ok.is_empty() {
-        return None;
-    }
-    let p = mean_sd(&ok.iter().map(|r| r.pitch_mm).collect::<Vec<_>>());
-    let h = mean_sd(&ok.iter().map(|r| r.thread_height_mm).collect::<Vec<_>>());
-    let t = mean_sd(&ok.iter().map(|r| r.taper_mm_per_m).collect::<Vec<_>>());
-    Some(CaptureSummary {
-        frames: results.len(),
-        measured: ok.len(),
-        pitch_mm: p,
-        thread_height_mm: h,
-        taper_mm_per_m: t,
-        verdict: Verdict::judge(nominal, p.0, h.0, t.0),
-    })
-}
-
 /// Runs `replay`.
 pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     let cap = Capture::open(&args.dir)?;
@@ -299,6 +254,7 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     let n = cap.manifest.frames.len();
     let progress = std::io::stderr().is_terminal();
     let mut results = Vec::with_capacity(n);
+    let mut seqs = Vec::with_capacity(n);
     let mut totals = Vec::with_capacity(n);
     let stdout = std::io::stdout();
     for (i, rec) in cap.manifest.frames.iter().enumerate() {
@@ -312,6 +268,7 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
                 n
             );
         }
+        seqs.push(rec.seq);
         let t = Instant::now();
         let img = match cap.read_frame(rec) {
             Ok(img) => img,
@@ -371,31 +328,42 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     if progress {
         eprintln!("\r[{}] {n}/{n} frames", "#".repeat(30));
     }
-    let summary = summarize(&results, &nominal);
+    let summary = combine_frames(&results, &nominal);
     let mut sv = match &summary {
         Some(s) => json!({
             "frames": s.frames,
             "frames_measured": s.measured,
-            "pitch_mm": s.pitch_mm.0,
-            "lead_error_per_inch_mm": crate::thread::params::lead_error_per_inch(s.pitch_mm.0, nominal.form.pitch_mm),
-            "thread_height_mm": s.thread_height_mm.0,
-            "taper_mm_per_m": s.taper_mm_per_m.0,
+            "frames_used": s.used,
+            "pitch_mm": s.pitch.value,
+            "lead_error_per_inch_mm": crate::thread::params::lead_error_per_inch(s.pitch.value, nominal.form.pitch_mm),
+            "teeth": s.teeth,
+            "thread_height_mm": s.thread_height.value,
+            "taper_mm_per_m": s.taper.value,
             "verdict": s.verdict.as_str(),
             "margins": s.verdict,
             "spread": {
-                "pitch_mm": s.pitch_mm.1,
-                "thread_height_mm": s.thread_height_mm.1,
-                "taper_mm_per_m": s.taper_mm_per_m.1,
+                "pitch_mm": s.pitch.spread,
+                "thread_height_mm": s.thread_height.spread,
+                "taper_mm_per_m": s.taper.spread,
             },
+            "uncertainty": {
+                "pitch_mm": s.pitch.u,
+                "thread_height_mm": s.thread_height.u,
+                "taper_mm_per_m": s.taper.u,
+            },
+            "rejected": s.rejected.iter().map(|r| json!({
+                "frame": seqs.get(r.index).copied().unwrap_or(r.index as u64),
+                "reason": r.reason,
+            })).collect::<Vec<_>>(),
             "median_total_us": median(&mut totals),
         }),
         None => json!({"frames": n, "frames_measured": 0, "verdict": "no measurement"}),
     };
     if let (Some(tr), Some(s)) = (&truth, &summary) {
         sv["error"] = json!({
-            "pitch_mm": s.pitch_mm.0 - tr.pitch_mm,
-            "thread_height_mm": s.thread_height_mm.0 - tr.thread_height_mm,
-            "taper_mm_per_m": s.taper_mm_per_m.0 - tr.taper_mm_per_m,
+            "pitch_mm": s.pitch.value - tr.pitch_mm,
+            "thread_height_mm": s.thread_height.value - tr.thread_height_mm,
+            "taper_mm_per_m": s.taper.value - tr.taper_mm_per_m,
         });
         sv["truth"] = json!({
             "pitch_mm": tr.pitch_mm,
@@ -409,17 +377,28 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
         match &summary {
             Some(s) => {
                 println!(
-                    "summary over {} of {} frames: pitch {:.4} mm (SD {:.4}), thread height {:.4} mm (SD {:.4}), taper {:.2} mm/m (SD {:.2}): {}",
-                    s.measured,
+                    "summary over {} of {} frames ({} measured): pitch {:.4} mm (u {:.4}, SD {:.4}), thread height {:.4} mm (u {:.4}, SD {:.4}), taper {:.2} mm/m (u {:.2}, SD {:.2}): {}",
+                    s.used,
                     s.frames,
-                    s.pitch_mm.0,
-                    s.pitch_mm.1,
-                    s.thread_height_mm.0,
-                    s.thread_height_mm.1,
-                    s.taper_mm_per_m.0,
-                    s.taper_mm_per_m.1,
+                    s.measured,
+                    s.pitch.value,
+                    s.pitch.u,
+                    s.pitch.spread,
+                    s.thread_height.value,
+                    s.thread_height.u,
+                    s.thread_height.spread,
+                    s.taper.value,
+                    s.taper.u,
+                    s.taper.spread,
                     s.verdict.as_str()
                 );
+                for r in &s.rejected {
+                    println!(
+                        "  frame {} rejected: {}",
+                        seqs.get(r.index).copied().unwrap_or(r.index as u64),
+                        r.reason
+                    );
+                }
                 print_verdict(&s.verdict);
                 if !sv["error"].is_null() {
                     println!("  error vs truth: {}", sv["error"]);

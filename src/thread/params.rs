@@ -37,17 +37,38 @@ pub enum ParamError {
     },
 }
 
-/// Nominal tooth form of a symmetric-flank thread with rounded crests and roots.
+/// Which tooth section a [`ToothForm`] describes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FormKind {
+    /// Symmetric flanks at `flank_half_angle_deg` with crest and root arcs tangent to them
+    /// (API round threads).
+    Round,
+    /// API buttress: flat crest and root joined by a load flank and a stab flank, each at its
+    /// angle from the radial direction (the twin's `ToothShape::Buttress`).
+    Buttress {
+        /// Load flank angle from the radial direction, degrees.
+        load_flank_deg: f64,
+        /// Stab flank angle from the radial direction, degrees.
+        stab_flank_deg: f64,
+        /// Thread height crest to root, mm.
+        height_mm: f64,
+    },
+}
+
+/// Nominal tooth form of a thread: a round form (symmetric flanks, crest and root arcs) or a
+/// buttress form (flat crest and root, unequal flanks).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ToothForm {
     /// Nominal pitch, mm.
     pub pitch_mm: f64,
     /// Flank half-angle (30 degrees for a 60-degree round thread), degrees.
     pub flank_half_angle_deg: f64,
-    /// Crest truncation below the sharp V (equals the crest arc radius at 30 degrees), mm.
+    /// Crest truncation below the sharp V (round forms), mm.
     pub crest_truncation_mm: f64,
-    /// Root truncation above the sharp V, mm.
+    /// Root truncation above the sharp V (round forms), mm.
     pub root_truncation_mm: f64,
+    /// Round or buttress.
+    pub kind: FormKind,
 }
 
 impl ToothForm {
@@ -58,7 +79,29 @@ impl ToothForm {
 
     /// Thread height (crest to root) of this form, mm.
     pub fn thread_height_mm(&self) -> f64 {
-        self.sharp_v_height_mm() - self.crest_truncation_mm - self.root_truncation_mm
+        match self.kind {
+            FormKind::Round => {
+                self.sharp_v_height_mm() - self.crest_truncation_mm - self.root_truncation_mm
+            }
+            FormKind::Buttress { height_mm, .. } => height_mm,
+        }
+    }
+
+    /// Crest flat width of a buttress form with crest and root flats of equal width (the
+    /// twin's convention, [U]), mm; 0 for round forms.
+    pub fn crest_flat_mm(&self) -> f64 {
+        match self.kind {
+            FormKind::Round => 0.0,
+            FormKind::Buttress {
+                load_flank_deg,
+                stab_flank_deg,
+                height_mm,
+            } => {
+                let w = height_mm
+                    * (load_flank_deg.to_radians().tan() + stab_flank_deg.to_radians().tan());
+                0.5 * (self.pitch_mm - w)
+            }
+        }
     }
 
     /// Arc radius that gives truncation `f` below the sharp V: f = rho (1/sin psi - 1).
@@ -101,11 +144,11 @@ pub struct ThreadNominal {
 }
 
 impl ThreadNominal {
-    /// From the project's thread table ([`crate::thread::spec`]). Round threads only: the
-    /// tooth-form fit models symmetric flanks with crest and root arcs.
+    /// From the project's thread table ([`crate::thread::spec`]): round forms (8 and 10
+    /// round) and buttress.
     pub fn from_spec(spec: &crate::thread::spec::ThreadSpec) -> ThreadNominal {
         use crate::thread::spec::ToothShape;
-        let (fc, fr, half) = match spec.shape {
+        let (fc, fr, half, kind) = match spec.shape {
             ToothShape::Round {
                 crest_truncation_mm,
                 root_truncation_mm,
@@ -113,9 +156,21 @@ impl ThreadNominal {
                 crest_truncation_mm,
                 root_truncation_mm,
                 0.5 * spec.included_angle_deg,
+                FormKind::Round,
             ),
-            // Not modelled by the round-form fit: approximate with a symmetric V.
-            ToothShape::Buttress { .. } => (0.0, 0.0, 0.5 * spec.included_angle_deg),
+            ToothShape::Buttress {
+                load_flank_deg,
+                stab_flank_deg,
+            } => (
+                0.0,
+                0.0,
+                0.5 * spec.included_angle_deg,
+                FormKind::Buttress {
+                    load_flank_deg,
+                    stab_flank_deg,
+                    height_mm: spec.thread_height_mm,
+                },
+            ),
         };
         let t = &spec.tolerances;
         ThreadNominal {
@@ -125,6 +180,7 @@ impl ThreadNominal {
                 flank_half_angle_deg: half,
                 crest_truncation_mm: fc,
                 root_truncation_mm: fr,
+                kind,
             },
             taper_mm_per_m: spec.taper_mm_per_m,
             lead_per_inch_tol_mm: Tolerance {
@@ -156,6 +212,7 @@ impl ThreadNominal {
                 flank_half_angle_deg: 30.0,
                 crest_truncation_mm: 0.120 * p + 0.005 * inch,
                 root_truncation_mm: 0.120 * p + 0.002 * inch,
+                kind: FormKind::Round,
             },
             taper_mm_per_m: 62.5,
             lead_per_inch_tol_mm: Tolerance {
@@ -205,6 +262,13 @@ pub struct WallFit {
     pub points_used: usize,
     /// Axial extent of the points, mm.
     pub length_mm: f64,
+    /// Standard uncertainty of the pitch from the fit (residual scatter, points taken as
+    /// independent), mm.
+    pub u_pitch_mm: f64,
+    /// Standard uncertainty of the slope from the fit, mm/mm.
+    pub u_slope: f64,
+    /// Standard uncertainty of the thread height from the fit, mm.
+    pub u_height_mm: f64,
 }
 
 impl WallFit {
@@ -219,6 +283,18 @@ impl WallFit {
     }
 }
 
+/// Section kind inside the model, with its constants.
+#[derive(Clone, Copy)]
+enum Kind {
+    Round,
+    /// Buttress: tan of the load and stab flank angles; `mirror` when the load flank faces -z.
+    Buttress {
+        tl: f64,
+        ts: f64,
+        mirror: bool,
+    },
+}
+
 /// Shape constants of the form used inside the model.
 #[derive(Clone, Copy)]
 struct Shape {
@@ -227,26 +303,153 @@ struct Shape {
     cot_psi: f64,
     sin_psi: f64,
     cos_psi: f64,
+    kind: Kind,
 }
 
 impl Shape {
     fn new(form: &ToothForm) -> Shape {
         let psi = form.flank_half_angle_deg.to_radians();
+        let kind = match form.kind {
+            FormKind::Round => Kind::Round,
+            FormKind::Buttress {
+                load_flank_deg,
+                stab_flank_deg,
+                ..
+            } => Kind::Buttress {
+                tl: load_flank_deg.to_radians().tan(),
+                ts: stab_flank_deg.to_radians().tan(),
+                mirror: false,
+            },
+        };
         Shape {
             p_form: form.pitch_mm,
             half_h: 0.5 * form.sharp_v_height_mm(),
             cot_psi: 1.0 / psi.tan(),
             sin_psi: psi.sin(),
             cos_psi: psi.cos(),
+            kind,
         }
     }
 
-    /// Tooth profile relative to the sharp-V centre line at axial offset `zeta` from a crest
-    /// apex: the V with its crest arc (radius `rc`) and root arc (radius `rr`) tangent to the
-    /// flanks. Teeth repeat every `p_space`; the flanks keep their angle, so the sharp-V height
-    /// follows the spacing (a lead error moves the teeth, the tool form stays).
+    /// The same shape with the buttress load flank facing the other way along z.
+    fn mirrored(&self) -> Shape {
+        let mut s = *self;
+        if let Kind::Buttress { tl, ts, mirror } = s.kind {
+            s.kind = Kind::Buttress {
+                tl,
+                ts,
+                mirror: !mirror,
+            };
+        }
+        s
+    }
+
+    /// Start values of the two form parameters (q4, q5): round (crest arc radius, root arc
+    /// radius); buttress (height, crest flat width).
+    fn start(&self, form: &ToothForm) -> (f64, f64) {
+        match self.kind {
+            Kind::Round => (
+                form.radius_for_truncation(form.crest_truncation_mm),
+                form.radius_for_truncation(form.root_truncation_mm),
+            ),
+            Kind::Buttress { .. } => (form.thread_height_mm(), form.crest_flat_mm()),
+        }
+    }
+
+    /// Keeps the form parameters of `th` physical.
+    fn clamp(&self, th: &mut Params) {
+        match self.kind {
+            Kind::Round => {
+                let rmax = 0.24 * self.p_form / self.cos_psi;
+                th[4] = th[4].clamp(0.0, rmax);
+                th[5] = th[5].clamp(0.0, rmax);
+            }
+            Kind::Buttress { tl, ts, .. } => {
+                th[4] = th[4].clamp(0.1, 0.5 * self.p_form);
+                th[5] = th[5].clamp(0.0, (th[3] - th[4] * (tl + ts)).max(0.0));
+            }
+        }
+    }
+
+    /// Crest and root levels of the fitted form relative to the centre line m, mm.
+    fn levels(&self, form: &ToothForm, th: &Params) -> (f64, f64) {
+        match self.kind {
+            Kind::Round => {
+                let half_h = self.half_h * th[3] / self.p_form;
+                (
+                    -half_h + form.truncation_for_radius(th[4]),
+                    half_h - form.truncation_for_radius(th[5]),
+                )
+            }
+            Kind::Buttress { .. } => (-0.5 * th[4], 0.5 * th[4]),
+        }
+    }
+
+    /// True where the point at `zeta` from a crest lies within `jx` of a junction of the
+    /// section's pieces (where the extractor's smoothing rounds the profile).
+    fn near_junction(&self, zeta: f64, th: &Params, jx: f64) -> bool {
+        let p = th[3];
+        match self.kind {
+            Kind::Round => {
+                let a = (zeta - p * (zeta / p).round()).abs();
+                let ac = th[4] * self.cos_psi;
+                let ar = 0.5 * p - th[5] * self.cos_psi;
+                (a - ac).abs() < jx || (a - ar).abs() < jx
+            }
+            Kind::Buttress { tl, ts, mirror } => {
+                let (h, cw) = (th[4], th[5]);
+                let z = if mirror { -zeta } else { zeta };
+                let x = (z + 0.5 * cw).rem_euclid(p);
+                [0.0, cw, cw + h * tl, p - h * ts, p]
+                    .iter()
+                    .any(|c| (x - c).abs() < jx)
+            }
+        }
+    }
+
+    /// Weight of a point's radial residual: 1 for round forms (as measured on the twin), and
+    /// 1/(1 + slope^2) for buttress, which makes the residual the distance normal to the
+    /// profile (the near-radial load flank would otherwise dominate).
     #[inline]
-    fn value(&self, zeta: f64, p_space: f64, rc: f64, rr: f64) -> f64 {
+    fn weight(&self, slope: f64) -> f64 {
+        match self.kind {
+            Kind::Round => 1.0,
+            Kind::Buttress { .. } => 1.0 / (1.0 + slope * slope),
+        }
+    }
+
+    /// Tooth profile relative to the centre line at axial offset `zeta` from a crest, for
+    /// tooth spacing `p_space` and form parameters (q4, q5).
+    #[inline]
+    fn value(&self, zeta: f64, p_space: f64, q4: f64, q5: f64) -> f64 {
+        match self.kind {
+            Kind::Round => self.round_value(zeta, p_space, q4, q5),
+            Kind::Buttress { .. } => self.value_grad(zeta, p_space, q4, q5)[0],
+        }
+    }
+
+    /// [`Shape::value`] and its derivatives by (zeta, p_space, q4, q5).
+    #[inline]
+    fn value_grad(&self, zeta: f64, p: f64, q4: f64, q5: f64) -> [f64; 5] {
+        match self.kind {
+            Kind::Round => self.round_value_grad(zeta, p, q4, q5),
+            Kind::Buttress { tl, ts, mirror } => {
+                if mirror {
+                    let g = buttress_value_grad(-zeta, p, q4, q5, tl, ts);
+                    [g[0], -g[1], g[2], g[3], g[4]]
+                } else {
+                    buttress_value_grad(zeta, p, q4, q5, tl, ts)
+                }
+            }
+        }
+    }
+
+    /// Round tooth profile relative to the sharp-V centre line at axial offset `zeta` from a
+    /// crest apex: the V with its crest arc (radius `rc`) and root arc (radius `rr`) tangent
+    /// to the flanks. Teeth repeat every `p_space`; the flanks keep their angle, so the sharp-V
+    /// height follows the spacing (a lead error moves the teeth, the tool form stays).
+    #[inline]
+    fn round_value(&self, zeta: f64, p_space: f64, rc: f64, rr: f64) -> f64 {
         let zm = zeta - p_space * (zeta / p_space).round();
         let a = zm.abs();
         let half_h = self.half_h * (p_space / self.p_form);
@@ -262,9 +465,9 @@ impl Shape {
         -half_h + self.cot_psi * a
     }
 
-    /// [`Shape::value`] and its derivatives by (zeta, p_space, rc, rr).
+    /// [`Shape::round_value`] and its derivatives by (zeta, p_space, rc, rr).
     #[inline]
-    fn value_grad(&self, zeta: f64, p: f64, rc: f64, rr: f64) -> [f64; 5] {
+    fn round_value_grad(&self, zeta: f64, p: f64, rc: f64, rr: f64) -> [f64; 5] {
         let k = (zeta / p).round();
         let zm = zeta - p * k;
         let a = zm.abs();
@@ -306,18 +509,104 @@ impl Shape {
     }
 }
 
+/// Buttress section relative to the centre line (crest flat at -h/2, root flat at +h/2) at
+/// `zeta` from the crest flat's centre, with its derivatives by (zeta, p, h, crest flat width).
+/// Going +z from the crest: crest flat `cw`, load flank (width h tan(load)), root flat, stab
+/// flank (width h tan(stab)) back to the next crest; the flank angles stay, the root flat
+/// takes up the rest of the pitch.
+#[inline]
+fn buttress_value_grad(zeta: f64, p: f64, h: f64, cw: f64, tl: f64, ts: f64) -> [f64; 5] {
+    let u = zeta + 0.5 * cw;
+    let k = (u / p).floor();
+    let x = u - k * p;
+    if x <= cw {
+        [-0.5 * h, 0.0, 0.0, -0.5, 0.0]
+    } else if x <= cw + h * tl {
+        // v = -h/2 + (x - cw)/tl, x = zeta + cw/2 - k p.
+        [-0.5 * h + (x - cw) / tl, 1.0 / tl, -k / tl, -0.5, -0.5 / tl]
+    } else if x <= p - h * ts {
+        [0.5 * h, 0.0, 0.0, 0.5, 0.0]
+    } else {
+        // v = -h/2 - (x - p)/ts.
+        [
+            -0.5 * h - (x - p) / ts,
+            -1.0 / ts,
+            (k + 1.0) / ts,
+            -0.5,
+            -0.5 / ts,
+        ]
+    }
+}
+
 /// Half-width of the axial zone left out of the fit around each arc-flank junction, mm.
 /// Measured on the twin (noise-free reference frame, api-10rd): the height bias is -6.1 um with
 /// all points, -2.2 um at 0.10 mm, -0.9 um at 0.15 mm, -0.5 um at 0.20 mm; 0.15 mm keeps about
 /// half the points.
 pub const JUNCTION_EXCLUSION_MM: f64 = 0.15;
 
-/// Parameter vector: [m, b, z0, p, rc, rr].
+/// Half-width of the zone left out around each corner of the buttress section, mm (its
+/// corners are sharp; the extractor rounds them). Twin, 3 buttress frames (seeds 61-63): mean
+/// |error| pitch 2.4/1.6/2.8/2.4 um, height 2.1/1.4/1.3/1.5 um at 0/0.03/0.06/0.10 mm; the
+/// load flank is only 0.08 mm wide, so a wider zone removes it and the phase weakens.
+pub const BUTTRESS_CORNER_EXCLUSION_MM: f64 = 0.03;
+
+/// Parameter vector: [m, b, z0, p, q4, q5] (round: q4, q5 = crest and root arc radii;
+/// buttress: height and crest flat width).
 type Params = Vector6<f64>;
 
 #[inline]
 fn model(shape: &Shape, th: &Params, z: f64) -> f64 {
     th[0] + th[1] * z + shape.value(z - th[2], th[3], th[4], th[5])
+}
+
+/// Weighted residual of one point (normal distance for buttress, radial for round).
+#[inline]
+fn residual(shape: &Shape, th: &Params, p: &[f64; 2]) -> f64 {
+    match shape.kind {
+        Kind::Round => p[1] - model(shape, th, p[0]),
+        Kind::Buttress { .. } => {
+            let g = shape.value_grad(p[0] - th[2], th[3], th[4], th[5]);
+            (p[1] - th[0] - th[1] * p[0] - g[0]) * shape.weight(g[1]).sqrt()
+        }
+    }
+}
+
+/// Coarse phase: the crest offset z0 over one pitch (and for buttress, which way the load flank
+/// faces) minimising the variance of the residual, m taken as the mean residual.
+fn phase_search(
+    shape: &Shape,
+    pts: &[[f64; 2]],
+    b0: f64,
+    q: (f64, f64),
+    p0: f64,
+) -> (Shape, f64, f64) {
+    let candidates: &[Shape] = match shape.kind {
+        Kind::Round => &[*shape],
+        Kind::Buttress { .. } => &[*shape, shape.mirrored()],
+    };
+    let nf = pts.len() as f64;
+    let steps = match shape.kind {
+        Kind::Round => 32,
+        Kind::Buttress { .. } => 64,
+    };
+    let mut best = (f64::INFINITY, *shape, 0.0, 0.0);
+    for sh in candidates {
+        for k in 0..steps {
+            let z0 = p0 * k as f64 / steps as f64;
+            let mut s = 0.0;
+            let mut s2 = 0.0;
+            for p in pts.iter() {
+                let d = p[1] - b0 * p[0] - sh.value(p[0] - z0, p0, q.0, q.1);
+                s += d;
+                s2 += d * d;
+            }
+            let var = s2 / nf - (s / nf).powi(2);
+            if var < best.0 {
+                best = (var, *sh, z0, s / nf);
+            }
+        }
+    }
+    (best.1, best.2, best.3)
 }
 
 /// Fits the nominal tooth form to every point of one wall (`z` along the axis, `r` radius, mm).
@@ -344,7 +633,6 @@ pub fn fit_wall(
             min_length_mm: min_length,
         });
     }
-    let shape = Shape::new(form);
     let z_ref = points.iter().map(|p| p[0]).sum::<f64>() / n as f64;
     scratch.clear();
     scratch.extend(points.iter().map(|p| [p[0] - z_ref, p[1]]));
@@ -364,40 +652,24 @@ pub fn fit_wall(
     } else {
         0.0
     };
-    let rc0 = form.radius_for_truncation(form.crest_truncation_mm);
-    let rr0 = form.radius_for_truncation(form.root_truncation_mm);
     let p0 = form.pitch_mm;
-
-    // Phase by exhaustive search (m re-estimated as the mean residual for each phase).
-    let mut best = (f64::INFINITY, 0.0, 0.0);
-    let steps = 32;
-    for k in 0..steps {
-        let z0 = p0 * k as f64 / steps as f64;
-        let mut s = 0.0;
-        let mut s2 = 0.0;
-        for p in scratch.iter() {
-            let d = p[1] - b0 * p[0] - shape.value(p[0] - z0, p0, rc0, rr0);
-            s += d;
-            s2 += d * d;
-        }
-        let var = s2 / nf - (s / nf).powi(2);
-        if var < best.0 {
-            best = (var, z0, s / nf);
-        }
-    }
-    let mut th = Params::new(best.2, b0, best.1, p0, rc0, rr0);
+    let q0 = Shape::new(form).start(form);
+    let (shape, z0, m0) = phase_search(&Shape::new(form), scratch, b0, q0, p0);
+    let mut th = Params::new(m0, b0, z0, p0, q0.0, q0.1);
 
     // Two rounds: fit all points, then drop outliers beyond 4 robust sigmas and refit.
     let mut keep = vec![true; n];
     let mut rms = 0.0;
     let mut used = n;
+    let mut cov = Matrix6::<f64>::zeros();
     for round in 0..2 {
-        th = levenberg_marquardt(&shape, scratch, &keep, th, form)?;
+        let (t, jtj) = levenberg_marquardt(&shape, scratch, &keep, th, form)?;
+        th = t;
         let mut res: Vec<f64> = scratch
             .iter()
             .zip(&keep)
             .filter(|(_, &k)| k)
-            .map(|(p, _)| (p[1] - model(&shape, &th, p[0])).abs())
+            .map(|(p, _)| residual(&shape, &th, p).abs())
             .collect();
         res.sort_by(|a, b| a.total_cmp(b));
         let sigma = 1.4826 * res[res.len() / 2];
@@ -408,16 +680,13 @@ pub fn fit_wall(
             // extractor's smoothing rounds the curvature step there (it flattens the 3D profile
             // by several micrometres, opposite in the two views); arc centres and flank middles
             // are unbiased and carry the levels and the phase.
-            let jx = JUNCTION_EXCLUSION_MM;
+            let jx = match shape.kind {
+                Kind::Round => JUNCTION_EXCLUSION_MM,
+                Kind::Buttress { .. } => BUTTRESS_CORNER_EXCLUSION_MM,
+            };
             for (p, k) in scratch.iter().zip(keep.iter_mut()) {
-                *k = (p[1] - model(&shape, &th, p[0])).abs() <= lim;
-                let zeta = p[0] - th[2];
-                let a = (zeta - th[3] * (zeta / th[3]).round()).abs();
-                let ac = th[4] * shape.cos_psi;
-                let ar = 0.5 * th[3] - th[5] * shape.cos_psi;
-                if (a - ac).abs() < jx || (a - ar).abs() < jx {
-                    *k = false;
-                }
+                *k = residual(&shape, &th, p).abs() <= lim
+                    && !shape.near_junction(p[0] - th[2], &th, jx);
                 used += *k as usize;
             }
             if used < min_points {
@@ -426,18 +695,42 @@ pub fn fit_wall(
                 });
             }
         } else {
-            rms = (res.iter().map(|r| r * r).sum::<f64>() / res.len() as f64).sqrt();
+            let ss = res.iter().map(|r| r * r).sum::<f64>();
+            rms = (ss / res.len() as f64).sqrt();
+            let dof = (res.len() as f64 - 6.0).max(1.0);
+            if let Some(inv) = jtj.try_inverse() {
+                cov = inv * (ss / dof);
+            }
         }
     }
 
     // Per-tooth positions: shift of each tooth's form alone along z.
     let tooth_z = tooth_positions(&shape, scratch, &keep, &th, z_ref);
 
-    let crest_f = form.truncation_for_radius(th[4]);
-    let root_f = form.truncation_for_radius(th[5]);
-    let half_h = shape.half_h * th[3] / shape.p_form;
-    let crest_env = th[0] - half_h + crest_f;
-    let root_env = th[0] + half_h - root_f;
+    let (crest_l, root_l) = shape.levels(form, &th);
+    let crest_env = th[0] + crest_l;
+    let root_env = th[0] + root_l;
+    // d(height)/d(p, q4, q5) for its standard uncertainty.
+    let dh = match shape.kind {
+        Kind::Round => {
+            let k = 1.0 / shape.sin_psi - 1.0;
+            [2.0 * shape.half_h / shape.p_form, -k, -k]
+        }
+        Kind::Buttress { .. } => [0.0, 1.0, 0.0],
+    };
+    let mut var_h = 0.0;
+    for (i, a) in dh.iter().enumerate() {
+        for (j, b) in dh.iter().enumerate() {
+            var_h += a * b * cov[(3 + i, 3 + j)];
+        }
+    }
+    let (crest_f, root_f) = match shape.kind {
+        Kind::Round => (
+            form.truncation_for_radius(th[4]),
+            form.truncation_for_radius(th[5]),
+        ),
+        Kind::Buttress { .. } => (0.0, 0.0),
+    };
     // Crest apex nearest the reference.
     let z0 = th[2] - th[3] * (th[2] / th[3]).round();
     Ok(WallFit {
@@ -455,38 +748,46 @@ pub fn fit_wall(
         rms_um: rms * 1e3,
         points_used: used,
         length_mm: length,
+        u_pitch_mm: cov[(3, 3)].max(0.0).sqrt(),
+        u_slope: cov[(1, 1)].max(0.0).sqrt(),
+        u_height_mm: var_h.max(0.0).sqrt(),
     })
 }
 
-/// Damped Gauss-Newton on the six form parameters over the kept points.
+/// Damped Gauss-Newton on the six form parameters over the kept points; returns the
+/// parameters and the (weighted) normal matrix J^T J at the solution.
 fn levenberg_marquardt(
     shape: &Shape,
     pts: &[[f64; 2]],
     keep: &[bool],
     mut th: Params,
     form: &ToothForm,
-) -> Result<Params, ParamError> {
+) -> Result<(Params, Matrix6<f64>), ParamError> {
     let cost = |th: &Params| -> f64 {
         pts.iter()
             .zip(keep)
             .filter(|(_, &k)| k)
-            .map(|(p, _)| (p[1] - model(shape, th, p[0])).powi(2))
+            .map(|(p, _)| residual(shape, th, p).powi(2))
             .sum()
     };
-    let mut lambda = 1e-3;
-    let mut c = cost(&th);
-    let rmax = 0.24 * form.pitch_mm / shape.cos_psi;
-    for _ in 0..25 {
+    let normal = |th: &Params| {
         let mut jtj = Matrix6::<f64>::zeros();
         let mut jtr = Vector6::<f64>::zeros();
         for (p, _) in pts.iter().zip(keep).filter(|(_, &k)| k) {
             let g = shape.value_grad(p[0] - th[2], th[3], th[4], th[5]);
+            let sw = shape.weight(g[1]).sqrt();
             let f0 = th[0] + th[1] * p[0] + g[0];
-            let j = Vector6::new(1.0, p[0], -g[1], g[2], g[3], g[4]);
-            let r = p[1] - f0;
+            let j = Vector6::new(1.0, p[0], -g[1], g[2], g[3], g[4]) * sw;
+            let r = (p[1] - f0) * sw;
             jtj += j * j.transpose();
             jtr += j * r;
         }
+        (jtj, jtr)
+    };
+    let mut lambda = 1e-3;
+    let mut c = cost(&th);
+    'outer: for _ in 0..25 {
+        let (jtj, jtr) = normal(&th);
         let mut improved = false;
         for _ in 0..8 {
             let mut a = jtj;
@@ -498,8 +799,7 @@ fn levenberg_marquardt(
                 continue;
             };
             let mut tn = th + delta;
-            tn[4] = tn[4].clamp(0.0, rmax);
-            tn[5] = tn[5].clamp(0.0, rmax);
+            shape.clamp(&mut tn);
             let cn = cost(&tn);
             if cn <= c {
                 let rel = (c - cn) / c.max(1e-30);
@@ -508,7 +808,7 @@ fn levenberg_marquardt(
                 lambda = (lambda * 0.3).max(1e-9);
                 improved = true;
                 if rel < 1e-9 || delta.norm() < 1e-9 {
-                    return Ok(th);
+                    break 'outer;
                 }
                 break;
             }
@@ -526,7 +826,7 @@ fn levenberg_marquardt(
             ),
         });
     }
-    Ok(th)
+    Ok((th, normal(&th).0))
 }
 
 /// Axial position of every tooth seen over most of its period, from a 1-parameter shift fit.
@@ -617,6 +917,12 @@ pub struct SectionParams {
     pub pitch_diameter_mm: f64,
     /// The two wall fits, in the section's axis frame.
     pub walls: [WallFit; 2],
+    /// Standard uncertainty of `pitch_mm` from the two wall fits, mm.
+    pub u_pitch_mm: f64,
+    /// Standard uncertainty of `thread_height_mm` from the two wall fits, mm.
+    pub u_thread_height_mm: f64,
+    /// Standard uncertainty of `taper_mm_per_m` from the two wall slopes, mm/m.
+    pub u_taper_mm_per_m: f64,
 }
 
 /// Fits one section from its two walls given in the probe frame as (z, signed distance from the
@@ -659,8 +965,17 @@ pub fn fit_section(
     let teeth = fa.tooth_z_mm.len() + fb.tooth_z_mm.len();
     let pitch = 0.5 * (fa.pitch_mm + fb.pitch_mm);
     let z_c = 0.5 * (fa.z_ref_mm + fb.z_ref_mm);
+    let u_pitch = 0.5 * fa.u_pitch_mm.hypot(fb.u_pitch_mm);
+    let u_height = 0.5 * fa.u_height_mm.hypot(fb.u_height_mm);
+    // taper = 2000 tan((alpha_A + alpha_B) / 2): d/d(slope) = 1000 sec^2(half) cos^2(alpha).
+    let sec2 = 1.0 / half.cos().powi(2);
+    let u_taper =
+        1000.0 * sec2 * (fa.u_slope * al_a.cos().powi(2)).hypot(fb.u_slope * al_b.cos().powi(2));
     Ok(SectionParams {
         faces,
+        u_pitch_mm: u_pitch,
+        u_thread_height_mm: u_height,
+        u_taper_mm_per_m: u_taper,
         meridian_tilt_deg: tau.to_degrees(),
         pitch_mm: pitch,
         lead_error_per_inch_mm: lead_error_per_inch(pitch, form.pitch_mm),
@@ -762,7 +1077,8 @@ impl Verdict {
     }
 }
 
-/// Combined parameters of one frame (or a capture): means over the sections, weighted by teeth.
+/// Combined parameters of one frame (or a capture): means over the sections weighted by their
+/// fit uncertainty, with the standard uncertainty of each.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ThreadParams {
     /// Pitch, mm.
@@ -775,31 +1091,229 @@ pub struct ThreadParams {
     pub thread_height_mm: f64,
     /// Taper on diameter, mm/m.
     pub taper_mm_per_m: f64,
+    /// Standard uncertainty of the pitch, mm.
+    pub u_pitch_mm: f64,
+    /// Standard uncertainty of the thread height, mm.
+    pub u_thread_height_mm: f64,
+    /// Standard uncertainty of the taper, mm/m.
+    pub u_taper_mm_per_m: f64,
     /// Pass/fail with margins.
     pub verdict: Verdict,
 }
 
-/// Combines section results into the frame's parameters.
+/// Combination of estimates (x_i, u_i) of one quantity by the random-effects model
+/// (DerSimonian-Laird): where the estimates scatter more than their uncertainties allow
+/// (chi-square above its degrees of freedom), a common between-estimate variance tau^2 is
+/// estimated from that excess and added to every u_i^2; the weighted mean uses
+/// w_i = 1/(u_i^2 + tau^2) and its standard uncertainty is sqrt(1/sum w_i). With consistent
+/// estimates this is the inverse-variance mean; with scatter that the fits do not explain
+/// (per-frame systematic errors) the weights even out towards the plain mean.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Combined {
+    /// Weighted mean.
+    pub value: f64,
+    /// Standard uncertainty of the mean.
+    pub u: f64,
+    /// Sample standard deviation of the estimates (0 for one).
+    pub spread: f64,
+    /// Between-estimate standard deviation tau added to each u_i.
+    pub tau: f64,
+}
+
+/// Combines estimates `(value, standard uncertainty)` (see [`Combined`]); None when empty.
+/// Uncertainties below `u_floor` are raised to it.
+pub fn combine_weighted(est: &[(f64, f64)], u_floor: f64) -> Option<Combined> {
+    if est.is_empty() {
+        return None;
+    }
+    let var = |u: f64| u.max(u_floor).max(1e-15).powi(2);
+    let wmean = |tau2: f64| {
+        let sw: f64 = est.iter().map(|e| 1.0 / (var(e.1) + tau2)).sum();
+        let m = est.iter().map(|e| e.0 / (var(e.1) + tau2)).sum::<f64>() / sw;
+        (m, sw)
+    };
+    let n = est.len() as f64;
+    let (m0, sw) = wmean(0.0);
+    let (spread, tau2) = if est.len() > 1 {
+        let m = est.iter().map(|e| e.0).sum::<f64>() / n;
+        let sd = (est.iter().map(|e| (e.0 - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        let q = est
+            .iter()
+            .map(|e| (e.0 - m0).powi(2) / var(e.1))
+            .sum::<f64>();
+        let sw2: f64 = est.iter().map(|e| 1.0 / var(e.1).powi(2)).sum();
+        let tau2 = ((q - (n - 1.0)) / (sw - sw2 / sw)).max(0.0);
+        (sd, tau2)
+    } else {
+        (0.0, 0.0)
+    };
+    let (mean, sw) = wmean(tau2);
+    Some(Combined {
+        value: mean,
+        u: (1.0 / sw).sqrt(),
+        spread,
+        tau: tau2.sqrt(),
+    })
+}
+
+/// Floors of the standard uncertainties used as weights (pitch mm, height mm, taper mm/m): the
+/// fits' formal uncertainties treat neighbouring centreline points as independent and can come
+/// out far below what a wall really gives.
+pub const U_FLOOR: (f64, f64, f64) = (0.0005, 0.0005, 0.05);
+
+/// Combines section results into the frame's parameters (weighted by their uncertainties).
 pub fn combine_sections(
     sections: &[&SectionParams],
     nominal: &ThreadNominal,
 ) -> Option<ThreadParams> {
-    if sections.is_empty() {
-        return None;
-    }
-    let n = sections.len() as f64;
-    let pitch = sections.iter().map(|s| s.pitch_mm).sum::<f64>() / n;
-    let height = sections.iter().map(|s| s.thread_height_mm).sum::<f64>() / n;
-    let taper = sections.iter().map(|s| s.taper_mm_per_m).sum::<f64>() / n;
+    let pick = |f: fn(&SectionParams) -> (f64, f64), floor: f64| {
+        combine_weighted(&sections.iter().map(|s| f(s)).collect::<Vec<_>>(), floor)
+    };
+    let pitch = pick(|s| (s.pitch_mm, s.u_pitch_mm), U_FLOOR.0)?;
+    let height = pick(|s| (s.thread_height_mm, s.u_thread_height_mm), U_FLOOR.1)?;
+    let taper = pick(|s| (s.taper_mm_per_m, s.u_taper_mm_per_m), U_FLOOR.2)?;
     let teeth = sections.iter().map(|s| s.teeth).sum();
     Some(ThreadParams {
-        pitch_mm: pitch,
-        lead_error_per_inch_mm: lead_error_per_inch(pitch, nominal.form.pitch_mm),
+        pitch_mm: pitch.value,
+        lead_error_per_inch_mm: lead_error_per_inch(pitch.value, nominal.form.pitch_mm),
         teeth,
-        thread_height_mm: height,
-        taper_mm_per_m: taper,
-        verdict: Verdict::judge(nominal, pitch, height, taper),
+        thread_height_mm: height.value,
+        taper_mm_per_m: taper.value,
+        u_pitch_mm: pitch.u,
+        u_thread_height_mm: height.u,
+        u_taper_mm_per_m: taper.u,
+        verdict: Verdict::judge(nominal, pitch.value, height.value, taper.value),
     })
+}
+
+/// A frame left out of a capture's combination, and why.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RejectedFrame {
+    /// Index of the frame in the capture's results.
+    pub index: usize,
+    /// Why, in words (which parameter, how far from the others).
+    pub reason: String,
+}
+
+/// A capture's combined parameters (see [`combine_frames`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CaptureParams {
+    /// Frames in the capture.
+    pub frames: usize,
+    /// Frames with a measurement.
+    pub measured: usize,
+    /// Frames combined (measured and not rejected).
+    pub used: usize,
+    /// Pitch, mm.
+    pub pitch: Combined,
+    /// Thread height, mm.
+    pub thread_height: Combined,
+    /// Taper on diameter, mm/m.
+    pub taper: Combined,
+    /// Teeth used over the combined frames.
+    pub teeth: usize,
+    /// Frames rejected as outliers.
+    pub rejected: Vec<RejectedFrame>,
+    /// Verdict on the combined values.
+    pub verdict: Verdict,
+}
+
+/// Outlier limit of [`combine_frames`], in robust standard deviations from the median.
+pub const FRAME_OUTLIER_SIGMAS: f64 = 4.0;
+
+/// Combines the frames of a capture (each frame already combines its sections): with at least
+/// five measured frames, a frame whose
+/// pitch, height or taper lies more than [`FRAME_OUTLIER_SIGMAS`] robust SDs (1.4826 MAD, at
+/// least the frame's own uncertainty) from the median of the frames is rejected with the
+/// reason; the rest are combined per parameter by [`combine_weighted`].
+pub fn combine_frames(
+    results: &[Option<ThreadParams>],
+    nominal: &ThreadNominal,
+) -> Option<CaptureParams> {
+    let ok: Vec<(usize, &ThreadParams)> = results
+        .iter()
+        .enumerate()
+        .filter_map(|(i, r)| r.as_ref().map(|p| (i, p)))
+        .collect();
+    if ok.is_empty() {
+        return None;
+    }
+    type Get = fn(&ThreadParams) -> (f64, f64);
+    let elements: [(&str, &str, Get, f64); 3] = [
+        ("pitch", "mm", |p| (p.pitch_mm, p.u_pitch_mm), U_FLOOR.0),
+        (
+            "thread height",
+            "mm",
+            |p| (p.thread_height_mm, p.u_thread_height_mm),
+            U_FLOOR.1,
+        ),
+        (
+            "taper",
+            "mm/m",
+            |p| (p.taper_mm_per_m, p.u_taper_mm_per_m),
+            U_FLOOR.2,
+        ),
+    ];
+    let mut rejected: Vec<RejectedFrame> = Vec::new();
+    if ok.len() >= 5 {
+        for (name, unit, get, floor) in elements {
+            let mut v: Vec<f64> = ok.iter().map(|(_, p)| get(p).0).collect();
+            let med = median_of(&mut v);
+            let mut dev: Vec<f64> = v.iter().map(|x| (x - med).abs()).collect();
+            let mad = 1.4826 * median_of(&mut dev);
+            for (i, p) in &ok {
+                let (x, u) = get(p);
+                let s = mad.max(u).max(floor);
+                let k = (x - med).abs() / s;
+                if k > FRAME_OUTLIER_SIGMAS && !rejected.iter().any(|r| r.index == *i) {
+                    rejected.push(RejectedFrame {
+                        index: *i,
+                        reason: format!(
+                            "{name} {x:.4} {unit} is {k:.1} robust SD ({s:.4} {unit}) from the median {med:.4} {unit} of {} frames",
+                            ok.len()
+                        ),
+                    });
+                }
+            }
+        }
+    }
+    let kept: Vec<&ThreadParams> = ok
+        .iter()
+        .filter(|(i, _)| !rejected.iter().any(|r| r.index == *i))
+        .map(|(_, p)| *p)
+        .collect();
+    let comb = |get: Get, floor: f64| {
+        combine_weighted(&kept.iter().map(|p| get(p)).collect::<Vec<_>>(), floor)
+    };
+    let pitch = comb(elements[0].2, U_FLOOR.0)?;
+    let height = comb(elements[1].2, U_FLOOR.1)?;
+    let taper = comb(elements[2].2, U_FLOOR.2)?;
+    rejected.sort_by_key(|r| r.index);
+    Some(CaptureParams {
+        frames: results.len(),
+        measured: ok.len(),
+        used: kept.len(),
+        teeth: kept.iter().map(|p| p.teeth).sum(),
+        verdict: Verdict::judge(nominal, pitch.value, height.value, taper.value),
+        pitch,
+        thread_height: height,
+        taper,
+        rejected,
+    })
+}
+
+/// Median (sorts `v`); 0 for an empty slice.
+fn median_of(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 #[cfg(test)]
@@ -926,6 +1440,97 @@ mod tests {
         assert!(!Verdict::judge(&nom, p, h, 70.5).taper.pass);
         let v = Verdict::judge(&nom, p, h - 0.15, 62.5);
         assert!(!v.height.pass && (v.height.margin_low + 0.15 - 0.1016).abs() < 1e-9);
+    }
+
+    /// Buttress wall sampled from the twin's own surface (`thread::spec`), with a lead error.
+    #[test]
+    fn wall_fit_recovers_buttress_from_the_twin_section() {
+        use crate::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
+        let nom = ThreadNominal::from_spec(ThreadForm::Buttress.spec());
+        for lead in [0.0, 0.10] {
+            let t = InternalThread::new(
+                ThreadForm::Buttress,
+                PipeSize::Tubing2_7_8,
+                ThreadErrors {
+                    lead_error_mm_per_in: lead,
+                    height_error_mm: -0.05,
+                    ..Default::default()
+                },
+            )
+            .expect("thread");
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let nd = Normal::new(0.0, 0.002).expect("sigma");
+            // 11 mm of wall, the load flank facing -z as in a probe looking into the box.
+            let pts: Vec<[f64; 2]> = (0..1200)
+                .map(|i| {
+                    let z = 20.0 + 11.0 * i as f64 / 1200.0;
+                    [-z, t.wall_radius_mm(z, 0.0) + nd.sample(&mut rng)]
+                })
+                .collect();
+            let fit = fit_wall(&pts, &nom.form, &mut Vec::new()).expect("fit");
+            assert!(
+                (fit.pitch_mm - t.pitch_mm()).abs() < 5e-4,
+                "lead {lead}: pitch {} vs {}",
+                fit.pitch_mm,
+                t.pitch_mm()
+            );
+            assert!(
+                (fit.thread_height_mm - t.thread_height_mm()).abs() < 1e-3,
+                "lead {lead}: height {} vs {}",
+                fit.thread_height_mm,
+                t.thread_height_mm()
+            );
+            assert!((fit.slope - 0.03125).abs() < 2e-4, "slope {}", fit.slope);
+        }
+    }
+
+    #[test]
+    fn combination_evens_out_unexplained_scatter_and_rejects_outliers() {
+        // Consistent estimates: inverse-variance mean, u = sqrt(1/sum w).
+        let c = combine_weighted(&[(1.0, 0.1), (1.02, 0.1), (0.99, 0.2)], 0.0).expect("c");
+        let w = [100.0, 100.0, 25.0];
+        let m = (w[0] * 1.0 + w[1] * 1.02 + w[2] * 0.99) / 225.0;
+        assert!((c.value - m).abs() < 1e-12 && (c.u - (1.0f64 / 225.0).sqrt()).abs() < 1e-12);
+        assert_eq!(c.tau, 0.0);
+        // Scatter far beyond the stated uncertainties: tau > 0 and the weights even out.
+        let e = [(1.0, 0.001), (2.0, 0.01), (3.0, 0.01)];
+        let c = combine_weighted(&e, 0.0).expect("c");
+        assert!(c.tau > 0.5 && (c.value - 2.0).abs() < 0.1, "{c:?}");
+        // A frame far off in height is rejected with a reason naming it.
+        let nom = ThreadNominal::api_round(10);
+        let h = nom.form.thread_height_mm();
+        let frame = |dh: f64| {
+            let p = nom.form.pitch_mm;
+            Some(ThreadParams {
+                pitch_mm: p,
+                lead_error_per_inch_mm: 0.0,
+                teeth: 8,
+                thread_height_mm: h + dh,
+                taper_mm_per_m: 62.5 + dh,
+                u_pitch_mm: 0.001,
+                u_thread_height_mm: 0.002,
+                u_taper_mm_per_m: 0.5,
+                verdict: Verdict::judge(&nom, p, h + dh, 62.5),
+            })
+        };
+        let res = vec![
+            frame(0.001),
+            frame(-0.001),
+            None,
+            frame(0.0),
+            frame(0.002),
+            frame(0.08),
+        ];
+        let s = combine_frames(&res, &nom).expect("combined");
+        assert_eq!((s.frames, s.measured, s.used), (6, 5, 4));
+        assert_eq!(s.rejected.len(), 1);
+        assert_eq!(s.rejected[0].index, 5);
+        assert!(
+            s.rejected[0].reason.contains("thread height"),
+            "{}",
+            s.rejected[0].reason
+        );
+        assert!((s.thread_height.value - (h + 0.0005)).abs() < 1e-9);
     }
 
     #[test]
