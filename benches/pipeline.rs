@@ -113,4 +113,126 @@ fn main() {
         let (m, p90) = stats(timings.iter().map(f).collect());
         println!("{name:<12} {m:>10.0} {p90:>10.0}");
     }
+    extract_detail(&pipe, &img);
+}
+
+/// Runs the extractor alone over the pipeline's own regions: sub-stage split per region, and
+/// writes the frame and the regions' bounding rectangles to target/extract-bench/ for the
+/// OpenCV peer (benches/peer/extract_opencv.py), so both process exactly the same pixels.
+fn extract_detail(pipe: &Pipeline, img: &threadgauge::capture::FrameImage) {
+    use threadgauge::capture::FrameImage;
+    use threadgauge::vision::line::{ImageView, LineExtractor, Region};
+    let FrameImage::Mono8(gray) = img else {
+        eprintln!("reference frame is not 8-bit; no extractor detail");
+        return;
+    };
+    let (w, h) = (gray.width() as usize, gray.height() as usize);
+    let view = match ImageView::new(gray.as_raw(), w, h, w) {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("view: {e}");
+            return;
+        }
+    };
+    let params = pipe.extract_params(8);
+    let mut ex = match LineExtractor::new(params.clone()) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("extractor: {e}");
+            return;
+        }
+    };
+    let regs = pipe.regions();
+    let mut rects = Vec::new();
+    println!(
+        "extractor detail over the pipeline's regions (FWHM {:.2} px, sigma {:.2} px), microseconds:",
+        params.line_width_px,
+        params.sigma()
+    );
+    println!(
+        "{:<10} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7}",
+        "region", "rect", "mask px", "filt px", "cleanup", "filter", "link", "refine", "points"
+    );
+    let runs = 30;
+    let mut totals = Vec::new();
+    for (vi, name) in [(0usize, "left"), (1, "right")] {
+        for (face, reg) in regs.regions[vi].iter().enumerate() {
+            if reg.area_px == 0 {
+                continue;
+            }
+            rects.push(format!(
+                "{{\"view\": \"{name}\", \"face\": {face}, \"rect\": [{}, {}, {}, {}]}}",
+                reg.x, reg.y, reg.width, reg.height
+            ));
+            let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
+            let mut acc = vec![[0f64; 4]; 0];
+            let mut pts = 0;
+            let mut filt = 0;
+            for _ in 0..runs {
+                let lines = match ex.extract(&view, &region, None) {
+                    Ok(l) => l,
+                    Err(e) => {
+                        eprintln!("extract: {e}");
+                        return;
+                    }
+                };
+                pts = lines.iter().map(|l| l.points.len()).sum::<usize>();
+                let s = ex.stats();
+                filt = s.filtered_px;
+                acc.push([s.cleanup_us, s.filter_us, s.link_us, s.refine_us]);
+            }
+            let med = |k: usize| {
+                let mut v: Vec<f64> = acc.iter().map(|a| a[k]).collect();
+                stats(std::mem::take(&mut v)).0
+            };
+            let m = [med(0), med(1), med(2), med(3)];
+            totals.push(m);
+            println!(
+                "{:<10} {:>9} {:>8} {:>8} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7}",
+                format!("{name} {face}"),
+                format!("{}x{}", reg.width, reg.height),
+                reg.area_px,
+                filt,
+                m[0],
+                m[1],
+                m[2],
+                m[3],
+                pts
+            );
+        }
+    }
+    let sum = |k: usize| totals.iter().map(|m| m[k]).sum::<f64>();
+    println!(
+        "{:<10} {:>9} {:>8} {:>8} {:>8.0} {:>8.0} {:>8.0} {:>8.0}",
+        "sum",
+        "",
+        "",
+        "",
+        sum(0),
+        sum(1),
+        sum(2),
+        sum(3)
+    );
+    let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/extract-bench");
+    let written = std::fs::create_dir_all(&out)
+        .and_then(|_| {
+            gray.save(out.join("pipeline-frame.png"))
+                .map_err(std::io::Error::other)
+        })
+        .and_then(|_| {
+            std::fs::write(
+                out.join("pipeline-regions.json"),
+                format!(
+                    "{{\"fwhm_px\": {}, \"sigma_px\": {}, \"low_contrast_dn\": {}, \"regions\": [{}]}}\n",
+                    params.line_width_px,
+                    params.sigma(),
+                    params.low_contrast_dn,
+                    rects.join(", ")
+                ),
+            )
+        });
+    match written {
+        Ok(()) => println!("frame and regions for the peer: {}", out.display()),
+        Err(e) => eprintln!("cannot write {}: {e}", out.display()),
+    }
 }

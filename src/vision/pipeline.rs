@@ -88,6 +88,15 @@ impl FrameView<'_> {
     }
 }
 
+/// An owned laser-off frame (the pipeline's background copy).
+#[derive(Debug, Clone)]
+enum Background {
+    /// 8-bit samples, row-major, stride = width.
+    Mono8(Vec<u8>),
+    /// 16-bit samples, row-major, stride = width.
+    Mono16(Vec<u16>),
+}
+
 /// The stage of the pipeline where a face failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -169,6 +178,7 @@ pub struct Pipeline {
     bit_depth: u8,
     extractor8: Option<LineExtractor>,
     extractor16: Option<LineExtractor>,
+    background: Option<Background>,
     lines: [[Vec<Polyline>; 4]; 2],
     // Reused buffers.
     left: NormProfile,
@@ -230,6 +240,7 @@ impl Pipeline {
             bit_depth: 8,
             extractor8: None,
             extractor16: None,
+            background: None,
             lines: Default::default(),
             opts,
             regions,
@@ -277,6 +288,35 @@ impl Pipeline {
         p.low_contrast_dn *= k;
         p.high_contrast_dn *= k;
         p
+    }
+
+    /// Sets (or with `None` clears) the laser-off background frame subtracted before extraction;
+    /// the pipeline keeps its own copy. Errors if its size differs from the calibration's.
+    pub fn set_background(&mut self, background: Option<&FrameView<'_>>) -> Result<(), FrameError> {
+        let Some(bg) = background else {
+            self.background = None;
+            return Ok(());
+        };
+        let [w, h] = self.calib.image_size;
+        let (bw, bh) = bg.size();
+        if bw != w as usize || bh != h as usize {
+            return Err(FrameError::Size {
+                width: bw as u32,
+                height: bh as u32,
+                expected_w: w,
+                expected_h: h,
+            });
+        }
+        self.background = Some(match bg {
+            FrameView::Mono8(v) => Background::Mono8(v.to_vec()),
+            FrameView::Mono16(v) => Background::Mono16(v.to_vec()),
+        });
+        Ok(())
+    }
+
+    /// Whether a laser-off background is set (see [`Pipeline::set_background`]).
+    pub fn has_background(&self) -> bool {
+        self.background.is_some()
     }
 
     /// Measures one frame: stages 1-6. Faces that fail are listed in the result with their
@@ -328,7 +368,27 @@ impl Pipeline {
                     .extractor8
                     .as_mut()
                     .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                extract_all(ex, img, &self.regions, &mut lines, &mut failures)
+                let bg = match &self.background {
+                    None => None,
+                    Some(Background::Mono8(d)) => Some(
+                        ImageView::new(d, w as usize, h as usize, w as usize)
+                            .map_err(|e| FrameError::Extract(format!("background: {e}")))?,
+                    ),
+                    Some(Background::Mono16(_)) => {
+                        return Err(FrameError::BitDepth {
+                            found: 8,
+                            expected: 16,
+                        })
+                    }
+                };
+                extract_all(
+                    ex,
+                    img,
+                    bg.as_ref(),
+                    &self.regions,
+                    &mut lines,
+                    &mut failures,
+                )
             }
             FrameView::Mono16(img) => {
                 if self.bit_depth <= 8 {
@@ -346,7 +406,27 @@ impl Pipeline {
                     .extractor16
                     .as_mut()
                     .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                extract_all(ex, img, &self.regions, &mut lines, &mut failures)
+                let bg = match &self.background {
+                    None => None,
+                    Some(Background::Mono16(d)) => Some(
+                        ImageView::new(d, w as usize, h as usize, w as usize)
+                            .map_err(|e| FrameError::Extract(format!("background: {e}")))?,
+                    ),
+                    Some(Background::Mono8(_)) => {
+                        return Err(FrameError::BitDepth {
+                            found: 16,
+                            expected: 8,
+                        })
+                    }
+                };
+                extract_all(
+                    ex,
+                    img,
+                    bg.as_ref(),
+                    &self.regions,
+                    &mut lines,
+                    &mut failures,
+                )
             }
         };
         if let Err(e) = res {
@@ -560,6 +640,7 @@ pub fn view_slot(view: View) -> usize {
 fn extract_all<T: crate::vision::line::Sample>(
     ex: &mut LineExtractor,
     view: &ImageView<T>,
+    background: Option<&ImageView<T>>,
     regions: &FaceRegions,
     lines: &mut [[Vec<Polyline>; 4]; 2],
     failures: &mut Vec<FaceFailure>,
@@ -580,7 +661,7 @@ fn extract_all<T: crate::vision::line::Sample>(
                 continue;
             }
             let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
-            match ex.extract(view, &region, None) {
+            match ex.extract(view, &region, background) {
                 Ok(found) => *slot = found,
                 Err(e) => {
                     return Err(FrameError::Extract(format!(

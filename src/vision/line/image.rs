@@ -105,6 +105,22 @@ impl<'a, T: Sample> ImageView<'a, T> {
         self.data[y * self.row_stride + x * self.pixel_stride].to_f32()
     }
 
+    /// The pixels as a compact row-major copy (row stride = width, pixel stride 1).
+    pub fn to_vec(&self) -> Vec<T> {
+        let mut out = Vec::with_capacity(self.width * self.height);
+        for y in 0..self.height {
+            let start = y * self.row_stride;
+            out.extend(
+                self.data[start..]
+                    .iter()
+                    .step_by(self.pixel_stride)
+                    .take(self.width)
+                    .copied(),
+            );
+        }
+        out
+    }
+
     /// One row's samples starting at column x0 (stride `pixel_stride`), `n` pixels.
     #[inline(always)]
     pub(crate) fn row_iter(&self, y: usize, x0: usize, n: usize) -> impl Iterator<Item = f32> + '_ {
