@@ -97,6 +97,22 @@ enum Background {
     Mono16(Vec<u16>),
 }
 
+/// Views of the background copy: the 8-bit one or the 16-bit one (the other is None).
+#[allow(clippy::type_complexity)]
+fn background_views(
+    bg: Option<&Background>,
+    w: usize,
+    h: usize,
+) -> Result<(Option<ImageView<'_, u8>>, Option<ImageView<'_, u16>>), FrameError> {
+    let err =
+        |e: crate::vision::line::ExtractError| FrameError::Extract(format!("background: {e}"));
+    Ok(match bg {
+        None => (None, None),
+        Some(Background::Mono8(d)) => (Some(ImageView::new(d, w, h, w).map_err(err)?), None),
+        Some(Background::Mono16(d)) => (None, Some(ImageView::new(d, w, h, w).map_err(err)?)),
+    })
+}
+
 /// The stage of the pipeline where a face failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -297,21 +313,27 @@ impl Pipeline {
             self.background = None;
             return Ok(());
         };
-        let [w, h] = self.calib.image_size;
-        let (bw, bh) = bg.size();
-        if bw != w as usize || bh != h as usize {
-            return Err(FrameError::Size {
-                width: bw as u32,
-                height: bh as u32,
-                expected_w: w,
-                expected_h: h,
-            });
-        }
+        self.check_size(bg)?;
         self.background = Some(match bg {
             FrameView::Mono8(v) => Background::Mono8(v.to_vec()),
             FrameView::Mono16(v) => Background::Mono16(v.to_vec()),
         });
         Ok(())
+    }
+
+    /// The calibrated size if `view` has it, else the size error.
+    fn check_size(&self, view: &FrameView<'_>) -> Result<[u32; 2], FrameError> {
+        let [w, h] = self.calib.image_size;
+        let (vw, vh) = view.size();
+        if vw != w as usize || vh != h as usize {
+            return Err(FrameError::Size {
+                width: vw as u32,
+                height: vh as u32,
+                expected_w: w,
+                expected_h: h,
+            });
+        }
+        Ok([w, h])
     }
 
     /// Whether a laser-off background is set (see [`Pipeline::set_background`]).
@@ -338,19 +360,11 @@ impl Pipeline {
 
     /// Measures one borrowed frame (no copy): stages 1-6, as [`Pipeline::measure_frame`].
     pub fn measure_view(&mut self, view: &FrameView<'_>) -> Result<FrameResult, FrameError> {
-        let [w, h] = self.calib.image_size;
-        let (vw, vh) = view.size();
-        if vw != w as usize || vh != h as usize {
-            return Err(FrameError::Size {
-                width: vw as u32,
-                height: vh as u32,
-                expected_w: w,
-                expected_h: h,
-            });
-        }
+        let [w, h] = self.check_size(view)?;
         let t0 = Instant::now();
         let mut lines = std::mem::take(&mut self.lines);
         let mut failures = Vec::new();
+        let (bg8, bg16) = background_views(self.background.as_ref(), w as usize, h as usize)?;
         let res = match view {
             FrameView::Mono8(img) => {
                 if self.bit_depth > 8 {
@@ -368,23 +382,16 @@ impl Pipeline {
                     .extractor8
                     .as_mut()
                     .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                let bg = match &self.background {
-                    None => None,
-                    Some(Background::Mono8(d)) => Some(
-                        ImageView::new(d, w as usize, h as usize, w as usize)
-                            .map_err(|e| FrameError::Extract(format!("background: {e}")))?,
-                    ),
-                    Some(Background::Mono16(_)) => {
-                        return Err(FrameError::BitDepth {
-                            found: 8,
-                            expected: 16,
-                        })
-                    }
-                };
+                if bg16.is_some() {
+                    return Err(FrameError::BitDepth {
+                        found: 8,
+                        expected: 16,
+                    });
+                }
                 extract_all(
                     ex,
                     img,
-                    bg.as_ref(),
+                    bg8.as_ref(),
                     &self.regions,
                     &mut lines,
                     &mut failures,
@@ -406,23 +413,16 @@ impl Pipeline {
                     .extractor16
                     .as_mut()
                     .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                let bg = match &self.background {
-                    None => None,
-                    Some(Background::Mono16(d)) => Some(
-                        ImageView::new(d, w as usize, h as usize, w as usize)
-                            .map_err(|e| FrameError::Extract(format!("background: {e}")))?,
-                    ),
-                    Some(Background::Mono8(_)) => {
-                        return Err(FrameError::BitDepth {
-                            found: 16,
-                            expected: 8,
-                        })
-                    }
-                };
+                if bg8.is_some() {
+                    return Err(FrameError::BitDepth {
+                        found: 16,
+                        expected: 8,
+                    });
+                }
                 extract_all(
                     ex,
                     img,
-                    bg.as_ref(),
+                    bg16.as_ref(),
                     &self.regions,
                     &mut lines,
                     &mut failures,
