@@ -142,3 +142,88 @@ fn replay_and_measure_a_simulated_capture() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn replay_buttress_with_laser_off_frames_as_background() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("cap");
+    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+    let out = bin()
+        .args([
+            "simulate", "--rig", rig, "--thread", "buttress", "--frames", "3", "--seed", "9",
+        ])
+        .args(["--laser", "alternate", "--out"])
+        .arg(&cap)
+        .output()
+        .expect("run simulate");
+    assert!(
+        out.status.success(),
+        "simulate: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Frames: 0 laser on, 1 laser off, 2 laser on (measured with frame 1 as background).
+    let out = bin()
+        .arg("replay")
+        .arg(&cap)
+        .args(["--json", "--truth"])
+        .output()
+        .expect("replay");
+    assert!(
+        out.status.success(),
+        "replay: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    assert_eq!(lines.len(), 4, "3 frames + summary: {text}");
+    assert!(lines[0]["background_frame"].is_null(), "{}", lines[0]);
+    assert_eq!(lines[1]["laser"], "off", "{}", lines[1]);
+    assert_eq!(lines[1]["background"], true, "{}", lines[1]);
+    assert_eq!(
+        lines[2]["background_frame"].as_u64(),
+        Some(1),
+        "{}",
+        lines[2]
+    );
+    for l in [&lines[0], &lines[2]] {
+        assert_eq!(l["verdict"], "pass", "{l}");
+        let e = &l["error"];
+        assert!(
+            e["thread_height_mm"]
+                .as_f64()
+                .is_some_and(|x| x.abs() < 0.01)
+                && e["pitch_mm"].as_f64().is_some_and(|x| x.abs() < 0.01),
+            "{l}"
+        );
+    }
+    let s = &lines[3]["summary"];
+    assert_eq!(s["frames"].as_u64(), Some(2), "{s}");
+    assert_eq!(s["background_frames"].as_u64(), Some(1), "{s}");
+    for key in ["pitch_mm", "thread_height_mm", "taper_mm_per_m"] {
+        assert!(
+            s["uncertainty"][key].as_f64().is_some_and(|u| u > 0.0),
+            "{key}: {s}"
+        );
+    }
+
+    // `measure --thread buttress` on the laser-on frame 0.
+    let out = bin()
+        .arg("measure")
+        .arg(cap.join("frames/000000.png"))
+        .args(["--rig", rig, "--calib"])
+        .arg(cap.join("calib.json"))
+        .args(["--thread", "buttress", "--json"])
+        .output()
+        .expect("measure");
+    assert!(
+        out.status.success(),
+        "measure: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["verdict"], "pass", "{v}");
+    assert!(v["teeth"].as_u64().is_some_and(|t| t >= 2), "{v}");
+}

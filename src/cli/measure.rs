@@ -1,10 +1,10 @@
 //! `threadgauge measure` and `threadgauge replay`: the measurement pipeline on frames.
 
 use crate::calib::model::Calibration;
-use crate::capture::{read_frame, Capture, Truth};
+use crate::capture::{read_frame, Capture, LaserState, Truth};
 use crate::optics::rig::Rig;
 use crate::thread::params::{combine_frames, ThreadNominal, Verdict};
-use crate::vision::pipeline::{FrameResult, Pipeline, PipelineOptions};
+use crate::vision::pipeline::{FrameResult, FrameView, Pipeline, PipelineOptions};
 use anyhow::{bail, Context};
 use clap::Args;
 use serde_json::{json, Value};
@@ -54,6 +54,9 @@ pub struct ReplayArgs {
     /// Add the error of each parameter against the capture's truth.json.
     #[arg(long)]
     pub truth: bool,
+    /// Do not subtract the capture's laser-off frames from the laser-on frames after them.
+    #[arg(long)]
+    pub no_background: bool,
 }
 
 /// The nominal thread for a form name.
@@ -255,6 +258,8 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     let progress = std::io::stderr().is_terminal();
     let mut results = Vec::with_capacity(n);
     let mut seqs = Vec::with_capacity(n);
+    let mut background: Option<u64> = None;
+    let mut backgrounds = 0usize;
     let mut totals = Vec::with_capacity(n);
     let stdout = std::io::stdout();
     for (i, rec) in cap.manifest.frames.iter().enumerate() {
@@ -268,7 +273,6 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
                 n
             );
         }
-        seqs.push(rec.seq);
         let t = Instant::now();
         let img = match cap.read_frame(rec) {
             Ok(img) => img,
@@ -280,10 +284,37 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
                     writeln!(stdout.lock(), "{msg}")?;
                 }
                 results.push(None);
+                seqs.push(rec.seq);
                 continue;
             }
         };
         let decode_us = t.elapsed().as_secs_f64() * 1e6;
+        if rec.laser == LaserState::Off && !args.no_background {
+            // A laser-off frame: the ambient background of the laser-on frames after it.
+            let set = FrameView::of(&img).and_then(|v| pipe.set_background(Some(&v)));
+            let used = set.is_ok();
+            let msg = match set {
+                Ok(()) => {
+                    background = Some(rec.seq);
+                    format!(
+                        "frame {}: laser off, background for the frames after it",
+                        rec.seq
+                    )
+                }
+                Err(e) => format!(
+                    "frame {}: laser off, not usable as background: {e}",
+                    rec.seq
+                ),
+            };
+            backgrounds += used as usize;
+            if args.json {
+                let v = json!({"frame": rec.seq, "laser": "off", "background": used, "note": msg});
+                writeln!(stdout.lock(), "{v}")?;
+            } else {
+                writeln!(stdout.lock(), "{msg}")?;
+            }
+            continue;
+        }
         let res = match pipe.measure_frame(&img) {
             Ok(r) => r,
             Err(e) => {
@@ -294,12 +325,15 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
                     writeln!(stdout.lock(), "{msg}")?;
                 }
                 results.push(None);
+                seqs.push(rec.seq);
                 continue;
             }
         };
         totals.push(res.timing.total);
         let mut line = if args.json {
-            frame_json(rec.seq, &res, decode_us).to_string()
+            let mut v = frame_json(rec.seq, &res, decode_us);
+            v["background_frame"] = json!(background);
+            v.to_string()
         } else {
             frame_text(rec.seq, &res)
         };
@@ -324,6 +358,7 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
         }
         writeln!(stdout.lock(), "{line}")?;
         results.push(res.params);
+        seqs.push(rec.seq);
     }
     if progress {
         eprintln!("\r[{}] {n}/{n} frames", "#".repeat(30));
@@ -334,6 +369,7 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
             "frames": s.frames,
             "frames_measured": s.measured,
             "frames_used": s.used,
+            "background_frames": backgrounds,
             "pitch_mm": s.pitch.value,
             "lead_error_per_inch_mm": crate::thread::params::lead_error_per_inch(s.pitch.value, nominal.form.pitch_mm),
             "teeth": s.teeth,

@@ -78,7 +78,22 @@ pub enum FrameView<'a> {
     Mono16(ImageView<'a, u16>),
 }
 
-impl FrameView<'_> {
+impl<'a> FrameView<'a> {
+    /// A view of a decoded frame (no copy).
+    pub fn of(image: &'a FrameImage) -> Result<FrameView<'a>, FrameError> {
+        let (w, h) = (image.width() as usize, image.height() as usize);
+        Ok(match image {
+            FrameImage::Mono8(img) => FrameView::Mono8(
+                ImageView::new(img.as_raw(), w, h, w)
+                    .map_err(|e| FrameError::Extract(e.to_string()))?,
+            ),
+            FrameImage::Mono16(img) => FrameView::Mono16(
+                ImageView::new(img.as_raw(), w, h, w)
+                    .map_err(|e| FrameError::Extract(e.to_string()))?,
+            ),
+        })
+    }
+
     /// Width and height, pixels.
     pub fn size(&self) -> (usize, usize) {
         match self {
@@ -344,18 +359,7 @@ impl Pipeline {
     /// Measures one frame: stages 1-6. Faces that fail are listed in the result with their
     /// stage; only a frame of the wrong size or depth is an error.
     pub fn measure_frame(&mut self, image: &FrameImage) -> Result<FrameResult, FrameError> {
-        let (w, h) = (image.width() as usize, image.height() as usize);
-        let view = match image {
-            FrameImage::Mono8(img) => FrameView::Mono8(
-                ImageView::new(img.as_raw(), w, h, w)
-                    .map_err(|e| FrameError::Extract(e.to_string()))?,
-            ),
-            FrameImage::Mono16(img) => FrameView::Mono16(
-                ImageView::new(img.as_raw(), w, h, w)
-                    .map_err(|e| FrameError::Extract(e.to_string()))?,
-            ),
-        };
-        self.measure_view(&view)
+        self.measure_view(&FrameView::of(image)?)
     }
 
     /// Measures one borrowed frame (no copy): stages 1-6, as [`Pipeline::measure_frame`].
