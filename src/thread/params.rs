@@ -584,7 +584,9 @@ fn phase_search(
         Kind::Round => &[*shape],
         Kind::Buttress { .. } => &[*shape, shape.mirrored()],
     };
-    let nf = pts.len() as f64;
+    // A coarse search: about 300 points of the wall suffice (the fit refines the phase).
+    let stride = (pts.len() / 300).max(1);
+    let nf = pts.iter().step_by(stride).count() as f64;
     let steps = match shape.kind {
         Kind::Round => 32,
         Kind::Buttress { .. } => 64,
@@ -595,7 +597,7 @@ fn phase_search(
             let z0 = p0 * k as f64 / steps as f64;
             let mut s = 0.0;
             let mut s2 = 0.0;
-            for p in pts.iter() {
+            for p in pts.iter().step_by(stride) {
                 let d = p[1] - b0 * p[0] - sh.value(p[0] - z0, p0, q.0, q.1);
                 s += d;
                 s2 += d * d;

@@ -194,6 +194,7 @@ pub struct StereoScratch {
     theta: Vec<f64>,
     buckets: Vec<Vec<u32>>,
     piece_of: Vec<u32>,
+    pairs: Vec<([f64; 2], [f64; 2])>,
 }
 
 /// Matches `from` points (view A) to crossings on `to` (view B). `line_of` maps a point of A to
@@ -478,53 +479,40 @@ pub fn match_face(
     }
     let start = out.len();
     let mut stats = MatchStats::default();
-    let e = geom.essential;
-    let mut pairs: Vec<([f64; 2], [f64; 2])> = Vec::new();
-    // Left point -> line in the right image: l_r = E x_l.
     // Epipoles: in the right image the left centre (x_r = R 0 + T), in the left image the
-    // right centre (-R^T T).
+    // right centre (-R^T T). Left point -> line in the right image: l_r = E x_l; right point
+    // -> line in the left image: l_l = E^T x_r.
     let t = geom.t;
     let el = -(geom.r.transpose() * t);
-    match_directed(
-        left,
-        right,
-        [el.x, el.y, el.z],
-        [t.x, t.y, t.z],
-        |p| {
-            let v = e * Vector3::new(p[0], p[1], 1.0);
-            [v.x, v.y, v.z]
-        },
-        opts,
-        scratch,
-        &mut pairs,
-        &mut stats,
-    );
-    out.extend(
-        pairs
-            .drain(..)
-            .map(|(l, r)| StereoMatch { left: l, right: r }),
-    );
-    // Right point -> line in the left image: l_l = E^T x_r.
-    let et = e.transpose();
-    match_directed(
-        right,
-        left,
-        [t.x, t.y, t.z],
-        [el.x, el.y, el.z],
-        |p| {
-            let v = et * Vector3::new(p[0], p[1], 1.0);
-            [v.x, v.y, v.z]
-        },
-        opts,
-        scratch,
-        &mut pairs,
-        &mut stats,
-    );
-    out.extend(
-        pairs
-            .drain(..)
-            .map(|(r, l)| StereoMatch { left: l, right: r }),
-    );
+    let (el, er) = ([el.x, el.y, el.z], [t.x, t.y, t.z]);
+    let mut pairs = std::mem::take(&mut scratch.pairs);
+    for left_to_right in [true, false] {
+        let (from, to, e_from, e_to, m) = if left_to_right {
+            (left, right, el, er, geom.essential)
+        } else {
+            (right, left, er, el, geom.essential.transpose())
+        };
+        pairs.clear();
+        match_directed(
+            from,
+            to,
+            e_from,
+            e_to,
+            |p| {
+                let v = m * Vector3::new(p[0], p[1], 1.0);
+                [v.x, v.y, v.z]
+            },
+            opts,
+            scratch,
+            &mut pairs,
+            &mut stats,
+        );
+        out.extend(pairs.drain(..).map(|(a, b)| match left_to_right {
+            true => StereoMatch { left: a, right: b },
+            false => StereoMatch { left: b, right: a },
+        }));
+    }
+    scratch.pairs = pairs;
     stats.matched = out.len() - start;
     let deg_frac = stats.degenerate as f64 / stats.candidates.max(1) as f64;
     if deg_frac > opts.max_degenerate_fraction {
