@@ -1,13 +1,15 @@
 //! Calibration on the digital twin: rendered checkerboard captures of the reference rig
-//! (20 poses, 1 DN noise) solved with --split-halves, against the twin's true calibration;
-//! and the dot-target check with that solved calibration.
+//! (20 poses, 1 DN noise) solved with --split-halves (both virtual cameras share the real
+//! lens's intrinsics), against the twin's true calibration and the true corner positions.
 
 use std::sync::OnceLock;
 use std::time::Instant;
 use threadgauge::calib::camera::SolveOptions;
 use threadgauge::calib::model::Calibration;
+use threadgauge::calib::stereo::StereoView;
 use threadgauge::calib::target::{Checkerboard, Target};
 use threadgauge::calib::workflow;
+use threadgauge::capture::View;
 use threadgauge::optics::rig::Rig;
 use threadgauge::optics::{true_calibration, Probe};
 use threadgauge::sim::target::{calibration_poses, render_target_capture, TargetRenderOptions};
@@ -30,9 +32,62 @@ fn board() -> Target {
 struct Solved {
     cal: Calibration,
     rms_px: f64,
-    /// 1-sigma of (cx, cy) per camera from the solver, pixels.
-    centre_std: [[f64; 2]; 2],
+    /// 1-sigma of (cx, cy) from the joint solve, pixels.
+    centre_std: [f64; 2],
+    /// RMS and max distance of the detected corners from the true ones, pixels.
+    corner_error_px: (f64, f64),
     _dir: tempfile::TempDir,
+}
+
+/// RMS and max distance of detected corners from the projections of the true target corners
+/// (either feature order: a 9x13 board looks the same turned by half a turn).
+fn corner_error(
+    probe: &Probe,
+    target: &Target,
+    poses: &[threadgauge::calib::model::RigidTransform],
+    names: &[String],
+    pairs: &[StereoView],
+) -> (f64, f64) {
+    let obj = target.object_points();
+    let (mut s2, mut n, mut mx) = (0.0, 0usize, 0.0f64);
+    for p in pairs {
+        let k = names
+            .iter()
+            .position(|x| *x == p.name)
+            .expect("pair name is a frame");
+        for (det, view) in [(&p.left, View::Left), (&p.right, View::Right)] {
+            let truth: Vec<_> = obj
+                .iter()
+                .map(|o| {
+                    probe
+                        .project(&poses[k].apply(o), view, None)
+                        .expect("corner visible")
+                })
+                .collect();
+            let fwd: Vec<f64> = det
+                .iter()
+                .zip(&truth)
+                .map(|(a, b)| (a - b).norm())
+                .collect();
+            let rev: Vec<f64> = det
+                .iter()
+                .rev()
+                .zip(&truth)
+                .map(|(a, b)| (a - b).norm())
+                .collect();
+            let e = if fwd.iter().sum::<f64>() < rev.iter().sum::<f64>() {
+                fwd
+            } else {
+                rev
+            };
+            for d in e {
+                s2 += d * d;
+                n += 1;
+                mx = mx.max(d);
+            }
+        }
+    }
+    ((s2 / n as f64).sqrt(), mx)
 }
 
 fn solved() -> &'static Solved {
@@ -65,12 +120,13 @@ fn solved() -> &'static Solved {
             &t,
             &SolveOptions::brown_conrady()
                 .fix(&["p1", "p2", "k3"])
-                .expect("model"),
+                .expect("model")
+                .shared(true),
         )
         .expect("solve");
         eprintln!(
-            "std left {:?} right {:?} pose {:?}",
-            st.mono[0].std_devs, st.mono[1].std_devs, st.pose_std_devs
+            "std {:?} pose {:?}",
+            st.intrinsic_std_devs[0], st.pose_std_devs
         );
         eprintln!(
             "pairs {} rejected {:?}; detect+solve {:.1} s",
@@ -79,11 +135,12 @@ fn solved() -> &'static Solved {
             t0.elapsed().as_secs_f64()
         );
         let cal = workflow::build_calibration(&st, set.size, cols, Some(&rig), Default::default());
-        let sd = |m: &threadgauge::calib::camera::MonoCalibration| [m.std_devs[2], m.std_devs[3]];
+        let corner_error_px = corner_error(&probe, &target, &poses, &set.names, &pairs);
         Solved {
             cal,
             rms_px: st.rms_px,
-            centre_std: [sd(&st.mono[0]), sd(&st.mono[1])],
+            centre_std: [st.intrinsic_std_devs[0][2], st.intrinsic_std_devs[0][3]],
+            corner_error_px,
             _dir: dir,
         }
     })
@@ -93,13 +150,10 @@ fn solved() -> &'static Solved {
 fn intrinsics_and_stereo_pose_match_the_truth() {
     let s = solved();
     let truth = true_calibration(&rig());
-    for (ci, (name, a, b)) in [
+    for (name, a, b) in [
         ("left", &s.cal.left, &truth.left),
         ("right", &s.cal.right, &truth.right),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    ] {
         let (k, t) = (a.intrinsics, b.intrinsics);
         eprintln!("{name}: solved {k:?}\n       truth {t:?}");
         assert!(
@@ -114,27 +168,16 @@ fn intrinsics_and_stereo_pose_match_the_truth() {
             k.fy,
             t.fy
         );
-        // Target 0.3 px; NOT met on a half-sensor view (the principal point sits at the edge of
-        // each virtual camera's field): the solver's own 1-sigma is about 1 px, so the check is
-        // that the error is consistent with it (3 sigma). See docs/calibration.md.
-        let [sx, sy] = s.centre_std[ci];
+        let [sx, sy] = s.centre_std;
         eprintln!(
-            "{name}: centre error ({:.3}, {:.3}) px, 1-sigma ({sx:.3}, {sy:.3}) px",
+            "{name}: focal error {:+.4} % {:+.4} %, centre error ({:+.3}, {:+.3}) px, 1-sigma ({sx:.3}, {sy:.3}) px",
+            (k.fx / t.fx - 1.0) * 100.0,
+            (k.fy / t.fy - 1.0) * 100.0,
             k.cx - t.cx,
             k.cy - t.cy
         );
-        assert!(
-            (k.cx - t.cx).abs() < (3.0 * sx).max(0.3),
-            "{name} cx {} vs {} (sigma {sx})",
-            k.cx,
-            t.cx
-        );
-        assert!(
-            (k.cy - t.cy).abs() < (3.0 * sy).max(0.3),
-            "{name} cy {} vs {} (sigma {sy})",
-            k.cy,
-            t.cy
-        );
+        assert!((k.cx - t.cx).abs() < 0.3, "{name} cx {} vs {}", k.cx, t.cx);
+        assert!((k.cy - t.cy).abs() < 0.3, "{name} cy {} vs {}", k.cy, t.cy);
         // Distortion: the solved distortion reproduces the true one, in pixels, over the half.
         let mut worst: f64 = 0.0;
         for v in (0..1080).step_by(60) {
@@ -158,8 +201,26 @@ fn intrinsics_and_stereo_pose_match_the_truth() {
         s.rms_px
     );
     assert!((b - bt).abs() < 0.02, "baseline {b} vs {bt}");
-    // Target 0.01 deg; NOT met: the rotation error follows the principal point error
-    // (1 px / 3478 px = 0.016 deg), see docs/calibration.md.
-    assert!(ang < 0.03, "rotation error {ang} deg");
-    assert!(s.rms_px < 0.2, "rms {} px", s.rms_px);
+    assert!(ang < 0.01, "rotation error {ang} deg");
+}
+
+#[test]
+fn residuals_are_consistent_with_the_corner_errors() {
+    let s = solved();
+    let (rms, max) = s.corner_error_px;
+    eprintln!(
+        "detected vs true corners: rms {rms:.4} px, max {max:.4} px; solver rms {:.4} px",
+        s.rms_px
+    );
+    // Renderer + detector: the corners are found where the true corners project (1 DN noise,
+    // 4x4 rotated-grid supersampling, blur 0.7 px).
+    assert!(rms < 0.03, "corner error rms {rms} px");
+    assert!(max < 0.25, "corner error max {max} px");
+    // The model explains everything but the corner errors: the solver's RMS is the corner
+    // error less what the free parameters absorb.
+    assert!(
+        s.rms_px <= rms * 1.05 && s.rms_px >= 0.6 * rms,
+        "solver rms {} px vs corner error rms {rms} px",
+        s.rms_px
+    );
 }

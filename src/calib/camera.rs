@@ -30,6 +30,10 @@ pub struct SolveOptions {
     pub fixed: [bool; 10],
     /// An image is flagged an outlier when its RMS exceeds this multiple of the median.
     pub outlier_factor: f64,
+    /// Stereo only: both cameras share one set of intrinsics (the rig's two virtual cameras
+    /// are one real lens seen through flat mirrors).
+    #[serde(default)]
+    pub shared_intrinsics: bool,
 }
 
 impl SolveOptions {
@@ -40,6 +44,7 @@ impl SolveOptions {
         Self {
             fixed,
             outlier_factor: 3.0,
+            shared_intrinsics: false,
         }
     }
 
@@ -52,7 +57,14 @@ impl SolveOptions {
         Self {
             fixed,
             outlier_factor: 3.0,
+            shared_intrinsics: false,
         }
+    }
+
+    /// Stereo: both cameras share one set of intrinsics (see [`SolveOptions::shared_intrinsics`]).
+    pub fn shared(mut self, shared: bool) -> Self {
+        self.shared_intrinsics = shared;
+        self
     }
 
     /// Holds the named parameters (from [`INTRINSIC_NAMES`]) fixed; unknown names are an error.

@@ -50,6 +50,9 @@ pub struct StereoCalibration {
     pub fundamental: Matrix3<f64>,
     /// Standard deviations of R (rotation vector, rad) and T (mm): [rx ry rz tx ty tz].
     pub pose_std_devs: [f64; 6],
+    /// Standard deviations of the left and right intrinsics from the joint solve, in
+    /// [`super::camera::INTRINSIC_NAMES`] order (0 for fixed parameters).
+    pub intrinsic_std_devs: [[f64; NI]; 2],
     /// The single-camera calibrations the joint solve started from.
     pub mono: [MonoCalibration; 2],
 }
@@ -79,6 +82,8 @@ struct StereoProblem<'a> {
     base: Vec<f64>,
     free: Vec<usize>,
     offsets: Vec<usize>,
+    /// The right camera uses the left camera's intrinsics (its own slots are unused).
+    shared: bool,
 }
 
 const NI: usize = 10;
@@ -91,7 +96,11 @@ impl StereoProblem<'_> {
 
     fn view_res(&self, f: &[f64], i: usize, out: &mut Vec<f64>) {
         let kl = intrinsics_from_slice(&f[0..NI]);
-        let kr = intrinsics_from_slice(&f[NI..2 * NI]);
+        let kr = if self.shared {
+            kl
+        } else {
+            intrinsics_from_slice(&f[NI..2 * NI])
+        };
         let rel = Pose {
             rvec: Vector3::new(f[2 * NI], f[2 * NI + 1], f[2 * NI + 2]),
             t: Vector3::new(f[2 * NI + 3], f[2 * NI + 4], f[2 * NI + 5]),
@@ -182,8 +191,13 @@ fn relative(l: &Pose, r: &Pose) -> Matrix3<f64> {
     r.rotation() * l.rotation().transpose()
 }
 
+/// Rotation angle between two rotation matrices, radians. The trace is clamped: rounding can
+/// put (trace - 1) / 2 just above 1 for nearly equal rotations, where `Rotation3::angle` gives NaN
+/// (which once left a view's feature order unaligned).
 fn angle_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
-    Rotation3::from_matrix_unchecked(a.transpose() * b).angle()
+    (((a.transpose() * b).trace() - 1.0) / 2.0)
+        .clamp(-1.0, 1.0)
+        .acos()
 }
 
 /// Reverses the right feature order of views whose relative pose disagrees with the majority
@@ -263,6 +277,7 @@ pub fn calibrate_stereo(
     let mut idx: Vec<usize> = (0..rels.len()).collect();
     idx.sort_by(|&a, &b| rels[a].t.norm().total_cmp(&rels[b].t.norm()));
     let rel0 = rels[idx[idx.len() / 2]];
+
     let mut base: Vec<f64> = intrinsics_to_vec(&ml.intrinsics).to_vec();
     base.extend_from_slice(&intrinsics_to_vec(&mr.intrinsics));
     base.extend_from_slice(&[
@@ -283,27 +298,39 @@ pub fn calibrate_stereo(
         acc += 2 * (v.left.len() + v.right.len());
     }
     offsets.push(acc);
+    let shared = opts.shared_intrinsics;
     let free: Vec<usize> = (0..base.len())
-        .filter(|&i| i >= 2 * NI || !opts.fixed[i % NI])
+        .filter(|&i| i >= 2 * NI || (!opts.fixed[i % NI] && !(shared && i >= NI)))
         .collect();
     let prob = StereoProblem {
         views,
         base,
         free,
         offsets: offsets.clone(),
+        shared,
     };
     let start: Vec<f64> = prob.free.iter().map(|&i| prob.base[i]).collect();
     let res = lm::solve(&prob, &start, LmOptions::default());
     let f = prob.full(&res.params);
     let sd = res.std_devs();
     let mut pose_std_devs = [0.0; 6];
+    let mut intrinsic_std_devs = [[0.0; NI]; 2];
     for (k, &gi) in prob.free.iter().enumerate() {
         if (2 * NI..POSE0).contains(&gi) {
             pose_std_devs[gi - 2 * NI] = sd[k];
+        } else if gi < 2 * NI {
+            intrinsic_std_devs[gi / NI][gi % NI] = sd[k];
         }
     }
+    if shared {
+        intrinsic_std_devs[1] = intrinsic_std_devs[0];
+    }
     let left = intrinsics_from_slice(&f[0..NI]);
-    let right = intrinsics_from_slice(&f[NI..2 * NI]);
+    let right = if shared {
+        left
+    } else {
+        intrinsics_from_slice(&f[NI..2 * NI])
+    };
     let rel = Pose {
         rvec: Vector3::new(f[2 * NI], f[2 * NI + 1], f[2 * NI + 2]),
         t: Vector3::new(f[2 * NI + 3], f[2 * NI + 4], f[2 * NI + 5]),
@@ -339,6 +366,7 @@ pub fn calibrate_stereo(
         essential,
         fundamental,
         pose_std_devs,
+        intrinsic_std_devs,
         mono: [ml, mr],
     })
 }

@@ -63,6 +63,10 @@ pub struct SolveArgs {
     /// Treat each image as the rig's two virtual cameras (split from the rig file).
     #[arg(long)]
     pub split_halves: bool,
+    /// With --split-halves: solve separate intrinsics for the two virtual cameras (default: one
+    /// set, shared, as they are one real lens seen through flat mirrors).
+    #[arg(long, requires = "split_halves")]
+    pub separate_intrinsics: bool,
     /// Rig file (for --split-halves when the capture records none; also gives the prism design).
     #[arg(long)]
     pub rig: Option<PathBuf>,
@@ -226,6 +230,7 @@ fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
             );
         }
         let cols = workflow::split_columns(&rig);
+        let opts = opts.shared(!a.separate_intrinsics);
         let (st, pairs, rejected) =
             workflow::solve_stereo((&set, Some(cols.0)), (&set, Some(cols.1)), &target, &opts)?;
         return finish_stereo(

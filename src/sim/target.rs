@@ -182,9 +182,13 @@ pub fn render_target(
                 .unwrap_or([0.0, 0.0]);
             let mut acc = 0.0;
             for a in 0..ss {
-                let du = (a as f64 + 0.5) / ss as f64 - 0.5;
                 for b in 0..ss {
-                    let dv = (b as f64 + 0.5) / ss as f64 - 0.5;
+                    // Rotated grid (n-rooks): every one of the ss^2 sub-samples has its own
+                    // column and row offset, so an edge near the pixel axes is located to
+                    // 1/ss^2 px instead of 1/ss px (a square grid aliases such edges by up
+                    // to 1/(2 ss) px, a bias the corner detector then inherits).
+                    let du = ((a * ss + b) as f64 + 0.5) / (ss * ss) as f64 - 0.5;
+                    let dv = ((b * ss + a) as f64 + 0.5) / (ss * ss) as f64 - 0.5;
                     let x = c[0] + ju[0] * du + jv[0] * dv;
                     let y = c[1] + ju[1] * du + jv[1] * dv;
                     acc += match reflectance(target, x, y) {

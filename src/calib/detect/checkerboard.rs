@@ -149,6 +149,54 @@ pub fn refine_corner(img: &GreyImage, p: Point2<f64>, win: f64) -> Point2<f64> {
     q
 }
 
+/// Point-symmetry refinement: a checkerboard corner (two straight edges through it, any angle,
+/// any symmetric blur) is symmetric under a half turn about itself, so the corner is the point
+/// `c` minimising sum_d w(d) (I(c + d) - I(c - d) - 2 g.d)^2 over a Gaussian window of half-size
+/// `win`, with `g` a linear illumination gradient; Gauss-Newton from `p`. Unlike the gradient
+/// orthogonality of [`refine_corner`], it has no bias from the sampling phase of a sharp corner.
+/// `None` if it does not converge within `win` of `p`.
+pub fn refine_corner_symmetric(img: &GreyImage, p: Point2<f64>, win: f64) -> Option<Point2<f64>> {
+    let n = win.ceil() as i32;
+    let sig = win / 2.0;
+    let mut c = p;
+    let mut g = Vector2::zeros();
+    let grad = |x: f64, y: f64| {
+        Vector2::new(
+            0.5 * (img.bilinear(x + 0.5, y) - img.bilinear(x - 0.5, y)) * 2.0,
+            0.5 * (img.bilinear(x, y + 0.5) - img.bilinear(x, y - 0.5)) * 2.0,
+        )
+    };
+    for _ in 0..30 {
+        let mut a = nalgebra::Matrix4::<f64>::zeros();
+        let mut b = nalgebra::Vector4::<f64>::zeros();
+        for dy in 0..=n {
+            for dx in -n..=n {
+                if dy == 0 && dx <= 0 {
+                    continue;
+                }
+                let d = Vector2::new(f64::from(dx), f64::from(dy));
+                let w = (-d.norm_squared() / (2.0 * sig * sig)).exp();
+                let (pp, pm) = (c + d, c - d);
+                let r = img.bilinear(pp.x, pp.y) - img.bilinear(pm.x, pm.y) - 2.0 * g.dot(&d);
+                let jc = grad(pp.x, pp.y) - grad(pm.x, pm.y);
+                let j = nalgebra::Vector4::new(jc.x, jc.y, -2.0 * d.x, -2.0 * d.y);
+                a += j * j.transpose() * w;
+                b += j * (r * w);
+            }
+        }
+        let step = a.try_inverse()? * b;
+        c -= Vector2::new(step[0], step[1]);
+        g -= Vector2::new(step[2], step[3]);
+        if (c - p).norm() > win || !c.x.is_finite() || !c.y.is_finite() {
+            return None;
+        }
+        if step[0].hypot(step[1]) < 1e-5 {
+            break;
+        }
+    }
+    Some(c)
+}
+
 /// Finds the inner corners of a `cols` x `rows` checkerboard, in target order.
 pub fn detect_checkerboard(
     img: &GreyImage,
@@ -213,8 +261,15 @@ pub fn detect_checkerboard(
                     }
                 }
                 let win = (spacing / 3.0).clamp(2.0, 11.0);
+                // Gradient orthogonality first (robust from the integer candidate), then the
+                // point-symmetry refinement on the smoothed image (smoothing with a symmetric
+                // kernel keeps the symmetry centre and removes the interpolation bias of a
+                // sharp corner); see docs/calibration.md for the measured biases.
                 for c in corners.iter_mut() {
                     *c = refine_corner(img, *c, win);
+                    if let Some(q) = refine_corner_symmetric(&smooth, *c, win) {
+                        *c = q;
+                    }
                 }
                 if (cols + rows) % 2 == 1 && outer_square_is_light(img, &corners, cols, rows) {
                     corners = grid::rotate180(&corners);
