@@ -300,7 +300,7 @@ pub fn calibrate_stereo(
     offsets.push(acc);
     let shared = opts.shared_intrinsics;
     let free: Vec<usize> = (0..base.len())
-        .filter(|&i| i >= 2 * NI || (!opts.fixed[i % NI] && !(shared && i >= NI)))
+        .filter(|&i| i >= 2 * NI || !(opts.fixed[i % NI] || (shared && i >= NI)))
         .collect();
     let prob = StereoProblem {
         views,
