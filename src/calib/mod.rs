@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod detect;
+pub mod faces;
 pub mod lm;
 pub mod model;
 pub mod stereo;

@@ -305,5 +305,5 @@ pub fn build_calibration(
 
 /// The rig's design calibration (optics' true calibration of the nominal rig).
 fn design_calibration(rig: &Rig) -> Calibration {
-    crate::optics::true_calibration(rig)
+    crate::optics::true_calibration(&rig.nominal())
 }

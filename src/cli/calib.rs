@@ -20,6 +20,8 @@ pub enum CalibCommand {
     Verify(VerifyArgs),
     /// Record a calibration capture (only `--camera sim` so far: the twin renders the target).
     Capture(CaptureArgs),
+    /// Solve the prism faces from a setting-ring capture (`simulate --ring`).
+    Faces(super::calib_faces::FacesArgs),
 }
 
 /// Arguments of `calib capture`.
@@ -118,6 +120,7 @@ pub fn run(cmd: CalibCommand) -> anyhow::Result<()> {
         CalibCommand::Solve(a) => run_solve(a),
         CalibCommand::Verify(a) => run_verify(a),
         CalibCommand::Capture(a) => run_capture(a),
+        CalibCommand::Faces(a) => super::calib_faces::run(a),
     }
 }
 

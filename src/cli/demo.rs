@@ -53,6 +53,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         laser: LaserArg::On,
         pipe: PipeArg::P278,
         target: None,
+        ring: None,
         out: capture.clone(),
     };
     println!("threadgauge demo: rendering one frame of the reference probe in a 2-7/8 in API 10-round box");

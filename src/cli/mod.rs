@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 pub mod calib;
+pub mod calib_faces;
 pub mod demo;
 pub mod design;
 pub mod devices;

@@ -86,6 +86,10 @@ pub struct SimulateArgs {
     /// Render calibration target images instead (laser off).
     #[arg(long, value_enum)]
     pub target: Option<TargetArg>,
+    /// Render a plain setting ring of this bore diameter (mm) instead of the thread, for
+    /// `calib faces`; --offset-mm, --tilt-deg and --rotate-deg-per-frame place the probe in it.
+    #[arg(long, value_name = "DIAMETER_MM", conflicts_with = "target")]
+    pub ring: Option<f64>,
     /// Output capture directory (must not hold a capture yet).
     #[arg(long)]
     pub out: PathBuf,
@@ -156,12 +160,23 @@ pub fn build_simulator(args: &SimulateArgs) -> anyhow::Result<Simulator> {
     Ok(Simulator::new(&rig, thread, options)?)
 }
 
+/// Length of a rendered setting ring's bore, mm (covers every lit wall point of the rigs here).
+pub const RING_LENGTH_MM: f64 = 80.0;
+
 /// Runs `simulate`.
 pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
     if let Some(t) = args.target {
         return run_target(&args, t);
     }
-    let sim = build_simulator(&args)?;
+    let mut sim = build_simulator(&args)?;
+    if let Some(d) = args.ring {
+        sim = sim
+            .with_ring(crate::sim::SettingRing {
+                diameter_mm: d,
+                length_mm: RING_LENGTH_MM,
+            })
+            .with_context(|| format!("--ring {d}"))?;
+    }
     let laser = match args.laser {
         LaserArg::On => LaserMode::On,
         LaserArg::Off => LaserMode::Off,
@@ -178,11 +193,20 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
         );
     })
     .with_context(|| format!("writing capture {}", args.out.display()))?;
+    let what = match args.ring {
+        Some(d) => format!("a setting ring D={d} mm"),
+        None => args.thread.clone(),
+    };
     println!(
-        "wrote {} frames of {} to {} (manifest.json, frames/, truth.json, calib.json)",
+        "wrote {} frames of {} to {} (manifest.json, frames/, truth.json, calib.json{})",
         manifest.frames.len(),
-        args.thread,
-        args.out.display()
+        what,
+        args.out.display(),
+        if args.ring.is_some() {
+            ", ring.json"
+        } else {
+            ""
+        }
     );
     Ok(())
 }

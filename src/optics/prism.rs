@@ -3,6 +3,7 @@
 //! the plane Z = h, rotated by theta about the optical axis.
 
 use super::mirror::{Mirror, Ray};
+use super::rig::FaceErrorSpec;
 use nalgebra::{Matrix4, Point3, Vector3};
 
 /// One reflecting face S-P-Q of the prism.
@@ -77,6 +78,24 @@ impl Prism {
             theta_rad,
             faces,
         }
+    }
+
+    /// The prism as built: each face tilted about its centre (gamma and azimuth errors) and
+    /// offset along its normal; the triangle vertices are projected onto the moved planes.
+    /// Face azimuths (used to assign the laser fans) stay nominal.
+    pub fn with_face_errors(mut self, errors: &[FaceErrorSpec; 4]) -> Prism {
+        for (f, e) in self.faces.iter_mut().zip(errors) {
+            let az = self.theta_rad - f.index as f64 * std::f64::consts::FRAC_PI_2
+                + e.azimuth_error_deg.to_radians();
+            let g = self.gamma_rad + e.gamma_error_deg.to_radians();
+            let n = Vector3::new(g.sin() * az.cos(), g.sin() * az.sin(), g.cos());
+            let [s, a, b] = f.vertices;
+            let centre = Point3::from((s.coords + a.coords + b.coords) / 3.0);
+            let dd = n.dot(&centre.coords) + e.offset_mm;
+            f.mirror = Mirror::new(n, dd);
+            f.vertices = [s, a, b].map(|v| v - n * (n.dot(&v.coords) - dd));
+        }
+        self
     }
 
     /// The apex S = (0, 0, g), g = h - w tan(gamma) (Sec. 4).

@@ -78,12 +78,15 @@ impl Probe {
             dist: c.distortion,
         };
         let p = &rig.prism;
-        let prism = Prism::new(
+        let mut prism = Prism::new(
             p.base_mm,
             p.height_mm,
             p.gamma_deg.to_radians(),
             p.theta_deg.to_radians(),
         );
+        if let Some(errors) = &p.face_errors {
+            prism = prism.with_face_errors(errors);
+        }
         let mut laser_planes: Vec<LaserPlane> = rig
             .laser
             .fan_azimuths_deg

@@ -93,6 +93,26 @@ pub struct PrismSpec {
     pub gamma_deg: f64,
     /// Rotation theta of the prism about the optical axis, degrees.
     pub theta_deg: f64,
+    /// Manufacturing errors of the four faces as built (digital twin; a real rig file leaves
+    /// this out and the faces are the design values).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub face_errors: Option<[FaceErrorSpec; 4]>,
+}
+
+/// Manufacturing error of one prism face: a tilt about the face centre and an offset along
+/// its normal (all zero by default).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaceErrorSpec {
+    /// Error of the face-to-base angle gamma (tilt in the face's meridional plane), degrees.
+    #[serde(default)]
+    pub gamma_error_deg: f64,
+    /// Error of the face normal's azimuth about the optical axis, degrees.
+    #[serde(default)]
+    pub azimuth_error_deg: f64,
+    /// Offset of the face along its normal (towards +Z positive), mm.
+    #[serde(default)]
+    pub offset_mm: f64,
 }
 
 /// The cross-line laser.
@@ -199,6 +219,12 @@ impl Rig {
         range("prism.height_mm", self.prism.height_mm, 0.0, 5000.0)?;
         range("prism.gamma_deg", self.prism.gamma_deg, 1.0, 89.0)?;
         range("prism.theta_deg", self.prism.theta_deg, -180.0, 180.0)?;
+        for (k, e) in self.prism.face_errors.iter().flatten().enumerate() {
+            let key = |f: &str| format!("prism.face_errors[{k}].{f}");
+            range(&key("gamma_error_deg"), e.gamma_error_deg, -2.0, 2.0)?;
+            range(&key("azimuth_error_deg"), e.azimuth_error_deg, -2.0, 2.0)?;
+            range(&key("offset_mm"), e.offset_mm, -1.0, 1.0)?;
+        }
         range(
             "laser.wavelength_nm",
             self.laser.wavelength_nm,
@@ -278,6 +304,13 @@ impl Rig {
             }
         }
         Ok(())
+    }
+
+    /// The rig as designed: the same rig without the prism's manufacturing errors.
+    pub fn nominal(&self) -> Rig {
+        let mut r = self.clone();
+        r.prism.face_errors = None;
+        r
     }
 
     /// Sensor width Sx in mm.

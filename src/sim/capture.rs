@@ -1,9 +1,34 @@
 //! Writing simulated captures: frames, manifest, truth.json and calib.json (the rig's exact
-//! calibration from `optics::true_calibration`).
+//! calibration from `optics::true_calibration`, as built: prism face errors included); for a
+//! setting ring also ring.json (the ring and its axis in the probe frame per frame).
 
 use super::render::Simulator;
 use crate::capture::{CameraInfo, CaptureError, CaptureWriter, FrameRecord, LaserState, Manifest};
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// `ring.json` of a simulated setting-ring capture: what the twin rendered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RingTruth {
+    /// Bore diameter, mm.
+    pub diameter_mm: f64,
+    /// Bore length, mm.
+    pub length_mm: f64,
+    /// The ring's axis per frame, in manifest order.
+    pub frames: Vec<RingFrameTruth>,
+}
+
+/// The ring's axis in one frame, in the probe frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RingFrameTruth {
+    /// Sequence number of the frame.
+    pub seq: u64,
+    /// A point of the axis (the centre of the ring's front face), probe frame, mm.
+    pub axis_point_mm: [f64; 3],
+    /// Unit direction of the axis, probe frame.
+    pub axis_direction: [f64; 3],
+}
 
 /// Laser state over a simulated capture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -52,8 +77,17 @@ pub fn write_capture(
             exposure_us: sim.options().exposure_us,
             gain_db: 0.0,
         },
-        thread: Some(sim.thread().spec.form.name().to_string()),
-        target: None,
+        thread: match sim.ring() {
+            Some(_) => None,
+            None => Some(sim.thread().spec.form.name().to_string()),
+        },
+        target: sim.ring().map(|r| {
+            crate::calib::faces::SettingRingSpec {
+                diameter_mm: r.diameter_mm,
+                length_mm: Some(r.length_mm),
+            }
+            .to_target_toml()
+        }),
         frames: Vec::new(),
         frames_failed: 0,
         complete: false,
@@ -78,5 +112,25 @@ pub fn write_capture(
         progress(seq);
     }
     writer.write_json("truth.json", &sim.truth(truths))?;
+    if let Some(r) = sim.ring() {
+        let frames = (0..frames)
+            .map(|seq| {
+                let probe_from_ring = sim.pose(seq).pipe_from_probe().inverse();
+                let o = probe_from_ring * Point3::origin();
+                let d = probe_from_ring * Vector3::z();
+                RingFrameTruth {
+                    seq,
+                    axis_point_mm: [o.x, o.y, o.z],
+                    axis_direction: [d.x, d.y, d.z],
+                }
+            })
+            .collect();
+        let truth = RingTruth {
+            diameter_mm: r.diameter_mm,
+            length_mm: r.length_mm,
+            frames,
+        };
+        writer.write_json("ring.json", &truth)?;
+    }
     writer.finish()
 }

@@ -1,5 +1,5 @@
-//! The digital twin: renders what the probe's camera sees inside a threaded pipe (laser
-//! profiles, calibration targets) and writes captures with ground truth.
+//! The digital twin: renders what the probe's camera sees inside a threaded pipe or a plain
+//! setting ring (laser profiles, calibration targets) and writes captures with ground truth.
 //! Owns the wall intersection, laser sheets, speckle and sensor model; uses `optics` for every
 //! ray through lens, mirrors and prism (never its own optics) and `capture` for the files.
 
@@ -9,6 +9,6 @@ pub mod sensor;
 pub mod surface;
 pub mod target;
 
-pub use capture::{write_capture, LaserMode};
+pub use capture::{write_capture, LaserMode, RingFrameTruth, RingTruth};
 pub use render::{LitSection, SimError, SimOptions, Simulator};
-pub use surface::{ProbePose, WallMarcher};
+pub use surface::{ProbePose, SettingRing, WallMarcher};

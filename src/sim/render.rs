@@ -7,7 +7,7 @@
 //! under ambient light only) is traced on a coarse grid and interpolated.
 
 use super::sensor::{gaussian_blur, hash_words, SensorModel, Speckle};
-use super::surface::{ProbePose, WallMarcher};
+use super::surface::{ProbePose, SettingRing, WallMarcher};
 use crate::capture::{CentrelineTruth, FrameImage, FrameTruth, SectionTruth, Truth, View};
 use crate::optics::mirror::Ray;
 use crate::optics::probe::LASER_ORIGIN_Z_MM;
@@ -160,6 +160,7 @@ pub struct Simulator {
     thread: InternalThread,
     options: SimOptions,
     sensor: SensorModel,
+    ring: Option<SettingRing>,
 }
 
 /// Target spacing of the truth profiles along the wall, mm.
@@ -192,7 +193,34 @@ impl Simulator {
             thread,
             options,
             sensor,
+            ring: None,
         })
+    }
+
+    /// The same simulator looking at a plain setting ring instead of the thread (the ring's
+    /// axis takes the pipe axis's place: the rig's placement offsets and tilts the probe in it).
+    pub fn with_ring(mut self, ring: SettingRing) -> Result<Simulator, SimError> {
+        if !(ring.diameter_mm.is_finite() && ring.diameter_mm > 5.0 && ring.diameter_mm < 1000.0) {
+            return Err(SimError::Option {
+                name: "ring diameter_mm".into(),
+                value: ring.diameter_mm,
+                expected: "5 to 1000 mm".into(),
+            });
+        }
+        if !(ring.length_mm.is_finite() && ring.length_mm > 0.0) {
+            return Err(SimError::Option {
+                name: "ring length_mm".into(),
+                value: ring.length_mm,
+                expected: "a positive length, mm".into(),
+            });
+        }
+        self.ring = Some(ring);
+        Ok(self)
+    }
+
+    /// The setting ring imaged instead of the thread, if any.
+    pub fn ring(&self) -> Option<&SettingRing> {
+        self.ring.as_ref()
     }
 
     /// The rig.
@@ -227,8 +255,18 @@ impl Simulator {
         }
     }
 
-    /// The capture-level truth for the given frames.
+    /// The capture-level truth for the given frames (a setting ring has no thread: name
+    /// `setting-ring`, pitch, height and taper zero).
     pub fn truth(&self, frames: Vec<FrameTruth>) -> Truth {
+        if self.ring.is_some() {
+            return Truth {
+                thread: "setting-ring".into(),
+                pitch_mm: 0.0,
+                thread_height_mm: 0.0,
+                taper_mm_per_m: 0.0,
+                frames,
+            };
+        }
         Truth {
             thread: self.thread.spec.form.name().to_string(),
             pitch_mm: self.thread.pitch_mm(),
@@ -239,7 +277,10 @@ impl Simulator {
     }
 
     fn marcher(&self) -> WallMarcher<'_> {
-        WallMarcher::new(&self.thread)
+        match self.ring {
+            Some(r) => WallMarcher::ring(r),
+            None => WallMarcher::new(&self.thread),
+        }
     }
 
     /// First wall hit of a probe-frame ray: distance along it, mm.

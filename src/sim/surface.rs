@@ -1,4 +1,5 @@
-//! The thread wall in the pipe frame and the exact first hit of a ray on it (with shadowing).
+//! The wall in the pipe frame (a thread, or a plain setting ring) and the exact first hit of a
+//! ray on it (with shadowing).
 
 use crate::thread::spec::InternalThread;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
@@ -48,24 +49,87 @@ const MAX_STEPS: usize = 400;
 /// Convergence: |rho - r_wall| below this, mm.
 const HIT_TOLERANCE_MM: f64 = 1e-7;
 
+/// A plain setting ring: a smooth cylindrical bore of known diameter, its axis the pipe
+/// frame's Z axis, from z = 0 to `length_mm` (the usual reference of bore gauging).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SettingRing {
+    /// Bore diameter, mm.
+    pub diameter_mm: f64,
+    /// Length of the bore along its axis, mm.
+    pub length_mm: f64,
+}
+
+/// The surface a ray can hit.
+#[derive(Debug, Clone, Copy)]
+enum Wall<'a> {
+    Thread(&'a InternalThread),
+    Ring(SettingRing),
+}
+
 impl WallMarcher<'_> {
     /// A marcher over `thread`.
     pub fn new(thread: &InternalThread) -> WallMarcher<'_> {
-        WallMarcher { thread }
+        WallMarcher {
+            wall: Wall::Thread(thread),
+        }
+    }
+
+    /// A marcher over a setting ring's bore.
+    pub fn ring(ring: SettingRing) -> WallMarcher<'static> {
+        WallMarcher {
+            wall: Wall::Ring(ring),
+        }
     }
 }
 
-/// Casts rays (in the pipe frame) onto the thread wall.
+/// Casts rays (in the pipe frame) onto the wall.
 #[derive(Debug, Clone, Copy)]
 pub struct WallMarcher<'a> {
-    thread: &'a InternalThread,
+    wall: Wall<'a>,
 }
 
 impl WallMarcher<'_> {
     /// Signed gap rho - r_wall at a point (negative inside the bore).
     pub fn gap_mm(&self, p: &Point3<f64>) -> f64 {
         let rho = (p.x * p.x + p.y * p.y).sqrt();
-        rho - self.thread.wall_radius_mm(p.z, p.y.atan2(p.x))
+        match self.wall {
+            Wall::Thread(th) => rho - th.wall_radius_mm(p.z, p.y.atan2(p.x)),
+            Wall::Ring(r) => rho - 0.5 * r.diameter_mm,
+        }
+    }
+
+    /// Length of the wall along the axis, mm.
+    fn length_mm(&self) -> f64 {
+        match self.wall {
+            Wall::Thread(th) => th.length_mm,
+            Wall::Ring(r) => r.length_mm,
+        }
+    }
+
+    /// Lipschitz bound of the gap along a ray of direction `dir` at radius `rho`.
+    fn lipschitz(&self, dir: &Vector3<f64>, rho: f64) -> f64 {
+        let th = match self.wall {
+            Wall::Thread(th) => th,
+            Wall::Ring(_) => return 1.0 + 1e-9,
+        };
+        let slope = th.max_section_slope();
+        let dent = th.max_dent_slope();
+        let dz = dir.z.abs();
+        let dxy = (dir.x * dir.x + dir.y * dir.y).sqrt();
+        let helix = th.pitch_mm() / (2.0 * std::f64::consts::PI);
+        let r_min = th.crest_radius_mm(th.length_mm) - 2.0;
+        1.0 + (slope + dent) * dz
+            + 0.5 * th.taper_mm_per_m() * 1e-3 * dz
+            + (slope * helix + dent * rho) * dxy / rho.max(r_min.max(1.0))
+            + 1e-9
+    }
+
+    /// Smallest radius the wall can have (bounds the Lipschitz estimate), mm.
+    fn min_radius_mm(&self) -> f64 {
+        match self.wall {
+            Wall::Thread(th) => th.crest_radius_mm(th.length_mm) - 2.0,
+            Wall::Ring(r) => 0.5 * r.diameter_mm,
+        }
     }
 
     /// First intersection of the ray `origin + t dir` (dir unit, t in (0, t_max]) with the wall.
@@ -79,20 +143,10 @@ impl WallMarcher<'_> {
         dir: &Vector3<f64>,
         t_max: f64,
     ) -> Option<WallHit> {
-        let th = self.thread;
         // Lipschitz bound of g(t) = rho(t) - r_wall(z(t), phi(t)).
-        let slope = th.max_section_slope();
-        let dent = th.max_dent_slope();
-        let dz = dir.z.abs();
-        let dxy = (dir.x * dir.x + dir.y * dir.y).sqrt();
-        let helix = th.pitch_mm() / (2.0 * std::f64::consts::PI);
-        let r_min = th.crest_radius_mm(th.length_mm) - 2.0;
-        let lip = |rho: f64| {
-            1.0 + (slope + dent) * dz
-                + 0.5 * th.taper_mm_per_m() * 1e-3 * dz
-                + (slope * helix + dent * rho) * dxy / rho.max(r_min.max(1.0))
-                + 1e-9
-        };
+        let r_min = self.min_radius_mm();
+        let length = self.length_mm();
+        let lip = |rho: f64| self.lipschitz(dir, rho);
         let mut t = 0.0;
         let mut g = self.gap_mm(origin);
         if g >= 0.0 {
@@ -100,7 +154,7 @@ impl WallMarcher<'_> {
         }
         for _ in 0..MAX_STEPS {
             let p = origin + dir * t;
-            if p.z < 0.0 && dir.z <= 0.0 || p.z > th.length_mm && dir.z >= 0.0 {
+            if p.z < 0.0 && dir.z <= 0.0 || p.z > length && dir.z >= 0.0 {
                 return None;
             }
             let rho = (p.x * p.x + p.y * p.y).sqrt();
