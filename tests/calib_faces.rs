@@ -108,18 +108,6 @@ fn fixture() -> &'static Fixture {
     })
 }
 
-#[allow(dead_code)]
-fn solution(frames: usize) -> FaceSolution {
-    let f = fixture();
-    solve_faces(
-        &f.start,
-        &f.obs[..frames],
-        DIAMETER_MM,
-        &FaceSolveOptions::default(),
-    )
-    .expect("face solve")
-}
-
 /// Error of plane `p` against the true face `k`: tilt of its normal in the face's meridional
 /// plane and about the meridional line (deg), and its distance (mm) from the point where face
 /// `k`'s rays meet the true plane (midpoint of a virtual point and its true real point).
@@ -154,7 +142,10 @@ fn solve_with(frames: usize, azimuthal: bool) -> FaceSolution {
 /// units (per face: meridional tilt deg, azimuthal tilt deg, offset mm), the solved one with
 /// its gauge components (a rigid tilt/shift of the bore against the probe axis, which no ring
 /// capture can see) removed.
-fn errors(s: &FaceSolution) -> ([[f64; 3]; 4], [[f64; 3]; 4], [[f64; 3]; 4]) {
+/// Per face [meridional tilt deg, azimuthal tilt deg, offset mm].
+type FaceErrors = [[f64; 3]; 4];
+
+fn errors(s: &FaceSolution) -> (FaceErrors, FaceErrors, FaceErrors) {
     let f = fixture();
     let o = FaceSolveOptions::default();
     let unit = [o.tilt_sigma_deg, o.tilt_sigma_deg, o.offset_sigma_mm];

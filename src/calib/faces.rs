@@ -3,16 +3,20 @@
 //! the laser profiles triangulated through all four faces, un-reflected (Eq. 1) through the
 //! face planes being solved, must lie on one cylinder of the ring's radius.
 //!
-//! Parameters: per face two tilts of the normal (meridional, azimuthal) about a pivot on the
-//! face and an offset along the normal; per frame the ring axis in the probe frame (direction
-//! (tx, ty, 1), point (ox, oy) at the frame's mean z). With one ring pose the ring pose and
-//! the faces are not separable (each face's profile is a line: three conditions per face, as
-//! many as the face has parameters, so any small ring move is absorbed by the faces); several
-//! poses of the probe in the ring (turned about its axis in an offset or tilted ring) make them
-//! observable in principle but weakly. The gauge is therefore fixed by a prior: every face
-//! parameter is regularised towards the starting (design) value with the design tolerance as
-//! its sigma, and the report says which parameters the data determine and which the prior
-//! holds. The probe frame (`probe_from_left`) is kept as given.
+//! Parameters: per face a meridional tilt, an azimuthal tilt (both about a pivot where the
+//! face's rays meet it) and an offset along the normal; per frame the ring axis in the probe
+//! frame (direction (tx, ty, 1), point (ox, oy) at the frame's mean z). Observability, to
+//! first order: each face's profile on the ring is a generator line, so the ring sees only its
+//! radial position and radial slope; a tangential move (the azimuthal tilt) changes the
+//! distance from the axis only to second order, so that tilt is held at design by default
+//! (the thread measurement is just as insensitive to it). The remaining 8 face parameters
+//! and a ring pose per frame leave a 4-dimensional gauge: a common tilt or shift of every
+//! ring against the probe axis that the faces undo exactly, however many ring poses are used
+//! (the faces are fixed in the probe frame). The gauge is fixed explicitly (the face change
+//! is kept orthogonal to it: the design's probe axis is kept), and every face parameter is
+//! regularised towards the design with the design tolerance as prior sigma. The result says
+//! how many directions the data do not determine; standard deviations come from the Jacobian.
+//! The probe frame (`probe_from_left`) and the stereo pair are kept as given.
 
 use crate::calib::lm::{self, LeastSquares, LmOptions};
 use crate::calib::model::{Calibration, Plane, RigidTransform};
