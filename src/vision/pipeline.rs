@@ -88,6 +88,31 @@ impl FrameView<'_> {
     }
 }
 
+/// An owned laser-off frame (the pipeline's background copy).
+#[derive(Debug, Clone)]
+enum Background {
+    /// 8-bit samples, row-major, stride = width.
+    Mono8(Vec<u8>),
+    /// 16-bit samples, row-major, stride = width.
+    Mono16(Vec<u16>),
+}
+
+/// Views of the background copy: the 8-bit one or the 16-bit one (the other is None).
+#[allow(clippy::type_complexity)]
+fn background_views(
+    bg: Option<&Background>,
+    w: usize,
+    h: usize,
+) -> Result<(Option<ImageView<'_, u8>>, Option<ImageView<'_, u16>>), FrameError> {
+    let err =
+        |e: crate::vision::line::ExtractError| FrameError::Extract(format!("background: {e}"));
+    Ok(match bg {
+        None => (None, None),
+        Some(Background::Mono8(d)) => (Some(ImageView::new(d, w, h, w).map_err(err)?), None),
+        Some(Background::Mono16(d)) => (None, Some(ImageView::new(d, w, h, w).map_err(err)?)),
+    })
+}
+
 /// The stage of the pipeline where a face failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -169,6 +194,7 @@ pub struct Pipeline {
     bit_depth: u8,
     extractor8: Option<LineExtractor>,
     extractor16: Option<LineExtractor>,
+    background: Option<Background>,
     lines: [[Vec<Polyline>; 4]; 2],
     // Reused buffers.
     left: NormProfile,
@@ -230,6 +256,7 @@ impl Pipeline {
             bit_depth: 8,
             extractor8: None,
             extractor16: None,
+            background: None,
             lines: Default::default(),
             opts,
             regions,
@@ -279,6 +306,41 @@ impl Pipeline {
         p
     }
 
+    /// Sets (or with `None` clears) the laser-off background frame subtracted before extraction;
+    /// the pipeline keeps its own copy. Errors if its size differs from the calibration's.
+    pub fn set_background(&mut self, background: Option<&FrameView<'_>>) -> Result<(), FrameError> {
+        let Some(bg) = background else {
+            self.background = None;
+            return Ok(());
+        };
+        self.check_size(bg)?;
+        self.background = Some(match bg {
+            FrameView::Mono8(v) => Background::Mono8(v.to_vec()),
+            FrameView::Mono16(v) => Background::Mono16(v.to_vec()),
+        });
+        Ok(())
+    }
+
+    /// The calibrated size if `view` has it, else the size error.
+    fn check_size(&self, view: &FrameView<'_>) -> Result<[u32; 2], FrameError> {
+        let [w, h] = self.calib.image_size;
+        let (vw, vh) = view.size();
+        if vw != w as usize || vh != h as usize {
+            return Err(FrameError::Size {
+                width: vw as u32,
+                height: vh as u32,
+                expected_w: w,
+                expected_h: h,
+            });
+        }
+        Ok([w, h])
+    }
+
+    /// Whether a laser-off background is set (see [`Pipeline::set_background`]).
+    pub fn has_background(&self) -> bool {
+        self.background.is_some()
+    }
+
     /// Measures one frame: stages 1-6. Faces that fail are listed in the result with their
     /// stage; only a frame of the wrong size or depth is an error.
     pub fn measure_frame(&mut self, image: &FrameImage) -> Result<FrameResult, FrameError> {
@@ -298,19 +360,11 @@ impl Pipeline {
 
     /// Measures one borrowed frame (no copy): stages 1-6, as [`Pipeline::measure_frame`].
     pub fn measure_view(&mut self, view: &FrameView<'_>) -> Result<FrameResult, FrameError> {
-        let [w, h] = self.calib.image_size;
-        let (vw, vh) = view.size();
-        if vw != w as usize || vh != h as usize {
-            return Err(FrameError::Size {
-                width: vw as u32,
-                height: vh as u32,
-                expected_w: w,
-                expected_h: h,
-            });
-        }
+        let [w, h] = self.check_size(view)?;
         let t0 = Instant::now();
         let mut lines = std::mem::take(&mut self.lines);
         let mut failures = Vec::new();
+        let (bg8, bg16) = background_views(self.background.as_ref(), w as usize, h as usize)?;
         let res = match view {
             FrameView::Mono8(img) => {
                 if self.bit_depth > 8 {
@@ -328,7 +382,20 @@ impl Pipeline {
                     .extractor8
                     .as_mut()
                     .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                extract_all(ex, img, &self.regions, &mut lines, &mut failures)
+                if bg16.is_some() {
+                    return Err(FrameError::BitDepth {
+                        found: 8,
+                        expected: 16,
+                    });
+                }
+                extract_all(
+                    ex,
+                    img,
+                    bg8.as_ref(),
+                    &self.regions,
+                    &mut lines,
+                    &mut failures,
+                )
             }
             FrameView::Mono16(img) => {
                 if self.bit_depth <= 8 {
@@ -346,7 +413,20 @@ impl Pipeline {
                     .extractor16
                     .as_mut()
                     .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                extract_all(ex, img, &self.regions, &mut lines, &mut failures)
+                if bg8.is_some() {
+                    return Err(FrameError::BitDepth {
+                        found: 16,
+                        expected: 8,
+                    });
+                }
+                extract_all(
+                    ex,
+                    img,
+                    bg16.as_ref(),
+                    &self.regions,
+                    &mut lines,
+                    &mut failures,
+                )
             }
         };
         if let Err(e) = res {
@@ -560,6 +640,7 @@ pub fn view_slot(view: View) -> usize {
 fn extract_all<T: crate::vision::line::Sample>(
     ex: &mut LineExtractor,
     view: &ImageView<T>,
+    background: Option<&ImageView<T>>,
     regions: &FaceRegions,
     lines: &mut [[Vec<Polyline>; 4]; 2],
     failures: &mut Vec<FaceFailure>,
@@ -580,7 +661,7 @@ fn extract_all<T: crate::vision::line::Sample>(
                 continue;
             }
             let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
-            match ex.extract(view, &region, None) {
+            match ex.extract(view, &region, background) {
                 Ok(found) => *slot = found,
                 Err(e) => {
                     return Err(FrameError::Extract(format!(
