@@ -278,22 +278,43 @@ fn thread_measured_with_solved_faces_beats_design_faces() {
         let mut p =
             Pipeline::new(cal, &f.rig, &nominal, PipelineOptions::default()).expect("pipeline");
         let r = p.measure_frame(&f.thread_frame.0).expect("thread frame");
+        // 3D: RMS distance of the measured wall points from the true lit profile.
+        let (mut sum, mut n) = (0.0, 0usize);
+        for sec in &f.thread_frame.1.sections {
+            for q in p.profile(sec.face) {
+                let best = sec
+                    .points_mm
+                    .iter()
+                    .map(|t| (t[0] - q[0]).powi(2) + (t[1] - q[1]).powi(2) + (t[2] - q[2]).powi(2))
+                    .fold(f64::INFINITY, f64::min);
+                sum += best;
+                n += 1;
+            }
+        }
         let t = &f.thread_truth;
         let par = r
             .params
             .unwrap_or_else(|| panic!("thread not measured: {:?}", r.failures));
-        [
-            par.pitch_mm - t.pitch_mm,
-            par.thread_height_mm - t.thread_height_mm,
-            par.taper_mm_per_m - t.taper_mm_per_m,
-        ]
+        (
+            [
+                par.pitch_mm - t.pitch_mm,
+                par.thread_height_mm - t.thread_height_mm,
+                par.taper_mm_per_m - t.taper_mm_per_m,
+            ],
+            (sum / n.max(1) as f64).sqrt(),
+        )
     };
-    let d = measure(&f.start);
-    let e = measure(&solved);
-    let t = measure(&f.truth);
+    let (d, d3) = measure(&f.start);
+    let (e, e3) = measure(&solved);
+    let (t, t3) = measure(&f.truth);
     eprintln!(
         "errors (pitch mm, height mm, taper mm/m): design faces {d:+.5?}, solved {e:+.5?}, \
-         true faces {t:+.5?}"
+         true faces {t:+.5?}; 3D points from the true profile RMS: design {d3:.4} mm, \
+         solved {e3:.4} mm, true faces {t3:.4} mm"
+    );
+    assert!(
+        e3 < 0.5 * d3,
+        "3D profile RMS: solved {e3} mm vs design {d3} mm"
     );
     // Taper is what face tilts spoil; it must improve and meet the single-frame target.
     assert!(
