@@ -9,17 +9,18 @@ fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_threadgauge"))
 }
 
-#[test]
-fn replay_and_measure_a_simulated_capture() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let cap = dir.path().join("cap");
-    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+
+/// Runs `threadgauge simulate` on the reference rig into `cap` with the extra arguments.
+fn simulate(cap: &std::path::Path, thread: &str, frames: &str, seed: &str, extra: &[&str]) {
     let out = bin()
         .args([
-            "simulate", "--rig", rig, "--thread", "api-10rd", "--frames", "3", "--seed", "4",
+            "simulate", "--rig", RIG, "--thread", thread, "--frames", frames,
         ])
-        .args(["--rotate-deg-per-frame", "5", "--out"])
-        .arg(&cap)
+        .args(["--seed", seed])
+        .args(extra)
+        .arg("--out")
+        .arg(cap)
         .output()
         .expect("run simulate");
     assert!(
@@ -27,14 +28,13 @@ fn replay_and_measure_a_simulated_capture() {
         "simulate: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // Keep a good frame for `measure`, then break frame 1.
-    let good = dir.path().join("good.png");
-    std::fs::copy(cap.join("frames/000000.png"), &good).expect("copy frame");
-    std::fs::write(cap.join("frames/000001.png"), b"not a png").expect("corrupt frame");
+}
 
+/// Runs `threadgauge replay CAP --json --truth` and parses its JSON lines.
+fn replay_json(cap: &std::path::Path) -> Vec<Value> {
     let out = bin()
         .arg("replay")
-        .arg(&cap)
+        .arg(cap)
         .args(["--json", "--truth"])
         .output()
         .expect("replay");
@@ -43,12 +43,25 @@ fn replay_and_measure_a_simulated_capture() {
         "replay: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let text = String::from_utf8_lossy(&out.stdout);
-    let lines: Vec<Value> = text
+    String::from_utf8_lossy(&out.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).expect("json line"))
-        .collect();
-    assert_eq!(lines.len(), 4, "3 frames + summary: {text}");
+        .collect()
+}
+
+#[test]
+fn replay_and_measure_a_simulated_capture() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("cap");
+    let rig = RIG;
+    simulate(&cap, "api-10rd", "3", "4", &["--rotate-deg-per-frame", "5"]);
+    // Keep a good frame for `measure`, then break frame 1.
+    let good = dir.path().join("good.png");
+    std::fs::copy(cap.join("frames/000000.png"), &good).expect("copy frame");
+    std::fs::write(cap.join("frames/000001.png"), b"not a png").expect("corrupt frame");
+
+    let lines = replay_json(&cap);
+    assert_eq!(lines.len(), 4, "3 frames + summary: {lines:?}");
     for (i, l) in lines[..3].iter().enumerate() {
         assert_eq!(l["frame"].as_u64(), Some(i as u64));
     }
@@ -147,38 +160,11 @@ fn replay_and_measure_a_simulated_capture() {
 fn replay_buttress_with_laser_off_frames_as_background() {
     let dir = tempfile::tempdir().expect("tempdir");
     let cap = dir.path().join("cap");
-    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    let out = bin()
-        .args([
-            "simulate", "--rig", rig, "--thread", "buttress", "--frames", "3", "--seed", "9",
-        ])
-        .args(["--laser", "alternate", "--out"])
-        .arg(&cap)
-        .output()
-        .expect("run simulate");
-    assert!(
-        out.status.success(),
-        "simulate: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let rig = RIG;
+    simulate(&cap, "buttress", "3", "9", &["--laser", "alternate"]);
     // Frames: 0 laser on, 1 laser off, 2 laser on (measured with frame 1 as background).
-    let out = bin()
-        .arg("replay")
-        .arg(&cap)
-        .args(["--json", "--truth"])
-        .output()
-        .expect("replay");
-    assert!(
-        out.status.success(),
-        "replay: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8_lossy(&out.stdout);
-    let lines: Vec<Value> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("json line"))
-        .collect();
-    assert_eq!(lines.len(), 4, "3 frames + summary: {text}");
+    let lines = replay_json(&cap);
+    assert_eq!(lines.len(), 4, "3 frames + summary: {lines:?}");
     assert!(lines[0]["background_frame"].is_null(), "{}", lines[0]);
     assert_eq!(lines[1]["laser"], "off", "{}", lines[1]);
     assert_eq!(lines[1]["background"], true, "{}", lines[1]);
