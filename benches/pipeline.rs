@@ -150,8 +150,17 @@ fn extract_detail(pipe: &Pipeline, img: &threadgauge::capture::FrameImage) {
         params.sigma()
     );
     println!(
-        "{:<10} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7}",
-        "region", "rect", "mask px", "filt px", "cleanup", "filter", "link", "refine", "points"
+        "{:<10} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7}",
+        "region",
+        "rect",
+        "mask px",
+        "filt px",
+        "cleanup",
+        "filter",
+        "link",
+        "refine",
+        "total",
+        "points"
     );
     let runs = 30;
     let mut totals = Vec::new();
@@ -165,10 +174,12 @@ fn extract_detail(pipe: &Pipeline, img: &threadgauge::capture::FrameImage) {
                 reg.x, reg.y, reg.width, reg.height
             ));
             let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
-            let mut acc = vec![[0f64; 4]; 0];
+            let mut acc = vec![[0f64; 5]; 0];
             let mut pts = 0;
             let mut filt = 0;
+            let mut nruns = 0;
             for _ in 0..runs {
+                let tr = Instant::now();
                 let lines = match ex.extract(&view, &region, None) {
                     Ok(l) => l,
                     Err(e) => {
@@ -179,28 +190,67 @@ fn extract_detail(pipe: &Pipeline, img: &threadgauge::capture::FrameImage) {
                 pts = lines.iter().map(|l| l.points.len()).sum::<usize>();
                 let s = ex.stats();
                 filt = s.filtered_px;
-                acc.push([s.cleanup_us, s.filter_us, s.link_us, s.refine_us]);
+                nruns = s.filter_runs;
+                acc.push([
+                    s.cleanup_us,
+                    s.filter_us,
+                    s.link_us,
+                    s.refine_us,
+                    tr.elapsed().as_secs_f64() * 1e6,
+                ]);
             }
             let med = |k: usize| {
                 let mut v: Vec<f64> = acc.iter().map(|a| a[k]).collect();
                 stats(std::mem::take(&mut v)).0
             };
-            let m = [med(0), med(1), med(2), med(3)];
+            let m = [med(0), med(1), med(2), med(3), med(4)];
             totals.push(m);
             println!(
-                "{:<10} {:>9} {:>8} {:>8} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7}",
+                "{:<10} {:>9} {:>8} {:>8} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7}",
                 format!("{name} {face}"),
                 format!("{}x{}", reg.width, reg.height),
                 reg.area_px,
-                filt,
+                format!("{filt}/{nruns}"),
                 m[0],
                 m[1],
                 m[2],
                 m[3],
+                m[4],
                 pts
             );
         }
     }
+    // All regions in turn, as the pipeline runs them.
+    let mut seq = Vec::new();
+    let mut stage_sum = [0f64; 4];
+    for _ in 0..runs {
+        let t = Instant::now();
+        for vi in 0..2 {
+            for reg in &regs.regions[vi] {
+                if reg.area_px == 0 {
+                    continue;
+                }
+                let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
+                if let Ok(l) = ex.extract(&view, &region, None) {
+                    std::hint::black_box(l);
+                }
+                let s = ex.stats();
+                for (a, v) in
+                    stage_sum
+                        .iter_mut()
+                        .zip([s.cleanup_us, s.filter_us, s.link_us, s.refine_us])
+                {
+                    *a += v / runs as f64;
+                }
+            }
+        }
+        seq.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    let (m, p90) = stats(seq);
+    println!(
+        "all regions in turn (one extractor): median {m:.0} us, p90 {p90:.0} us; mean stages: cleanup {:.0}, filter {:.0}, link {:.0}, refine {:.0}",
+        stage_sum[0], stage_sum[1], stage_sum[2], stage_sum[3]
+    );
     let sum = |k: usize| totals.iter().map(|m| m[k]).sum::<f64>();
     println!(
         "{:<10} {:>9} {:>8} {:>8} {:>8.0} {:>8.0} {:>8.0} {:>8.0}",

@@ -1,5 +1,9 @@
-//! Clean-up (paper Sec. 4, stage 2): working buffer with background removed, binarisation,
-//! dilation, connected components with an area filter.
+//! Clean-up (paper Sec. 4, stage 2), sparse: one threshold pass over the region rows giving
+//! runs of laser pixels (background removed), connected components on the runs with the area
+//! filter (components as the dilated mask would join them), and the set of pixels to filter:
+//! the kept runs dilated by a small radius, as runs. Nothing is allocated or scanned per pixel
+//! of the region beyond the threshold pass. A dense working buffer (`Work`) is used only for
+//! the optional white top-hat.
 
 use super::image::{ImageView, Region, Sample};
 
@@ -69,15 +73,6 @@ impl Work {
         }
     }
 
-    /// Nearest sample at a sub-pixel point (work coordinates), None outside.
-    pub fn sample(&self, x: f64, y: f64) -> Option<f64> {
-        let (i, j) = (x.round(), y.round());
-        if i < 0.0 || j < 0.0 || i as usize >= self.w || j as usize >= self.h {
-            return None;
-        }
-        Some(self.data[j as usize * self.w + i as usize] as f64)
-    }
-
     /// Subtracts the grey opening with a (2r+1)^2 square (white top-hat): keeps structures
     /// narrower than the square (laser lines), removes slowly varying background and steps.
     pub fn top_hat(&mut self, r: usize, tmp: &mut Vec<f32>) {
@@ -122,97 +117,184 @@ fn filter_cols(src: &[f32], dst: &mut [f32], w: usize, h: usize, r: usize, f: fn
     }
 }
 
-/// Binarises the region part of `work` at `threshold`, restricted to `user_mask`.
-/// Returns the number of set pixels.
-pub(crate) fn binarise(
-    work: &Work,
-    rw: usize,
-    rh: usize,
-    threshold: f32,
-    user_mask: Option<&[u8]>,
-    out: &mut Vec<u8>,
-) -> usize {
-    out.clear();
-    out.resize(rw * rh, 0);
-    let mut n = 0;
-    for j in 0..rh {
-        let src = &work.data[(j + work.m) * work.w + work.m..][..rw];
-        let dst = &mut out[j * rw..(j + 1) * rw];
-        for (d, &v) in dst.iter_mut().zip(src) {
-            *d = (v > threshold) as u8;
-        }
-        if let Some(m) = user_mask {
-            for (d, &mv) in dst.iter_mut().zip(&m[j * rw..(j + 1) * rw]) {
-                *d &= (mv != 0) as u8;
-            }
-        }
-        n += dst.iter().map(|&v| v as usize).sum::<usize>();
-    }
-    n
+/// Where the extractor reads pixels: the image itself (minus the laser-off frame) or the
+/// dense top-hat buffer. Coordinates are region pixels; outside the image the border is
+/// replicated.
+pub(crate) enum Src<'b, 'a, T: Sample> {
+    /// The image, with the region's origin.
+    Image {
+        /// The image.
+        img: &'b ImageView<'a, T>,
+        /// Laser-off frame subtracted, if any.
+        bg: Option<&'b ImageView<'a, T>>,
+        /// Region left column.
+        x0: usize,
+        /// Region top row.
+        y0: usize,
+    },
+    /// The dense working buffer (after the top-hat).
+    Dense(&'b Work),
 }
 
-/// Dilates a 0/1 mask with a (2r+1)^2 square, separably.
-pub(crate) fn dilate(
-    src: &[u8],
-    w: usize,
-    h: usize,
-    r: usize,
-    tmp: &mut Vec<u16>,
-    out: &mut Vec<u8>,
-) {
-    out.clear();
-    out.resize(w * h, 0);
-    if r == 0 {
-        out.copy_from_slice(src);
-        return;
+impl<T: Sample> Src<'_, '_, T> {
+    /// Fills `out` with region row `j`, columns `i0 .. i0 + out.len()`.
+    pub fn fill(&self, j: isize, i0: isize, out: &mut [f32]) {
+        let n = out.len() as isize;
+        if n == 0 {
+            return;
+        }
+        match self {
+            Src::Image { img, bg, x0, y0 } => {
+                let (iw, ih) = (img.width() as isize, img.height() as isize);
+                let y = (*y0 as isize + j).clamp(0, ih - 1) as usize;
+                let xs = *x0 as isize + i0;
+                let (c0, c1) = (xs.max(0), (xs + n).min(iw));
+                if c0 >= c1 {
+                    let x = xs.clamp(0, iw - 1) as usize;
+                    let v = img.get(x, y) - bg.map_or(0.0, |b| b.get(x, y));
+                    out.fill(v);
+                    return;
+                }
+                let off = (c0 - xs) as usize;
+                let cnt = (c1 - c0) as usize;
+                let dst = &mut out[off..off + cnt];
+                match (bg, img.row_slice(y, c0 as usize, cnt)) {
+                    (None, Some(row)) => {
+                        for (d, v) in dst.iter_mut().zip(row) {
+                            *d = v.to_f32();
+                        }
+                    }
+                    (None, None) => {
+                        for (d, v) in dst.iter_mut().zip(img.row_iter(y, c0 as usize, cnt)) {
+                            *d = v;
+                        }
+                    }
+                    (Some(b), _) => {
+                        for ((d, v), bv) in dst
+                            .iter_mut()
+                            .zip(img.row_iter(y, c0 as usize, cnt))
+                            .zip(b.row_iter(y, c0 as usize, cnt))
+                        {
+                            *d = v - bv;
+                        }
+                    }
+                }
+                let (first, last) = (out[off], out[off + cnt - 1]);
+                out[..off].fill(first);
+                out[off + cnt..].fill(last);
+            }
+            Src::Dense(w) => {
+                let jj = (j + w.m as isize).clamp(0, w.h as isize - 1) as usize;
+                let row = &w.data[jj * w.w..(jj + 1) * w.w];
+                let base = i0 + w.m as isize;
+                if base >= 0 && base + n <= w.w as isize {
+                    out.copy_from_slice(&row[base as usize..(base + n) as usize]);
+                } else {
+                    for (k, d) in out.iter_mut().enumerate() {
+                        *d = row[(base + k as isize).clamp(0, w.w as isize - 1) as usize];
+                    }
+                }
+            }
+        }
     }
-    // Horizontal: distance-limited run extension.
-    let mut horiz = vec![0u8; w * h];
-    for j in 0..h {
-        let s = &src[j * w..(j + 1) * w];
-        let d = &mut horiz[j * w..(j + 1) * w];
-        let mut last: isize = -(r as isize) - 2;
-        for i in 0..w {
-            if s[i] != 0 {
-                last = i as isize;
-            }
-            if i as isize - last <= r as isize {
-                d[i] = 1;
-            }
-        }
-        let mut next: isize = w as isize + r as isize + 2;
-        for i in (0..w).rev() {
-            if s[i] != 0 {
-                next = i as isize;
-            }
-            if next - i as isize <= r as isize {
-                d[i] = 1;
-            }
-        }
+}
+
+/// A run of pixels [a, b) in region row j.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Run {
+    /// Region row.
+    pub j: u32,
+    /// First column.
+    pub a: u32,
+    /// One past the last column.
+    pub b: u32,
+}
+
+/// Runs per row: `runs[start[j]..start[j + 1]]` are row j's, sorted and disjoint.
+#[derive(Debug, Default)]
+pub(crate) struct RowRuns {
+    /// The runs, row by row.
+    pub runs: Vec<Run>,
+    /// Index of each row's first run; one more entry than rows.
+    pub start: Vec<u32>,
+}
+
+impl RowRuns {
+    fn clear(&mut self) {
+        self.runs.clear();
+        self.start.clear();
     }
-    // Vertical: running count per column over rows [j - r, j + r].
-    tmp.clear();
-    tmp.resize(w, 0);
-    for k in 0..r.min(h) {
-        for (c, &v) in tmp.iter_mut().zip(&horiz[k * w..(k + 1) * w]) {
-            *c += v as u16;
-        }
+
+    /// Opens the next row (call once per row, in order).
+    #[inline]
+    fn next_row(&mut self) {
+        self.start.push(self.runs.len() as u32);
     }
-    for j in 0..h {
-        if j + r < h {
-            for (c, &v) in tmp.iter_mut().zip(&horiz[(j + r) * w..(j + r + 1) * w]) {
-                *c += v as u16;
+
+    /// Closes the last row.
+    fn finish(&mut self) {
+        self.start.push(self.runs.len() as u32);
+    }
+
+    /// Row j's runs (empty outside 0..rows).
+    #[inline]
+    pub fn row(&self, j: isize) -> &[Run] {
+        if j < 0 || j as usize + 1 >= self.start.len() {
+            return &[];
+        }
+        let j = j as usize;
+        &self.runs[self.start[j] as usize..self.start[j + 1] as usize]
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.start.len().saturating_sub(1)
+    }
+}
+
+/// Sparse clean-up state of one region: laser runs, their components, the filter set.
+#[derive(Debug, Default)]
+pub(crate) struct Sparse {
+    /// Runs of laser pixels (above the threshold, inside the user mask).
+    pub laser: RowRuns,
+    /// Pixels where the Steger filter is evaluated.
+    pub filter: RowRuns,
+    row: Vec<f32>,
+    parent: Vec<u32>,
+    area: Vec<u32>,
+    keep: Vec<bool>,
+    gather: Vec<(u32, u32)>,
+}
+
+/// Appends the runs of `row[i] > thr` (and mask non-zero) of region row j, skipping chunks
+/// whose maximum is at or below the threshold.
+#[inline]
+fn scan_row<T: Sample>(row: &[T], thr: f32, mask: Option<&[u8]>, j: u32, out: &mut Vec<Run>) {
+    const CHUNK: usize = 32;
+    let mut open: Option<u32> = None;
+    let mut i = 0;
+    let n = row.len();
+    while i < n {
+        let end = (i + CHUNK).min(n);
+        if open.is_none() && T::max_of(&row[i..end]) <= thr {
+            i = end;
+            continue;
+        }
+        for k in i..end {
+            let on = row[k].to_f32() > thr && mask.is_none_or(|m| m[k] != 0);
+            match (on, open) {
+                (true, None) => open = Some(k as u32),
+                (false, Some(a)) => {
+                    out.push(Run { j, a, b: k as u32 });
+                    open = None;
+                }
+                _ => {}
             }
         }
-        if j > r {
-            let k = j - r - 1;
-            for (c, &v) in tmp.iter_mut().zip(&horiz[k * w..(k + 1) * w]) {
-                *c -= v as u16;
-            }
-        }
-        for (o, &c) in out[j * w..(j + 1) * w].iter_mut().zip(tmp.iter()) {
-            *o = (c > 0) as u8;
-        }
+        i = end;
+    }
+    if let Some(a) = open {
+        out.push(Run { j, a, b: n as u32 });
     }
 }
 
@@ -225,83 +307,207 @@ fn find(parent: &mut [u32], mut x: u32) -> u32 {
     x
 }
 
-/// Keeps the 8-connected components of `dilated` holding at least `min_area` pixels of `bin`;
-/// `dilated` is rewritten in place (0 = dropped). Returns (kept, dropped) component counts.
-pub(crate) fn area_filter(
-    dilated: &mut [u8],
-    bin: &[u8],
-    w: usize,
-    h: usize,
-    min_area: usize,
-    labels: &mut Vec<u32>,
-) -> (usize, usize) {
-    labels.clear();
-    labels.resize(w * h, 0);
-    let mut parent: Vec<u32> = vec![0];
-    for j in 0..h {
-        for i in 0..w {
-            if dilated[j * w + i] == 0 {
-                continue;
-            }
-            let mut best = 0u32;
-            let mut neigh = [0u32; 4];
-            if i > 0 {
-                neigh[0] = labels[j * w + i - 1];
-            }
-            if j > 0 {
-                let up = (j - 1) * w;
-                if i > 0 {
-                    neigh[1] = labels[up + i - 1];
+/// Sorts and merges intervals [a, b) into `out` (touching ones join).
+fn merge_into(iv: &mut [(u32, u32)], out: &mut Vec<(u32, u32)>) {
+    iv.sort_unstable_by_key(|v| v.0);
+    out.clear();
+    for &(a, b) in iv.iter() {
+        match out.last_mut() {
+            Some(last) if a <= last.1 => last.1 = last.1.max(b),
+            _ => out.push((a, b)),
+        }
+    }
+}
+
+impl Sparse {
+    /// Threshold pass: runs of region pixels above `threshold` (after background removal),
+    /// inside the user mask.
+    pub fn threshold<T: Sample>(&mut self, src: &Src<'_, '_, T>, region: &Region, threshold: f32) {
+        let (rw, rh) = (region.width, region.height);
+        self.laser.clear();
+        for j in 0..rh {
+            self.laser.next_row();
+            let mask = region.mask.map(|m| &m[j * rw..(j + 1) * rw]);
+            let fast = match src {
+                Src::Image {
+                    img,
+                    bg: None,
+                    x0,
+                    y0,
+                } => img.row_slice(y0 + j, *x0, rw),
+                _ => None,
+            };
+            match fast {
+                Some(row) => scan_row(row, threshold, mask, j as u32, &mut self.laser.runs),
+                None => {
+                    self.row.resize(rw, 0.0);
+                    src.fill(j as isize, 0, &mut self.row);
+                    scan_row(&self.row, threshold, mask, j as u32, &mut self.laser.runs);
                 }
-                neigh[2] = labels[up + i];
-                if i + 1 < w {
-                    neigh[3] = labels[up + i + 1];
-                }
             }
-            for &l in &neigh {
-                if l != 0 {
-                    let r = find(&mut parent, l);
-                    if best == 0 {
-                        best = r;
-                    } else if r != best {
-                        let (a, b) = if r < best { (r, best) } else { (best, r) };
-                        parent[b as usize] = a;
-                        best = a;
+        }
+        self.laser.finish();
+    }
+
+    /// Area filter: components of the laser runs as a dilation by `dilate_px` would join them
+    /// (Chebyshev gap <= 2 dilate_px + 1), dropped if they hold fewer than `min_area` laser
+    /// pixels. Returns (kept, dropped) component counts; marks the kept runs.
+    pub fn area_filter(&mut self, dilate_px: usize, min_area: usize) -> (usize, usize) {
+        let runs = &self.laser.runs;
+        let n = runs.len();
+        let gap = 2 * dilate_px as u32 + 1;
+        self.parent.clear();
+        self.parent.extend(0..n as u32);
+        for k in 0..n {
+            let rk = runs[k];
+            let jlo = rk.j.saturating_sub(gap);
+            let first = self.laser.start[jlo as usize] as usize;
+            for (q, rq) in runs.iter().enumerate().take(k).skip(first) {
+                if rq.a <= rk.b - 1 + gap && rk.a <= rq.b - 1 + gap {
+                    let (x, y) = (
+                        find(&mut self.parent, k as u32),
+                        find(&mut self.parent, q as u32),
+                    );
+                    if x != y {
+                        let (lo, hi) = if x < y { (x, y) } else { (y, x) };
+                        self.parent[hi as usize] = lo;
                     }
                 }
             }
-            if best == 0 {
-                best = parent.len() as u32;
-                parent.push(best);
-            }
-            labels[j * w + i] = best;
         }
-    }
-    let mut area = vec![0usize; parent.len()];
-    for k in 0..w * h {
-        let l = labels[k];
-        if l != 0 {
-            let r = find(&mut parent, l);
-            labels[k] = r;
-            area[r as usize] += bin[k] as usize;
+        self.area.clear();
+        self.area.resize(n, 0);
+        for (k, run) in runs.iter().enumerate() {
+            let root = find(&mut self.parent, k as u32);
+            self.area[root as usize] += run.b - run.a;
         }
-    }
-    let mut kept = 0;
-    let mut dropped = 0;
-    for (l, &a) in area.iter().enumerate().skip(1) {
-        if parent[l] as usize == l {
-            if a >= min_area {
-                kept += 1;
-            } else {
-                dropped += 1;
+        let (mut kept, mut dropped) = (0, 0);
+        for k in 0..n {
+            if self.parent[k] as usize == k {
+                if self.area[k] as usize >= min_area {
+                    kept += 1;
+                } else {
+                    dropped += 1;
+                }
             }
         }
+        self.keep.clear();
+        for k in 0..n {
+            let root = self.parent[k] as usize;
+            self.keep.push(self.area[root] as usize >= min_area);
+        }
+        (kept, dropped)
     }
-    for k in 0..w * h {
-        let l = labels[k];
-        if l != 0 && area[l as usize] < min_area {
-            dilated[k] = 0;
+
+    /// The filter set: kept runs dilated by a (2 r + 1)^2 square, within the region and the
+    /// user mask. Returns its pixel count.
+    pub fn filter_set(&mut self, r: usize, region: &Region) -> usize {
+        let (rw, rh) = (region.width as u32, region.height);
+        let r32 = r as u32;
+        self.filter.clear();
+        let mut merged = Vec::new();
+        let mut count = 0;
+        for j in 0..rh as isize {
+            self.filter.next_row();
+            self.gather.clear();
+            for jj in j - r as isize..=j + r as isize {
+                if jj < 0 || jj as usize >= rh {
+                    continue;
+                }
+                let s = self.laser.start[jj as usize] as usize;
+                let e = self.laser.start[jj as usize + 1] as usize;
+                for k in s..e {
+                    if self.keep[k] {
+                        let run = self.laser.runs[k];
+                        self.gather
+                            .push((run.a.saturating_sub(r32), (run.b + r32).min(rw)));
+                    }
+                }
+            }
+            if self.gather.is_empty() {
+                continue;
+            }
+            merge_into(&mut self.gather, &mut merged);
+            let mask = region
+                .mask
+                .map(|m| &m[j as usize * rw as usize..(j as usize + 1) * rw as usize]);
+            for &(a, b) in &merged {
+                match mask {
+                    None => {
+                        self.filter.runs.push(Run { j: j as u32, a, b });
+                        count += (b - a) as usize;
+                    }
+                    Some(m) => {
+                        let mut open: Option<u32> = None;
+                        for i in a..b {
+                            match (m[i as usize] != 0, open) {
+                                (true, None) => open = Some(i),
+                                (false, Some(s)) => {
+                                    self.filter.runs.push(Run {
+                                        j: j as u32,
+                                        a: s,
+                                        b: i,
+                                    });
+                                    count += (i - s) as usize;
+                                    open = None;
+                                }
+                                _ => {}
+                            }
+                        }
+                        if let Some(s) = open {
+                            self.filter.runs.push(Run {
+                                j: j as u32,
+                                a: s,
+                                b,
+                            });
+                            count += (b - s) as usize;
+                        }
+                    }
+                }
+            }
+        }
+        self.filter.finish();
+        count
+    }
+}
+
+/// Rows -r .. rows + r of the union of `filter` rows within r: where the horizontal filter
+/// pass is needed. `runs` get a packed offset each; returns the packed length.
+pub(crate) fn need_set(
+    filter: &RowRuns,
+    r: usize,
+    gather: &mut Vec<(u32, u32)>,
+    merged: &mut Vec<(u32, u32)>,
+    out: &mut RowRuns,
+    offsets: &mut Vec<u32>,
+) -> usize {
+    let rows = filter.rows() as isize;
+    let r = r as isize;
+    out.clear();
+    offsets.clear();
+    let mut len = 0usize;
+    for q in -r..rows + r {
+        out.next_row();
+        gather.clear();
+        for j in q - r..=q + r {
+            for run in filter.row(j) {
+                gather.push((run.a, run.b));
+            }
+        }
+        if gather.is_empty() {
+            continue;
+        }
+        merge_into(gather, merged);
+        for &(a, b) in merged.iter() {
+            out.runs.push(Run {
+                j: (q + r) as u32,
+                a,
+                b,
+            });
+            offsets.push(len as u32);
+            len += (b - a) as usize;
         }
     }
-    (kept, dropped)
+    out.finish();
+    len
 }

@@ -6,6 +6,18 @@ use super::ExtractError;
 pub trait Sample: Copy + Send + Sync + 'static {
     /// The sample as f32 in DN.
     fn to_f32(self) -> f32;
+
+    /// Largest sample of a slice in DN (negative infinity for an empty slice).
+    #[inline]
+    fn max_of(s: &[Self]) -> f32 {
+        s.iter().fold(f32::NEG_INFINITY, |m, v| {
+            if v.to_f32() > m {
+                v.to_f32()
+            } else {
+                m
+            }
+        })
+    }
 }
 
 impl Sample for u8 {
@@ -13,12 +25,28 @@ impl Sample for u8 {
     fn to_f32(self) -> f32 {
         self as f32
     }
+
+    #[inline]
+    fn max_of(s: &[Self]) -> f32 {
+        if s.is_empty() {
+            return f32::NEG_INFINITY;
+        }
+        s.iter().fold(0u8, |m, &v| m.max(v)) as f32
+    }
 }
 
 impl Sample for u16 {
     #[inline(always)]
     fn to_f32(self) -> f32 {
         self as f32
+    }
+
+    #[inline]
+    fn max_of(s: &[Self]) -> f32 {
+        if s.is_empty() {
+            return f32::NEG_INFINITY;
+        }
+        s.iter().fold(0u16, |m, &v| m.max(v)) as f32
     }
 }
 
@@ -119,6 +147,16 @@ impl<'a, T: Sample> ImageView<'a, T> {
             );
         }
         out
+    }
+
+    /// Row `y`, columns x0..x0 + n as a slice, if the pixel stride is 1.
+    #[inline(always)]
+    pub(crate) fn row_slice(&self, y: usize, x0: usize, n: usize) -> Option<&[T]> {
+        if self.pixel_stride != 1 {
+            return None;
+        }
+        let start = y * self.row_stride + x0;
+        self.data.get(start..start + n)
     }
 
     /// One row's samples starting at column x0 (stride `pixel_stride`), `n` pixels.

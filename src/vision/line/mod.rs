@@ -151,8 +151,11 @@ pub struct ExtractParams {
     /// Clean-up: remove a local background by a white top-hat of this radius, pixels
     /// (must exceed half the line width); `None` = no top-hat.
     pub top_hat_px: Option<usize>,
-    /// Clean-up: dilation radius of the binary mask, pixels; `None` = ceil(line width) + 1.
+    /// Clean-up: laser pixels closer than 2 dilate_px + 1 (Chebyshev) belong to one component
+    /// for the area filter, as after a dilation by this radius, pixels; `None` = ceil(line width) + 1.
     pub dilate_px: Option<usize>,
+    /// The Steger filters run on the kept laser pixels dilated by this radius, pixels.
+    pub search_px: usize,
     /// Clean-up: components with fewer laser pixels than this are dropped (speckle, glints).
     pub min_area_px: usize,
     /// Hysteresis low threshold, as the peak contrast (DN) of a Gaussian line of the expected width.
@@ -184,6 +187,7 @@ impl ExtractParams {
             binarise_dn: 25.0,
             top_hat_px: None,
             dilate_px: None,
+            search_px: 2,
             min_area_px: 20,
             low_contrast_dn: 8.0,
             high_contrast_dn: 20.0,
@@ -281,6 +285,8 @@ pub struct ExtractStats {
     pub refine_us: f64,
     /// Pixels filtered (mask size).
     pub filtered_px: usize,
+    /// Runs (row pieces) the filtered pixels form.
+    pub filter_runs: usize,
     /// Steger candidate points found.
     pub candidates: usize,
     /// Components dropped by the area filter.
@@ -294,10 +300,8 @@ pub struct LineExtractor {
     kernels: steger::Kernels,
     work: cleanup::Work,
     tmp_f: Vec<f32>,
-    bin: Vec<u8>,
-    dil: Vec<u8>,
-    tmp_u16: Vec<u16>,
-    labels: Vec<u32>,
+    sparse: cleanup::Sparse,
+    patch: Vec<f32>,
     fs: steger::FilterScratch,
     cands: Vec<steger::Candidate>,
     index: Vec<u32>,
@@ -315,10 +319,8 @@ impl LineExtractor {
             kernels,
             work: Default::default(),
             tmp_f: Vec::new(),
-            bin: Vec::new(),
-            dil: Vec::new(),
-            tmp_u16: Vec::new(),
-            labels: Vec::new(),
+            sparse: Default::default(),
+            patch: Vec::new(),
             fs: Default::default(),
             cands: Vec::new(),
             index: Vec::new(),
@@ -356,46 +358,42 @@ impl LineExtractor {
                 });
             }
         }
-        let p = self.params.clone();
+        let p = &self.params;
         let t0 = Instant::now();
         let (rw, rh) = (region.width, region.height);
         let r = self.kernels.r;
         let margin = r + 3;
-        self.work.fill(img, background, region, margin);
-        if let Some(th) = p.top_hat_px {
+        let dense = if let Some(th) = p.top_hat_px {
+            self.work.fill(img, background, region, margin);
             self.work.top_hat(th, &mut self.tmp_f);
-        }
-        cleanup::binarise(
-            &self.work,
-            rw,
-            rh,
-            p.binarise_dn as f32,
-            region.mask,
-            &mut self.bin,
-        );
-        let dil_r = p.dilate_px.unwrap_or(p.line_width_px.ceil() as usize + 1);
-        cleanup::dilate(&self.bin, rw, rh, dil_r, &mut self.tmp_u16, &mut self.dil);
-        let (_, dropped) = cleanup::area_filter(
-            &mut self.dil,
-            &self.bin,
-            rw,
-            rh,
-            p.min_area_px,
-            &mut self.labels,
-        );
-        if let Some(m) = region.mask {
-            for (d, &mv) in self.dil.iter_mut().zip(m) {
-                *d &= (mv != 0) as u8;
+            true
+        } else {
+            false
+        };
+        let src = if dense {
+            cleanup::Src::Dense(&self.work)
+        } else {
+            cleanup::Src::Image {
+                img,
+                bg: background,
+                x0: region.x,
+                y0: region.y,
             }
-        }
+        };
+        self.sparse.threshold(&src, region, p.binarise_dn as f32);
+        let dil_r = p.dilate_px.unwrap_or(p.line_width_px.ceil() as usize + 1);
+        let (_, dropped) = self.sparse.area_filter(dil_r, p.min_area_px);
+        self.sparse.filter_set(p.search_px, region);
         let t1 = Instant::now();
         let low = p.contrast_to_strength(p.low_contrast_dn) as f32;
         let high = p.contrast_to_strength(p.high_contrast_dn) as f32;
+        if self.index.len() < rw * rh {
+            self.index.resize(rw * rh, u32::MAX);
+        }
         let filtered = steger::candidates(
-            &self.work,
-            &self.dil,
+            &src,
+            &self.sparse.filter,
             rw,
-            rh,
             &self.kernels,
             low,
             &mut self.fs,
@@ -418,11 +416,24 @@ impl LineExtractor {
             if chain.len() < 2 {
                 continue;
             }
-            let pts = self.refine_chain(chain, region);
+            let pts = refine_chain(
+                &src,
+                &self.cands,
+                &self.kernels,
+                p.bias_correction,
+                chain,
+                region,
+                margin,
+                &mut self.patch,
+            );
             let pl = Polyline { points: pts };
             if pl.points.len() >= 2 && pl.length_px() >= 0.5 * p.min_length_px.min(4.0) {
                 lines.push(pl);
             }
+        }
+        // Back to all-empty for the next call.
+        for c in &self.cands {
+            self.index[c.j as usize * rw + c.i as usize] = u32::MAX;
         }
         let mut lines = link::bridge_gaps(lines, p.max_gap_px);
         lines.retain(|l| l.length_px() >= p.min_length_px);
@@ -435,75 +446,99 @@ impl LineExtractor {
             link_us: us(t2, t3),
             refine_us: us(t3, t4),
             filtered_px: filtered,
+            filter_runs: self.sparse.filter.runs.len(),
             candidates: self.cands.len(),
             dropped_components: dropped,
         };
         Ok(lines)
     }
+}
 
-    /// Exact Newton refinement of each chain point, width, strength, curvature-bias
-    /// correction; returns image-coordinate points.
-    fn refine_chain(&self, chain: &[u32], region: &Region) -> Vec<LinePoint> {
-        let sigma = self.kernels.sigma;
-        let r = self.kernels.r;
-        let m = self.work.m as f64;
-        let mut out: Vec<LinePoint> = Vec::with_capacity(chain.len());
-        for &ci in chain {
-            let c = self.cands[ci as usize];
-            let (mut px, mut py) = (c.x as f64 + m, c.y as f64 + m);
-            // One exact Newton step from Steger's point (the sampled-kernel Taylor step
-            // errs by up to ~x^3/S^2 near the pixel border): the continuous Gaussian jet at
-            // the point gives the first and second directional derivatives there.
-            let Some(j) = steger::jet_at(&self.work, sigma, r, px, py) else {
-                continue;
-            };
-            let (lambda, mut nx, mut ny) = steger::eig_min(j[3], j[4], j[5]);
-            if lambda >= 0.0 {
-                continue;
-            }
-            let t = -(j[1] * nx + j[2] * ny) / lambda;
-            if t.abs() > 1.0 {
-                continue;
-            }
-            px += t * nx;
-            py += t * ny;
-            // Keep normals consistently oriented along the chain.
-            if let Some(prev) = out.last() {
-                if prev.normal[0] * nx + prev.normal[1] * ny < 0.0 {
-                    nx = -nx;
-                    ny = -ny;
-                }
-            }
-            // Width: S^2 = -(r - b) / r'' for a Gaussian profile, b = background beside the
-            // line (raw samples 3 S either side).
-            let s_tot = (-j[0] / lambda).max(sigma * sigma).sqrt();
-            let off = 3.0 * s_tot;
-            let b1 = self.work.sample(px + off * nx, py + off * ny);
-            let b2 = self.work.sample(px - off * nx, py - off * ny);
-            let b = match (b1, b2) {
-                (Some(a), Some(b)) => 0.5 * (a + b),
-                (Some(a), None) | (None, Some(a)) => a,
-                (None, None) => 0.0,
-            };
-            let s2 = -(j[0] - b) / lambda - sigma * sigma;
-            let width_px = if s2 > 0.0 {
-                2.354_820_045 * s2.sqrt()
-            } else {
-                0.0
-            };
-            out.push(LinePoint {
-                u: px - m + region.x as f64,
-                v: py - m + region.y as f64,
-                normal: [nx, ny],
-                width_px,
-                strength: -lambda,
-            });
+/// Exact Newton refinement of each chain point, width, strength, curvature-bias correction;
+/// returns image-coordinate points.
+#[allow(clippy::too_many_arguments)]
+fn refine_chain<T: Sample>(
+    src: &cleanup::Src<'_, '_, T>,
+    cands: &[steger::Candidate],
+    kernels: &steger::Kernels,
+    bias_correction: bool,
+    chain: &[u32],
+    region: &Region,
+    margin: usize,
+    patch: &mut Vec<f32>,
+) -> Vec<LinePoint> {
+    let sigma = kernels.sigma;
+    let r = kernels.r;
+    let (rw, rh) = (region.width, region.height);
+    let inside = |x: f64, y: f64| {
+        let (i, j) = (x.round(), y.round());
+        let m = margin as f64;
+        i >= -m && j >= -m && i < (rw + margin) as f64 && j < (rh + margin) as f64
+    };
+    let sample = |x: f64, y: f64, patch: &mut Vec<f32>| -> Option<f64> {
+        if !inside(x, y) {
+            return None;
         }
-        if self.params.bias_correction {
-            correct_curvature_bias(&mut out, sigma);
+        patch.resize(1, 0.0);
+        src.fill(y.round() as isize, x.round() as isize, patch);
+        Some(patch[0] as f64)
+    };
+    let mut out: Vec<LinePoint> = Vec::with_capacity(chain.len());
+    for &ci in chain {
+        let c = cands[ci as usize];
+        let (mut px, mut py) = (c.x as f64, c.y as f64);
+        // One exact Newton step from Steger's point (the sampled-kernel Taylor step
+        // errs by up to ~x^3/S^2 near the pixel border): the continuous Gaussian jet at
+        // the point gives the first and second directional derivatives there.
+        let Some(j) = steger::jet_at(src, rw, rh, margin, sigma, r, px, py, patch) else {
+            continue;
+        };
+        let (lambda, mut nx, mut ny) = steger::eig_min(j[3], j[4], j[5]);
+        if lambda >= 0.0 {
+            continue;
         }
-        out
+        let t = -(j[1] * nx + j[2] * ny) / lambda;
+        if t.abs() > 1.0 {
+            continue;
+        }
+        px += t * nx;
+        py += t * ny;
+        // Keep normals consistently oriented along the chain.
+        if let Some(prev) = out.last() {
+            if prev.normal[0] * nx + prev.normal[1] * ny < 0.0 {
+                nx = -nx;
+                ny = -ny;
+            }
+        }
+        // Width: S^2 = -(r - b) / r'' for a Gaussian profile, b = background beside the
+        // line (raw samples 3 S either side).
+        let s_tot = (-j[0] / lambda).max(sigma * sigma).sqrt();
+        let off = 3.0 * s_tot;
+        let b1 = sample(px + off * nx, py + off * ny, patch);
+        let b2 = sample(px - off * nx, py - off * ny, patch);
+        let b = match (b1, b2) {
+            (Some(a), Some(b)) => 0.5 * (a + b),
+            (Some(a), None) | (None, Some(a)) => a,
+            (None, None) => 0.0,
+        };
+        let s2 = -(j[0] - b) / lambda - sigma * sigma;
+        let width_px = if s2 > 0.0 {
+            2.354_820_045 * s2.sqrt()
+        } else {
+            0.0
+        };
+        out.push(LinePoint {
+            u: px + region.x as f64,
+            v: py + region.y as f64,
+            normal: [nx, ny],
+            width_px,
+            strength: -lambda,
+        });
     }
+    if bias_correction {
+        correct_curvature_bias(&mut out, sigma);
+    }
+    out
 }
 
 /// Curvature-bias correction. Smoothing a line of curvature kappa with a Gaussian of sigma

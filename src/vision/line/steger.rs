@@ -3,7 +3,8 @@
 //! eigenvector across the line, and the sub-pixel point where the first directional
 //! derivative vanishes inside the pixel; then an exact Newton refinement at that point.
 
-use super::cleanup::Work;
+use super::cleanup::{need_set, RowRuns, Src};
+use super::image::Sample;
 
 /// Sampled, moment-normalised Gaussian kernels g, g', g'' on -r..=r (correlation form).
 #[derive(Debug, Clone)]
@@ -85,179 +86,154 @@ pub(crate) struct Candidate {
 /// Scratch buffers of the masked filter.
 #[derive(Debug, Default)]
 pub(crate) struct FilterScratch {
-    need: Vec<u8>,
-    count: Vec<u16>,
+    need: RowRuns,
+    offsets: Vec<u32>,
+    gather: Vec<(u32, u32)>,
+    merged: Vec<(u32, u32)>,
+    row: Vec<f32>,
     h0: Vec<f32>,
     h1: Vec<f32>,
     h2: Vec<f32>,
     acc: [Vec<f32>; 5],
 }
 
-/// Calls `f(a, b)` for each run [a, b) of non-zero bytes in `row`.
-#[inline]
-fn for_runs(row: &[u8], mut f: impl FnMut(usize, usize)) {
-    let mut i = 0;
-    let n = row.len();
-    while i < n {
-        if row[i] == 0 {
-            i += 1;
-            continue;
-        }
-        let a = i;
-        while i < n && row[i] != 0 {
-            i += 1;
-        }
-        f(a, i);
-    }
-}
-
-/// Computes the Steger candidates at the pixels of `mask` (rw x rh, region coordinates).
+/// Computes the Steger candidates at the pixels of the filter set (region coordinates).
 /// `min_strength` is the low hysteresis threshold on -lambda. Returns the number of pixels
-/// filtered; fills `cands` and `index` (u32::MAX = no candidate).
+/// filtered; fills `cands` and sets `index[j * rw + i]` for each (the caller keeps `index`
+/// at u32::MAX elsewhere).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn candidates(
-    work: &Work,
-    mask: &[u8],
+pub(crate) fn candidates<T: Sample>(
+    src: &Src<'_, '_, T>,
+    filter: &RowRuns,
     rw: usize,
-    rh: usize,
     k: &Kernels,
     min_strength: f32,
     s: &mut FilterScratch,
     cands: &mut Vec<Candidate>,
-    index: &mut Vec<u32>,
+    index: &mut [u32],
 ) -> usize {
     let r = k.r;
-    let hh = rh + 2 * r;
-    // need[q][i]: a mask pixel within rows q - 2r ..= q (mask row j <-> q = j + r).
-    s.need.clear();
-    s.need.resize(rw * hh, 0);
-    s.count.clear();
-    s.count.resize(rw, 0);
-    for q in 0..hh {
-        if q < rh {
-            for (c, &v) in s.count.iter_mut().zip(&mask[q * rw..(q + 1) * rw]) {
-                *c += (v != 0) as u16;
-            }
-        }
-        if q > 2 * r && q - 2 * r - 1 < rh {
-            let j = q - 2 * r - 1;
-            for (c, &v) in s.count.iter_mut().zip(&mask[j * rw..(j + 1) * rw]) {
-                *c -= (v != 0) as u16;
-            }
-        }
-        for (n, &c) in s.need[q * rw..(q + 1) * rw].iter_mut().zip(&s.count) {
-            *n = (c > 0) as u8;
-        }
-    }
-    // Horizontal pass at needed pixels: h0 = g*I, h1 = g'*I, h2 = g''*I along rows.
+    let packed = need_set(
+        filter,
+        r,
+        &mut s.gather,
+        &mut s.merged,
+        &mut s.need,
+        &mut s.offsets,
+    );
+    // Horizontal pass over the needed runs: h0 = g*I, h1 = g'*I, h2 = g''*I along rows.
     for b in [&mut s.h0, &mut s.h1, &mut s.h2] {
-        b.clear();
-        b.resize(rw * hh, 0.0);
+        b.resize(packed, 0.0);
     }
     let (g, d1, d2) = (&k.g, &k.d1, &k.d2);
-    for q in 0..hh {
-        let wrow = q + work.m - r;
-        let src = &work.data[wrow * work.w..(wrow + 1) * work.w];
-        let need = &s.need[q * rw..(q + 1) * rw];
-        let base = q * rw;
-        let (h0, h1, h2) = (&mut s.h0, &mut s.h1, &mut s.h2);
-        for_runs(need, |a, b| {
-            let o0 = &mut h0[base + a..base + b];
-            let o1 = &mut h1[base + a..base + b];
-            let o2 = &mut h2[base + a..base + b];
-            // Region column i is work column i + m; tap t reads work column i + m - r + t.
-            let c0 = a + work.m - r;
-            let len = b - a;
-            let centre = &src[c0 + r..c0 + r + len];
-            for (o, &v) in o0.iter_mut().zip(centre) {
-                *o = g[r] * v;
-            }
-            for (o, &v) in o2.iter_mut().zip(centre) {
-                *o = d2[r] * v;
-            }
-            for t in 1..=r {
-                let lo = &src[c0 + r - t..c0 + r - t + len];
-                let hi = &src[c0 + r + t..c0 + r + t + len];
-                let (gt, d1t, d2t) = (g[r + t], d1[r + t], d2[r + t]);
-                for (((o0, o1), o2), (&l, &h)) in o0
-                    .iter_mut()
-                    .zip(o1.iter_mut())
-                    .zip(o2.iter_mut())
-                    .zip(lo.iter().zip(hi))
-                {
-                    let sum = l + h;
-                    *o0 += gt * sum;
-                    *o1 += d1t * (h - l);
-                    *o2 += d2t * sum;
-                }
-            }
-        });
-    }
-    // Vertical pass at mask pixels.
-    cands.clear();
-    index.clear();
-    index.resize(rw * rh, u32::MAX);
-    for a in s.acc.iter_mut() {
-        a.clear();
-        a.resize(rw, 0.0);
-    }
-    let mut filtered = 0;
-    for j in 0..rh {
-        let mrow = &mask[j * rw..(j + 1) * rw];
-        let (h0, h1, h2) = (&s.h0, &s.h1, &s.h2);
-        let [rx, ry, rxx, rxy, ryy] = &mut s.acc;
-        let mut runs: Vec<(usize, usize)> = Vec::new();
-        for_runs(mrow, |a, b| runs.push((a, b)));
-        for &(a, b) in &runs {
-            filtered += b - a;
-            // Mask row j <-> h row q = j + r; tap t reads h row j + t.
-            let c = |_: &[f32], q: usize| q * rw + a..q * rw + b;
-            let len = b - a;
+    for (run, &off) in s.need.runs.iter().zip(&s.offsets) {
+        let (a, b) = (run.a as usize, run.b as usize);
+        let len = b - a;
+        let jq = run.j as isize - r as isize;
+        s.row.resize(len + 2 * r, 0.0);
+        src.fill(jq, a as isize - r as isize, &mut s.row);
+        let src_row = &s.row;
+        let off = off as usize;
+        let o0 = &mut s.h0[off..off + len];
+        let o1 = &mut s.h1[off..off + len];
+        let o2 = &mut s.h2[off..off + len];
+        let centre = &src_row[r..r + len];
+        for ((a0, a2), &v) in o0.iter_mut().zip(o2.iter_mut()).zip(centre) {
+            *a0 = g[r] * v;
+            *a2 = d2[r] * v;
+        }
+        o1.fill(0.0);
+        for t in 1..=r {
+            let lo = &src_row[r - t..r - t + len];
+            let hi = &src_row[r + t..r + t + len];
+            let (gt, d1t, d2t) = (g[r + t], d1[r + t], d2[r + t]);
+            for (((o0, o1), o2), (&l, &h)) in o0
+                .iter_mut()
+                .zip(o1.iter_mut())
+                .zip(o2.iter_mut())
+                .zip(lo.iter().zip(hi))
             {
-                let cq = c(h0, j + r);
-                let (x0, x1, x2) = (&h0[cq.clone()], &h1[cq.clone()], &h2[cq]);
-                for i in 0..len {
-                    rx[a + i] = g[r] * x1[i];
-                    ry[a + i] = 0.0;
-                    rxx[a + i] = g[r] * x2[i];
-                    rxy[a + i] = 0.0;
-                    ryy[a + i] = d2[r] * x0[i];
-                }
+                let sum = l + h;
+                *o0 += gt * sum;
+                *o1 += d1t * (h - l);
+                *o2 += d2t * sum;
             }
-            for t in 1..=r {
-                let lq = c(h0, j + r - t);
-                let hq = c(h0, j + r + t);
-                let (l0, l1, l2) = (&h0[lq.clone()], &h1[lq.clone()], &h2[lq]);
-                let (u0, u1, u2) = (&h0[hq.clone()], &h1[hq.clone()], &h2[hq]);
-                let (gt, d1t, d2t) = (g[r + t], d1[r + t], d2[r + t]);
-                let rx = &mut rx[a..b];
-                let ry = &mut ry[a..b];
-                let rxx = &mut rxx[a..b];
-                let rxy = &mut rxy[a..b];
-                let ryy = &mut ryy[a..b];
-                for i in 0..len {
-                    rx[i] += gt * (l1[i] + u1[i]);
-                    ry[i] += d1t * (u0[i] - l0[i]);
-                    rxx[i] += gt * (l2[i] + u2[i]);
-                    rxy[i] += d1t * (u1[i] - l1[i]);
-                    ryy[i] += d2t * (l0[i] + u0[i]);
-                }
+        }
+    }
+    // Vertical pass at the filter pixels.
+    cands.clear();
+    let mut filtered = 0;
+    let need = &s.need;
+    let offsets = &s.offsets;
+    // Packed offset of column a in need row q (the run there contains [a, b) by construction).
+    let locate = |q: usize, a: u32| -> usize {
+        let lo = need.start[q] as usize;
+        let hi = need.start[q + 1] as usize;
+        for (nr, &off) in need.runs[lo..hi].iter().zip(&offsets[lo..hi]) {
+            if nr.a <= a && a < nr.b {
+                return off as usize + (a - nr.a) as usize;
             }
-            for i in a..b {
-                if let Some(cand) =
-                    point_in_pixel(rx[i], ry[i], rxx[i], rxy[i], ryy[i], min_strength)
-                {
-                    index[j * rw + i] = cands.len() as u32;
-                    cands.push(Candidate {
-                        i: i as u32,
-                        j: j as u32,
-                        x: i as f32 + cand.0,
-                        y: j as f32 + cand.1,
-                        nx: cand.2,
-                        ny: cand.3,
-                        strength: cand.4,
-                    });
-                }
+        }
+        usize::MAX
+    };
+    let (h0, h1, h2) = (&s.h0, &s.h1, &s.h2);
+    for run in &filter.runs {
+        let (j, a, b) = (run.j as usize, run.a as usize, run.b as usize);
+        let len = b - a;
+        filtered += len;
+        for acc in s.acc.iter_mut() {
+            acc.resize(len, 0.0);
+        }
+        let [rx, ry, rxx, rxy, ryy] = &mut s.acc;
+        let c = locate(j + r, run.a);
+        if c == usize::MAX {
+            continue;
+        }
+        {
+            let (x0, x1, x2) = (&h0[c..c + len], &h1[c..c + len], &h2[c..c + len]);
+            for i in 0..len {
+                rx[i] = g[r] * x1[i];
+                ry[i] = 0.0;
+                rxx[i] = g[r] * x2[i];
+                rxy[i] = 0.0;
+                ryy[i] = d2[r] * x0[i];
+            }
+        }
+        let mut ok = true;
+        for t in 1..=r {
+            let lq = locate(j + r - t, run.a);
+            let hq = locate(j + r + t, run.a);
+            if lq == usize::MAX || hq == usize::MAX {
+                ok = false;
+                break;
+            }
+            let (l0, l1, l2) = (&h0[lq..lq + len], &h1[lq..lq + len], &h2[lq..lq + len]);
+            let (u0, u1, u2) = (&h0[hq..hq + len], &h1[hq..hq + len], &h2[hq..hq + len]);
+            let (gt, d1t, d2t) = (g[r + t], d1[r + t], d2[r + t]);
+            for i in 0..len {
+                rx[i] += gt * (l1[i] + u1[i]);
+                ry[i] += d1t * (u0[i] - l0[i]);
+                rxx[i] += gt * (l2[i] + u2[i]);
+                rxy[i] += d1t * (u1[i] - l1[i]);
+                ryy[i] += d2t * (l0[i] + u0[i]);
+            }
+        }
+        if !ok {
+            continue;
+        }
+        for i in 0..len {
+            if let Some(cand) = point_in_pixel(rx[i], ry[i], rxx[i], rxy[i], ryy[i], min_strength) {
+                let col = a + i;
+                index[j * rw + col] = cands.len() as u32;
+                cands.push(Candidate {
+                    i: col as u32,
+                    j: j as u32,
+                    x: col as f32 + cand.0,
+                    y: j as f32 + cand.1,
+                    nx: cand.2,
+                    ny: cand.3,
+                    strength: cand.4,
+                });
             }
         }
     }
@@ -312,36 +288,66 @@ fn point_in_pixel(
     }
 }
 
-/// Smoothed value and derivatives (r, rx, ry, rxx, rxy, ryy) at a sub-pixel point
-/// (work coordinates), by the continuous Gaussian evaluated at the pixel offsets.
-pub(crate) fn jet_at(work: &Work, sigma: f64, r: usize, px: f64, py: f64) -> Option<[f64; 6]> {
-    let x0 = px.floor() as isize - r as isize;
-    let y0 = py.floor() as isize - r as isize;
-    let n = 2 * r + 2;
-    if x0 < 0 || y0 < 0 || x0 as usize + n > work.w || y0 as usize + n > work.h {
-        return None;
-    }
+/// Continuous Gaussian correlation weights G(k), k/s2 G(k), (k^2/s2^2 - 1/s2) G(k) at the
+/// offsets k = a - r - f (a = 0 .. n), by the ratio recurrence
+/// G(k + 1) / G(k) = exp(-(2k + 1) / (2 s2)): two exp() per axis instead of n.
+#[inline]
+fn jet_weights(sigma: f64, r: usize, f: f64, out: &mut [[f64; 3]]) {
     let s2 = sigma * sigma;
     let norm = 1.0 / ((2.0 * std::f64::consts::PI).sqrt() * sigma);
-    let mut gx = [[0f64; 3]; 64];
-    let mut gy = [[0f64; 3]; 64];
-    if n > 64 {
+    let k0 = -(r as f64) - f;
+    let mut e = norm * (-k0 * k0 / (2.0 * s2)).exp();
+    let mut ratio = (-(2.0 * k0 + 1.0) / (2.0 * s2)).exp();
+    let q = (-1.0 / s2).exp();
+    for (a, w) in out.iter_mut().enumerate() {
+        let k = k0 + a as f64;
+        *w = [e, k / s2 * e, (k * k / (s2 * s2) - 1.0 / s2) * e];
+        e *= ratio;
+        ratio *= q;
+    }
+}
+
+/// Largest window side of [`jet_at`] (sigma <= 12 px gives r <= 42, side 2r + 2 <= 86).
+const JET_MAX: usize = 96;
+
+/// Smoothed value and derivatives (r, rx, ry, rxx, rxy, ryy) at a sub-pixel point (region
+/// coordinates), by the continuous Gaussian evaluated at the pixel offsets; None if the
+/// window leaves the region by more than `margin` px.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn jet_at<T: Sample>(
+    src: &Src<'_, '_, T>,
+    rw: usize,
+    rh: usize,
+    margin: usize,
+    sigma: f64,
+    r: usize,
+    px: f64,
+    py: f64,
+    patch: &mut Vec<f32>,
+) -> Option<[f64; 6]> {
+    let (fx, fy) = (px.floor(), py.floor());
+    let x0 = fx as isize - r as isize;
+    let y0 = fy as isize - r as isize;
+    let n = 2 * r + 2;
+    let m = margin as isize;
+    if n > JET_MAX
+        || x0 < -m
+        || y0 < -m
+        || x0 + n as isize > rw as isize + m
+        || y0 + n as isize > rh as isize + m
+    {
         return None;
     }
-    for a in 0..n {
-        // Correlation weights: G(k), k/s2 G(k), (k^2/s2^2 - 1/s2) G(k), k = pixel - point.
-        let kx = (x0 + a as isize) as f64 - px;
-        let ex = norm * (-kx * kx / (2.0 * s2)).exp();
-        gx[a] = [ex, kx / s2 * ex, (kx * kx / (s2 * s2) - 1.0 / s2) * ex];
-        let ky = (y0 + a as isize) as f64 - py;
-        let ey = norm * (-ky * ky / (2.0 * s2)).exp();
-        gy[a] = [ey, ky / s2 * ey, (ky * ky / (s2 * s2) - 1.0 / s2) * ey];
-    }
+    let mut gx = [[0f64; 3]; JET_MAX];
+    let mut gy = [[0f64; 3]; JET_MAX];
+    jet_weights(sigma, r, px - fx, &mut gx[..n]);
+    jet_weights(sigma, r, py - fy, &mut gy[..n]);
+    patch.resize(n, 0.0);
     let mut out = [0f64; 6];
     for (b, wy) in gy.iter().enumerate().take(n) {
-        let row = &work.data[(y0 as usize + b) * work.w + x0 as usize..][..n];
+        src.fill(y0 + b as isize, x0, patch);
         let (mut h0, mut h1, mut h2) = (0f64, 0f64, 0f64);
-        for (v, wx) in row.iter().zip(gx.iter()) {
+        for (v, wx) in patch.iter().zip(gx.iter()) {
             let v = *v as f64;
             h0 += v * wx[0];
             h1 += v * wx[1];
