@@ -1,6 +1,7 @@
 //! The frame path: acquisition thread → bounded channel → real-time processing thread → results
 //! channel → sinks, with drop accounting and per-stage latency statistics. Takes frames from a
-//! `driver::camera::Camera` through its trait only; knows nothing of backends or measurement.
+//! `driver::camera::Camera` through its trait only and knows nothing of backends; the
+//! measurement plugs in through `vision::pipeline`'s pub API only (`measure.rs`).
 
 use crate::driver::camera::{Camera, CameraError, Frame, FrameMeta};
 use crossbeam_channel::{Receiver, TrySendError};
@@ -10,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+pub mod measure;
 pub mod rt;
 pub mod stats;
 
@@ -102,6 +104,11 @@ pub struct AcquireConfig {
     pub late_after: Option<Duration>,
     /// Core to pin the processing thread to.
     pub pin_core: Option<usize>,
+    /// Core to pin the acquisition thread to (keep it off the processing thread's core).
+    pub acquire_core: Option<usize>,
+    /// Longest time the processing thread spins on the channel before it parks (0: park at
+    /// once). The spin adapts to the frame interval: at most twice the recent mean gap.
+    pub spin_before_park: Duration,
     /// SCHED_FIFO priority to ask for the processing thread.
     pub fifo_priority: Option<i32>,
     /// Fire a software trigger before each frame wait.
@@ -124,6 +131,8 @@ impl Default for AcquireConfig {
             max_frames: None,
             late_after: None,
             pin_core: Some(ncpu.saturating_sub(1)),
+            acquire_core: None,
+            spin_before_park: Duration::from_micros(1000),
             fifo_priority: Some(50),
             software_trigger: false,
             reconnect_interval: Duration::from_millis(500),
@@ -132,12 +141,62 @@ impl Default for AcquireConfig {
     }
 }
 
-/// Hook run before each software trigger (e.g. strobe the laser); gets the frame count so far.
-pub type TriggerHook = Box<dyn FnMut(u64) + Send>;
+/// Hook run before each frame wait (e.g. send the laser controller's TRIGGER: laser strobe plus
+/// camera trigger line); gets the frame count so far. An error is counted as a camera error and
+/// that frame is not waited for.
+pub type TriggerHook = Box<dyn FnMut(u64) -> Result<(), String> + Send>;
 
 struct Job {
     frame: Frame,
     sent_at: Instant,
+}
+
+/// The processing thread's wait for the next frame: spin on `try_recv` for a bounded, adaptive
+/// time (a parked thread takes tens to hundreds of µs to wake), then park in `recv`.
+struct SpinThenPark {
+    max_spin: Duration,
+    last_arrival: Option<Instant>,
+    mean_gap_ns: f64,
+}
+
+impl SpinThenPark {
+    fn new(max_spin: Duration) -> SpinThenPark {
+        SpinThenPark {
+            max_spin,
+            last_arrival: None,
+            mean_gap_ns: max_spin.as_nanos() as f64,
+        }
+    }
+
+    /// The next job, or `None` once the sender is gone.
+    fn recv<T>(&mut self, rx: &Receiver<T>) -> Option<T> {
+        let budget = self
+            .max_spin
+            .min(Duration::from_nanos((2.0 * self.mean_gap_ns) as u64));
+        let got = if budget.is_zero() {
+            rx.recv().ok()
+        } else {
+            let t0 = Instant::now();
+            loop {
+                match rx.try_recv() {
+                    Ok(v) => break Some(v),
+                    Err(crossbeam_channel::TryRecvError::Disconnected) => break None,
+                    Err(crossbeam_channel::TryRecvError::Empty) => {
+                        if t0.elapsed() >= budget {
+                            break rx.recv().ok();
+                        }
+                        std::hint::spin_loop();
+                    }
+                }
+            }
+        };
+        let now = Instant::now();
+        if let Some(prev) = self.last_arrival.replace(now) {
+            let gap = (now - prev).as_nanos() as f64;
+            self.mean_gap_ns += (gap - self.mean_gap_ns) / 16.0;
+        }
+        got
+    }
 }
 
 /// A running frame path.
@@ -183,6 +242,14 @@ impl<O: Send + 'static> FramePath<O> {
             std::thread::Builder::new()
                 .name("tg-acquire".into())
                 .spawn(move || {
+                    if let Some(core) = cfg.acquire_core {
+                        if let Err(e) = rt::pin_current_thread(core) {
+                            ev_tx.try_send(AcqEvent::CameraError(format!(
+                                "acquisition thread not pinned: {e}"
+                            )))
+                            .ok();
+                        }
+                    }
                     let mut last_seq: Option<u64> = None;
                     let mut acquired = 0u64;
                     let mut trigger_at: Option<Instant> = None;
@@ -194,15 +261,26 @@ impl<O: Send + 'static> FramePath<O> {
                         if cfg.max_frames.is_some_and(|m| acquired >= m) {
                             break;
                         }
-                        if cfg.software_trigger && trigger_at.is_none() {
+                        if trigger_at.is_none() {
                             if let Some(h) = trigger_hook.as_mut() {
-                                h(acquired);
-                            }
-                            match camera.software_trigger() {
-                                Ok(()) => trigger_at = Some(Instant::now()),
-                                Err(e) => {
+                                let t = Instant::now();
+                                if let Err(e) = h(acquired) {
                                     stats.camera_errors.fetch_add(1, Ordering::Relaxed);
-                                    ev(AcqEvent::CameraError(e.to_string()));
+                                    ev(AcqEvent::CameraError(e));
+                                    std::thread::sleep(Duration::from_millis(10));
+                                    continue;
+                                }
+                                trigger_at = Some(t);
+                            }
+                            if cfg.software_trigger {
+                                match camera.software_trigger() {
+                                    Ok(()) => {
+                                        trigger_at.get_or_insert_with(Instant::now);
+                                    }
+                                    Err(e) => {
+                                        stats.camera_errors.fetch_add(1, Ordering::Relaxed);
+                                        ev(AcqEvent::CameraError(e.to_string()));
+                                    }
                                 }
                             }
                         }
@@ -328,7 +406,8 @@ impl<O: Send + 'static> FramePath<O> {
                     if let Ok(mut s) = rt_status.lock() {
                         *s = Some(status);
                     }
-                    for job in job_rx.iter() {
+                    let mut waiter = SpinThenPark::new(cfg.spin_before_park);
+                    while let Some(job) = waiter.recv(&job_rx) {
                         let now = Instant::now();
                         stats.handoff.record(now - job.sent_at);
                         let age = now.saturating_duration_since(job.frame.meta().host_timestamp);

@@ -2,12 +2,16 @@
 
 use crate::acquire::{AcqEvent, AcquireConfig, FramePath};
 use crate::capture::{now_iso8601, CameraInfo, CaptureWriter, FrameRecord, LaserState, Manifest};
-use crate::driver::camera::{self, CameraConfig, Frame, LaserLine, PixelFormat};
-use crate::driver::laser::emulator::{Emulator, EmulatorConfig};
+use crate::driver::camera::{
+    self, CameraConfig, Frame, LaserLine, PixelFormat, TriggerEdge, TriggerInput, TriggerMode,
+};
+use crate::driver::laser::emulator::{Emulator, EmulatorConfig, EmulatorEvent};
 use crate::driver::laser::host::LaserController;
 use anyhow::{bail, Context};
 use clap::Args;
+use std::io::Write;
 use std::path::PathBuf;
+use std::thread::JoinHandle;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -53,6 +57,9 @@ pub struct RecordArgs {
     /// Enable libaravis's in-process Fake camera (genicam backend).
     #[arg(long)]
     pub fake: bool,
+    /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file.
+    #[arg(long)]
+    pub emulator_json: Option<PathBuf>,
 }
 
 /// Arguments of `run`.
@@ -82,6 +89,24 @@ pub struct RunArgs {
     /// Results as JSON lines.
     #[arg(long)]
     pub json: bool,
+    /// Strobe the laser per frame: before each frame the controller's TRIGGER (laser strobe,
+    /// then the camera trigger line after --trigger-delay-us), the camera in trigger mode.
+    /// Without it the laser stays on for the whole run.
+    #[arg(long)]
+    pub strobe: bool,
+    /// Strobe length, µs (default: trigger delay + exposure + 3000 µs of controller slack).
+    #[arg(long)]
+    pub strobe_us: Option<u32>,
+    /// Delay from the strobe's start to the camera trigger line, µs.
+    #[arg(long, default_value_t = 100)]
+    pub trigger_delay_us: u32,
+    /// Camera trigger with --strobe: `hardware` (the controller's line into Line0, rising edge)
+    /// or `software` (the host triggers the camera after the controller acknowledged).
+    #[arg(long, default_value = "hardware")]
+    pub trigger: String,
+    /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file.
+    #[arg(long)]
+    pub emulator_json: Option<PathBuf>,
 }
 
 #[cfg(feature = "genicam")]
@@ -115,31 +140,106 @@ pub fn run_cameras(args: CamerasArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The laser for a session: a controller on a port, or one on an emulator started here.
+/// The laser for a session: a controller on a port, or one on an emulator started here (whose
+/// events are relayed: logged as JSON lines, and its camera line wired to a camera input).
 struct Laser {
-    controller: LaserController,
-    _emulator: Option<Emulator>,
+    controller: Arc<LaserController>,
+    emulator: Option<Emulator>,
+    relay: Option<JoinHandle<std::io::Result<()>>>,
 }
 
-fn open_laser(port: &str) -> anyhow::Result<Laser> {
+/// What an emulated controller is connected to.
+#[derive(Default)]
+struct EmulatorWiring {
+    /// Its JSON event log.
+    json: Option<PathBuf>,
+    /// The camera input its trigger line drives.
+    camera_input: Option<TriggerInput>,
+}
+
+impl Laser {
+    /// Switches the laser off, closes the controller (and emulator) and ends the relay.
+    fn close(mut self) -> anyhow::Result<()> {
+        let off = self.controller.off().context("switching the laser off");
+        drop(self.controller);
+        drop(self.emulator.take());
+        if let Some(h) = self.relay.take() {
+            h.join()
+                .map_err(|_| anyhow::anyhow!("emulator relay panicked"))?
+                .context("writing the emulator's JSON log")?;
+        }
+        off
+    }
+}
+
+fn open_laser(port: &str, wiring: EmulatorWiring) -> anyhow::Result<Laser> {
     if port == "emulator" {
         let emu = Emulator::start(EmulatorConfig::default())
             .context("starting the laser controller emulator")?;
+        let log = match &wiring.json {
+            Some(p) => Some(std::io::BufWriter::new(
+                std::fs::File::create(p)
+                    .with_context(|| format!("creating emulator log {}", p.display()))?,
+            )),
+            None => None,
+        };
+        let relay = relay_emulator(emu.events().clone(), wiring.camera_input, log)?;
         let path = emu.port_path();
         let controller = LaserController::open(&path)
             .with_context(|| format!("opening emulated laser controller {}", path.display()))?;
         Ok(Laser {
-            controller,
-            _emulator: Some(emu),
+            controller: Arc::new(controller),
+            emulator: Some(emu),
+            relay: Some(relay),
         })
     } else {
+        if wiring.json.is_some() {
+            bail!("--emulator-json needs --laser emulator (a real controller has no event log)");
+        }
         let controller = LaserController::open(port)
             .with_context(|| format!("opening laser controller {port}"))?;
         Ok(Laser {
-            controller,
-            _emulator: None,
+            controller: Arc::new(controller),
+            emulator: None,
+            relay: None,
         })
     }
+}
+
+/// Relays the emulator's events until it stops: each one to the JSON log, and each camera
+/// trigger-line edge to the camera input with the laser light at that instant (the events come
+/// in the emulator's order, so the light is exact whatever the relay's own delay).
+fn relay_emulator(
+    events: crossbeam_channel::Receiver<EmulatorEvent>,
+    camera_input: Option<TriggerInput>,
+    mut log: Option<std::io::BufWriter<std::fs::File>>,
+) -> anyhow::Result<JoinHandle<std::io::Result<()>>> {
+    std::thread::Builder::new()
+        .name("laser-relay".into())
+        .spawn(move || {
+            let mut light = LaserState::Off;
+            for ev in events.iter() {
+                match &ev {
+                    EmulatorEvent::Laser { on, .. } => {
+                        light = if *on { LaserState::On } else { LaserState::Off };
+                    }
+                    EmulatorEvent::CameraTrigger { .. } => {
+                        if let Some(input) = &camera_input {
+                            input.fire(light);
+                        }
+                    }
+                    _ => {}
+                }
+                if let Some(w) = log.as_mut() {
+                    writeln!(w, "{}", ev.to_json())?;
+                }
+            }
+            if let Some(w) = log.as_mut() {
+                w.flush()?;
+            }
+            Ok(())
+        })
+        .context("starting the emulator relay thread")
 }
 
 /// Runs `record`.
@@ -152,6 +252,9 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     }
     if args.frames == 0 {
         bail!("--frames must be at least 1");
+    }
+    if args.emulator_json.is_some() && args.laser.as_deref() != Some("emulator") {
+        bail!("--emulator-json needs --laser emulator");
     }
     enable_fake(args.fake);
     let pixel_format = match args.bit_depth {
@@ -173,7 +276,11 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     cam.attach_laser(laser_line.clone());
     let laser = match &args.laser {
         Some(p) => {
-            let l = open_laser(p)?;
+            let wiring = EmulatorWiring {
+                json: args.emulator_json.clone(),
+                camera_input: None,
+            };
+            let l = open_laser(p, wiring)?;
             l.controller.on().context("switching the laser on")?;
             laser_line.set(LaserState::On);
             Some(l)
@@ -253,9 +360,7 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         report_event(&ev);
     }
     let (_, report) = path.stop();
-    if let Some(l) = &laser {
-        let _ = l.controller.off();
-    }
+    let laser_closed = laser.map(Laser::close).transpose();
     let mut g = writer
         .lock()
         .map_err(|_| anyhow::anyhow!("capture writer poisoned"))?;
@@ -275,6 +380,7 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         args.out.display(),
         manifest.frames_failed
     );
+    laser_closed?;
     Ok(())
 }
 
@@ -292,7 +398,7 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     let rig = crate::optics::rig::Rig::load(&args.rig)?;
     let calib = crate::calib::model::Calibration::load(&args.calib)?;
     let nominal = super::measure::thread_nominal(&args.thread)?;
-    let mut pipeline = crate::vision::pipeline::Pipeline::new(
+    let pipeline = crate::vision::pipeline::Pipeline::new(
         &calib,
         &rig,
         &nominal,
@@ -305,19 +411,76 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             args.calib.display()
         )
     })?;
+    let software = match args.trigger.as_str() {
+        "hardware" => false,
+        "software" => true,
+        t => bail!("--trigger {t}: expected hardware or software"),
+    };
+    let trigger = match (args.strobe, software) {
+        (false, _) => TriggerMode::FreeRun,
+        (true, false) => TriggerMode::Hardware {
+            line: "Line0".into(),
+            edge: TriggerEdge::Rising,
+        },
+        (true, true) => TriggerMode::Software,
+    };
     let mut cam = camera::open(&args.camera)?;
-    cam.configure(&CameraConfig {
-        frame_rate_hz: args.fps,
-        ..CameraConfig::default()
-    })?;
+    let settings = cam
+        .configure(&CameraConfig {
+            frame_rate_hz: args.fps,
+            trigger: trigger.clone(),
+            ..CameraConfig::default()
+        })
+        .with_context(|| format!("configuring camera {} ({trigger:?})", args.camera))?;
     let laser_line = LaserLine::new(LaserState::Unknown);
     cam.attach_laser(laser_line.clone());
-    let laser = open_laser(&args.laser)?;
-    laser.controller.on().context("switching the laser on")?;
-    laser_line.set(LaserState::On);
+    let mut wiring = EmulatorWiring {
+        json: args.emulator_json.clone(),
+        camera_input: None,
+    };
+    if args.strobe && !software && args.laser == "emulator" {
+        // The emulated controller's camera line drives the camera's trigger input, if the
+        // camera has one that is not a physical wire (sim); others must be wired for real.
+        let input = TriggerInput::default();
+        if cam.attach_trigger_input(input.clone()).is_ok() {
+            wiring.camera_input = Some(input);
+        }
+    }
+    let laser = open_laser(&args.laser, wiring)?;
+    let hook: Option<crate::acquire::TriggerHook> = if args.strobe {
+        let delay_us = args.trigger_delay_us;
+        let strobe_us = args
+            .strobe_us
+            .unwrap_or_else(|| delay_us + settings.exposure_us.ceil() as u32 + 3000);
+        if f64::from(strobe_us) < f64::from(delay_us) + settings.exposure_us {
+            bail!(
+                "--strobe-us {strobe_us} does not cover the exposure: the camera line fires after \
+                 {delay_us} us and exposes for {} us",
+                settings.exposure_us
+            );
+        }
+        laser.controller.off().context("switching the laser off for strobing")?;
+        let controller = laser.controller.clone();
+        let line = laser_line.clone();
+        Some(Box::new(move |k: u64| {
+            // The strobe covers the exposure by construction, so a frame triggered by an
+            // acknowledged strobe was exposed with the laser on.
+            line.set(LaserState::Off);
+            controller
+                .trigger(delay_us, strobe_us)
+                .map_err(|e| format!("frame {k}: laser TRIGGER: {e}"))?;
+            line.set(LaserState::On);
+            Ok(())
+        }))
+    } else {
+        laser.controller.on().context("switching the laser on")?;
+        laser_line.set(LaserState::On);
+        None
+    };
 
-    // The real-time thread measures; results go back over the frame path's results channel.
-    let processor = move |f: &Frame| pipeline.measure_frame(&f.to_frame_image());
+    // The real-time thread measures each pooled frame in place (no copy, no allocation by the
+    // frame path); results go back over the frame path's results channel.
+    let processor = crate::acquire::measure::MeasureProcessor::new(pipeline);
     let path = FramePath::start(
         cam,
         processor,
@@ -325,14 +488,15 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             max_frames: args.frames,
             channel_capacity: 4,
             frame_timeout: Duration::from_secs(5),
+            software_trigger: args.strobe && software,
             ..AcquireConfig::default()
         },
-        None,
+        hook,
     );
     let path = match path {
         Ok(p) => p,
         Err(e) => {
-            let _ = laser.controller.off();
+            let _ = laser.close();
             return Err(e.into());
         }
     };
@@ -340,10 +504,23 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, interrupted.clone());
     let print = |r: crate::acquire::Processed<
         Result<crate::vision::pipeline::FrameResult, crate::vision::pipeline::FrameError>,
-    >| match r.output {
-        Ok(res) if args.json => println!("{}", super::measure::frame_json(r.meta.seq, &res, 0.0)),
-        Ok(res) => println!("{}", super::measure::frame_text(r.meta.seq, &res)),
-        Err(e) => eprintln!("frame {}: {e}", r.meta.seq),
+    >| {
+        let laser = serde_json::to_value(r.meta.laser).unwrap_or_default();
+        match r.output {
+            Ok(res) if args.json => {
+                let mut v = super::measure::frame_json(r.meta.seq, &res, 0.0);
+                if let Some(o) = v.as_object_mut() {
+                    o.insert("laser".into(), laser);
+                }
+                println!("{v}");
+            }
+            Ok(res) => println!(
+                "{} (laser {})",
+                super::measure::frame_text(r.meta.seq, &res),
+                laser.as_str().unwrap_or("?")
+            ),
+            Err(e) => eprintln!("frame {}: {e}", r.meta.seq),
+        }
     };
     while !path.acquisition_finished() && !interrupted.load(Ordering::Relaxed) {
         for ev in path.events().try_iter() {
@@ -365,7 +542,7 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
         report_event(&ev);
     }
     let (_, report) = path.stop();
-    laser.controller.off().context("switching the laser off")?;
+    laser.close()?;
     eprintln!("{report}");
     Ok(())
 }

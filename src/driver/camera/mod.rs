@@ -342,6 +342,54 @@ impl LaserLine {
     }
 }
 
+/// One edge on a camera's hardware trigger input, with the laser light at that instant (what a
+/// simulated exposure starting there sees).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TriggerPulse {
+    /// Host time of the edge.
+    pub at: std::time::Instant,
+    /// Laser light at the edge.
+    pub light: LaserState,
+}
+
+/// A hardware trigger input that is not a physical wire: whoever drives it (e.g. the laser
+/// controller emulator's camera line, relayed) fires pulses, the camera waits for them.
+#[derive(Debug, Clone)]
+pub struct TriggerInput {
+    tx: crossbeam_channel::Sender<TriggerPulse>,
+    rx: crossbeam_channel::Receiver<TriggerPulse>,
+}
+
+impl Default for TriggerInput {
+    fn default() -> Self {
+        let (tx, rx) = crossbeam_channel::bounded(64);
+        TriggerInput { tx, rx }
+    }
+}
+
+impl TriggerInput {
+    /// Fires one edge; `false` if 64 edges are already pending (the edge is lost, as a camera
+    /// busy exposing would miss it).
+    pub fn fire(&self, light: LaserState) -> bool {
+        self.tx
+            .try_send(TriggerPulse {
+                at: std::time::Instant::now(),
+                light,
+            })
+            .is_ok()
+    }
+
+    /// Waits up to `timeout` for the next edge.
+    pub fn wait(&self, timeout: Duration) -> Option<TriggerPulse> {
+        self.rx.recv_timeout(timeout).ok()
+    }
+
+    /// Forgets pending edges.
+    pub fn clear(&self) {
+        while self.rx.try_recv().is_ok() {}
+    }
+}
+
 /// A camera of any backend.
 pub trait Camera: Send {
     /// The camera id (`genicam:...`, `v4l2:...`, `replay:...`, `sim`).
@@ -354,6 +402,16 @@ pub trait Camera: Send {
     fn settings(&self) -> ActiveSettings;
     /// Uses this line for the laser state stamped onto frames (and, for `sim`, rendered).
     fn attach_laser(&mut self, laser: LaserLine);
+    /// Connects the hardware trigger input to a [`TriggerInput`]; cameras whose input is a
+    /// physical line (GenICam, V4L2) and replay refuse.
+    fn attach_trigger_input(&mut self, _input: TriggerInput) -> Result<(), CameraError> {
+        Err(CameraError::Unsupported {
+            id: self.id().to_string(),
+            what: "a software-driven hardware trigger input".into(),
+            detail: "this camera's trigger input is a physical line: wire it to the controller"
+                .into(),
+        })
+    }
     /// Starts acquisition.
     fn start(&mut self) -> Result<(), CameraError>;
     /// Stops acquisition; frames still held downstream stay valid.

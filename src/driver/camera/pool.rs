@@ -38,11 +38,15 @@ impl FrameMeta {
     }
 }
 
+/// Backing store of a pool buffer: 16-bit words, so Mono12/Mono16 pixels can be borrowed as
+/// `&[u16]` without a copy (and bytes as `&[u8]`).
+type Backing = Box<[u16]>;
+
 /// A fixed set of equally sized buffers, allocated once.
 #[derive(Debug, Clone)]
 pub struct FramePool {
-    free_tx: Sender<Box<[u8]>>,
-    free_rx: Receiver<Box<[u8]>>,
+    free_tx: Sender<Backing>,
+    free_rx: Receiver<Backing>,
     capacity: usize,
     buffer_len: usize,
 }
@@ -54,7 +58,7 @@ impl FramePool {
         let (free_tx, free_rx) = crossbeam_channel::bounded(capacity);
         for _ in 0..capacity {
             // The channel holds exactly `capacity` entries, so this cannot fail.
-            let _ = free_tx.try_send(vec![0u8; buffer_len].into_boxed_slice());
+            let _ = free_tx.try_send(vec![0u16; buffer_len.div_ceil(2)].into_boxed_slice());
         }
         FramePool {
             free_tx,
@@ -83,6 +87,7 @@ impl FramePool {
     pub fn try_take(&self) -> Option<PoolBuffer> {
         self.free_rx.try_recv().ok().map(|data| PoolBuffer {
             data: Some(data),
+            len: self.buffer_len,
             home: self.free_tx.clone(),
         })
     }
@@ -91,19 +96,31 @@ impl FramePool {
 /// A buffer taken from a [`FramePool`]; goes back to it on drop.
 #[derive(Debug)]
 pub struct PoolBuffer {
-    data: Option<Box<[u8]>>,
-    home: Sender<Box<[u8]>>,
+    data: Option<Backing>,
+    len: usize,
+    home: Sender<Backing>,
 }
 
 impl PoolBuffer {
     /// The whole buffer.
     pub fn as_slice(&self) -> &[u8] {
-        self.data.as_deref().unwrap_or(&[])
+        let words = self.data.as_deref().unwrap_or(&[]);
+        let bytes: &[u8] = bytemuck::cast_slice(words);
+        &bytes[..self.len.min(bytes.len())]
     }
 
     /// The whole buffer, writable.
     pub fn as_mut_slice(&mut self) -> &mut [u8] {
-        self.data.as_deref_mut().unwrap_or(&mut [])
+        let len = self.len;
+        let words = self.data.as_deref_mut().unwrap_or(&mut []);
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(words);
+        let n = len.min(bytes.len());
+        &mut bytes[..n]
+    }
+
+    /// The buffer as 16-bit words (an odd byte length leaves the last word half used).
+    pub fn as_words(&self) -> &[u16] {
+        self.data.as_deref().unwrap_or(&[])
     }
 }
 
@@ -114,6 +131,15 @@ impl Drop for PoolBuffer {
             let _ = self.home.try_send(d);
         }
     }
+}
+
+/// A frame's pixels borrowed in their sample type.
+#[derive(Debug, Clone, Copy)]
+pub enum Pixels<'a> {
+    /// 8-bit samples.
+    Mono8(&'a [u8]),
+    /// 16-bit samples (Mono12 in the low 12 bits, Mono16), host byte order.
+    Mono16(&'a [u16]),
 }
 
 /// Where a frame's pixels live.
@@ -165,6 +191,30 @@ impl Frame {
             Storage::Aravis(b) => b.as_slice(),
         };
         &all[..self.meta.data_len().min(all.len())]
+    }
+
+    /// The pixels borrowed without a copy: bytes for Mono8, 16-bit words for Mono12/Mono16.
+    /// `None` when 16-bit data cannot be viewed in place (a driver buffer that is not 2-byte
+    /// aligned, or a big-endian host); [`Frame::to_frame_image`] still works then.
+    pub fn pixels(&self) -> Option<Pixels<'_>> {
+        let n = self.meta.width_px as usize * self.meta.height_px as usize;
+        match self.meta.pixel_format {
+            PixelFormat::Mono8 => self.bytes().get(..n).map(Pixels::Mono8),
+            _ => {
+                if cfg!(target_endian = "big") {
+                    return None;
+                }
+                let words: &[u16] = match &self.storage {
+                    Storage::Pool(b) => b.as_words(),
+                    #[cfg(feature = "genicam")]
+                    Storage::Aravis(b) => {
+                        let bytes = b.as_slice();
+                        bytemuck::try_cast_slice(&bytes[..bytes.len() & !1]).ok()?
+                    }
+                };
+                words.get(..n).map(Pixels::Mono16)
+            }
+        }
     }
 
     /// Pixel value at column `u`, row `v` (DN of the frame's bit depth).

@@ -3,7 +3,7 @@
 
 use super::{
     ActiveSettings, Camera, CameraConfig, CameraCounters, CameraDescriptor, CameraError, Frame,
-    FrameMeta, FramePool, LaserLine, PixelFormat, TriggerMode,
+    FrameMeta, FramePool, LaserLine, PixelFormat, TriggerInput, TriggerMode,
 };
 use crate::capture::LaserState;
 use std::time::{Duration, Instant};
@@ -58,6 +58,7 @@ pub struct SimCamera {
     buffer_count: usize,
     pool: FramePool,
     laser: LaserLine,
+    trigger_input: Option<TriggerInput>,
     started: Option<Instant>,
     seq: u64,
     counters: CameraCounters,
@@ -97,6 +98,7 @@ impl SimCamera {
             pending_triggers: 0,
             buffer_count,
             laser: LaserLine::new(LaserState::On),
+            trigger_input: None,
             started: None,
             seq: 0,
             counters: CameraCounters::default(),
@@ -159,38 +161,12 @@ impl SimRenderer for TwinRenderer {
 
     fn render_lit(&mut self, seq: u64, format: PixelFormat, dst: &mut [u8]) {
         let (image, _truth) = self.sim.render_frame(seq, true);
-        copy_frame(&image, format, dst);
+        // The pool sizes `dst` for the sensor, so this cannot be short.
+        let _ = super::pixel::image_to_frame(&image, format, dst);
     }
 
     fn probe_rotation_deg(&self, seq: u64) -> Option<f64> {
         Some(self.sim.pose(seq).rotation_deg)
-    }
-}
-
-/// Copies a rendered frame into a buffer of `format`, rescaling the bit depth.
-fn copy_frame(image: &crate::capture::FrameImage, format: PixelFormat, dst: &mut [u8]) {
-    use crate::capture::FrameImage;
-    match (image, format) {
-        (FrameImage::Mono8(i), PixelFormat::Mono8) => {
-            let n = dst.len().min(i.as_raw().len());
-            dst[..n].copy_from_slice(&i.as_raw()[..n]);
-        }
-        (FrameImage::Mono8(i), f) => {
-            let shift = f.bit_depth() - 8;
-            for (d, &v) in dst.chunks_exact_mut(2).zip(i.as_raw()) {
-                d.copy_from_slice(&((v as u16) << shift).to_le_bytes());
-            }
-        }
-        (FrameImage::Mono16(i), PixelFormat::Mono8) => {
-            for (d, &v) in dst.iter_mut().zip(i.as_raw()) {
-                *d = (v >> 8) as u8;
-            }
-        }
-        (FrameImage::Mono16(i), _) => {
-            for (d, &v) in dst.chunks_exact_mut(2).zip(i.as_raw()) {
-                d.copy_from_slice(&v.to_le_bytes());
-            }
-        }
     }
 }
 
@@ -249,9 +225,17 @@ impl Camera for SimCamera {
         self.laser = laser;
     }
 
+    fn attach_trigger_input(&mut self, input: TriggerInput) -> Result<(), CameraError> {
+        self.trigger_input = Some(input);
+        Ok(())
+    }
+
     fn start(&mut self) -> Result<(), CameraError> {
         self.started = Some(Instant::now());
         self.pending_triggers = 0;
+        if let Some(input) = &self.trigger_input {
+            input.clear();
+        }
         Ok(())
     }
 
@@ -276,6 +260,9 @@ impl Camera for SimCamera {
             id: "sim".into(),
             timeout_ms: timeout.as_millis() as u64,
         };
+        // Laser light at the start of the exposure: the line's state, or what a hardware
+        // trigger edge saw.
+        let mut light = None;
         match self.trigger {
             TriggerMode::Software => {
                 if self.pending_triggers == 0 {
@@ -284,15 +271,19 @@ impl Camera for SimCamera {
                 }
                 self.pending_triggers -= 1;
             }
-            TriggerMode::Hardware { .. } => {
-                // No trigger line exists in the twin: hardware triggers arrive at the frame rate.
-                self.pace(start, timeout, timed_out)?;
-            }
+            TriggerMode::Hardware { .. } => match &self.trigger_input {
+                Some(input) => match input.wait(timeout) {
+                    Some(pulse) => light = Some(pulse.light),
+                    None => return Err(timed_out),
+                },
+                // No trigger input attached: hardware triggers arrive at the frame rate.
+                None => self.pace(start, timeout, timed_out)?,
+            },
             TriggerMode::FreeRun => self.pace(start, timeout, timed_out)?,
         }
         let seq = self.seq;
         self.seq += 1;
-        let laser = self.laser.get();
+        let laser = light.unwrap_or_else(|| self.laser.get());
         let Some(mut buf) = self.pool.try_take() else {
             self.counters.pool_exhausted += 1;
             return Err(CameraError::PoolExhausted {
