@@ -1,138 +1,115 @@
 //! Frame-path benchmark: a replayed 1440x1080 capture through pool, channel and a do-nothing
-//! processor (target >= 2000 frames/s, zero drops, p99 hand-off < 20 us); a 200 fps source into
-//! a slow (busy-wait stand-in) processor (drops counted exactly); GenICam software-trigger
-//! latency on libaravis's Fake camera (feature genicam).
+//! processor (target >= 2000 frames/s, zero drops, p99 hand-off < 20 us), with the processing
+//! thread spinning before it parks and, for comparison, parking at once; the real measurement
+//! pipeline on a 200 fps replay of the digital twin (drops counted exactly); GenICam
+//! software-trigger latency on libaravis's Fake camera (feature genicam).
+//! Hand-off = the acquisition thread's `Instant` just before `try_send` to the processing
+//! thread's `Instant` just after the frame was received.
 //! Run: cargo bench --all-features --bench acquire_frame_path
 
-use std::path::Path;
+#[path = "../tests/acquire_support/mod.rs"]
+mod acquire_support;
+
+use acquire_support::replay;
 use std::time::Duration;
-use threadgauge::acquire::{AcquireConfig, BusyWaitProcessor, FramePath, NoopProcessor};
-use threadgauge::capture::{
-    now_iso8601, CameraInfo, CaptureWriter, FrameImage, FrameRecord, LaserState, Manifest,
-};
-use threadgauge::driver::camera::replay::{Pacing, ReplayCamera, ReplayOptions};
-use threadgauge::driver::camera::{Camera, CameraConfig};
+use threadgauge::acquire::measure::MeasureProcessor;
+use threadgauge::acquire::{AcquireConfig, FramePath, NoopProcessor};
+use threadgauge::capture::LaserState;
+use threadgauge::driver::camera::replay::Pacing;
 
 const W: u32 = 1440;
 const H: u32 = 1080;
 
-fn write_capture(out: &Path, n: u64) {
-    let manifest = Manifest {
-        format_version: 1,
-        source: "record".into(),
-        created: now_iso8601(),
-        rig: None,
-        camera: CameraInfo {
-            id: "bench".into(),
-            width_px: W,
-            height_px: H,
-            bit_depth: 8,
-            exposure_us: 500.0,
-            gain_db: 0.0,
-        },
-        thread: None,
-        target: None,
-        frames: vec![],
-        frames_failed: 0,
-        complete: false,
-    };
-    let mut wr = CaptureWriter::create(out, manifest).expect("create bench capture");
-    for i in 0..n {
-        let img = image::GrayImage::from_fn(W, H, |u, v| {
-            image::Luma([((u / 8 + v / 8 + i as u32) % 251) as u8])
-        });
-        wr.add_frame(
-            &FrameImage::Mono8(img),
-            FrameRecord {
-                seq: i,
-                file: String::new(),
-                timestamp_us: i * 5000,
-                device_timestamp_ns: None,
-                exposure_us: 500.0,
-                laser: LaserState::On,
-                probe_rotation_deg: None,
-            },
-        )
-        .expect("write bench frame");
-    }
-    wr.finish().expect("finish bench capture");
-}
-
-fn replay(dir: &Path, pacing: Pacing, buffers: usize) -> Box<dyn Camera> {
-    let mut cam = ReplayCamera::open(
-        dir,
-        ReplayOptions {
-            pacing,
-            looping: true,
-            preload: true,
-        },
-    )
-    .expect("open replay");
-    cam.configure(&CameraConfig {
-        buffer_count: buffers,
-        ..CameraConfig::default()
-    })
-    .expect("configure replay");
-    Box::new(cam)
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "?".into())
 }
 
 fn main() {
+    let ncpu = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path().join("cap");
-    write_capture(&dir, 8);
-
-    // 1. Throughput and hand-off latency with a do-nothing processor.
-    let n = 10_000;
-    let path = FramePath::start(
-        replay(&dir, Pacing::AsFastAsPossible, 32),
-        NoopProcessor,
-        AcquireConfig {
-            max_frames: Some(n),
-            channel_capacity: 16,
-            progress_every: None,
-            ..AcquireConfig::default()
+    acquire_support::write_capture(
+        &dir,
+        8,
+        5000,
+        |i| {
+            image::GrayImage::from_fn(W, H, |u, v| {
+                image::Luma([((u / 8 + v / 8 + i as u32) % 251) as u8])
+            })
         },
-        None,
-    )
-    .expect("start frame path");
-    let (_, r) = path.wait();
-    let fps = r.processed as f64 / r.elapsed_s;
-    println!("== replay 1440x1080 Mono8, do-nothing processor, {n} frames");
-    println!("{r}");
-    println!(
-        "RESULT frame_path_fps={fps:.0} (target >= 2000: {}) drops={} (target 0: {}) handoff_p99_us={:.1} (target < 20: {})",
-        if fps >= 2000.0 { "met" } else { "NOT met" },
-        r.dropped(),
-        if r.dropped() == 0 { "met" } else { "NOT met" },
-        r.handoff.p99_us,
-        if r.handoff.p99_us < 20.0 { "met" } else { "NOT met" },
+        |_| LaserState::On,
     );
 
-    // 2. 200 fps source into a processor that takes 7 ms per frame (stand-in for the pipeline).
-    let n = 1000;
+    // 1. Throughput and hand-off latency with a do-nothing processor: processing thread pinned
+    //    to the last core, acquisition thread to the first, spin-then-park (default) and park.
+    for (label, spin) in [
+        ("spin up to 1 ms, then park", Duration::from_micros(1000)),
+        ("park at once (no spin)", Duration::ZERO),
+    ] {
+        let n = 10_000;
+        let load_before = loadavg();
+        let path = FramePath::start(
+            replay(&dir, Pacing::AsFastAsPossible, 32),
+            NoopProcessor,
+            AcquireConfig {
+                max_frames: Some(n),
+                channel_capacity: 16,
+                progress_every: None,
+                acquire_core: (ncpu > 1).then_some(0),
+                spin_before_park: spin,
+                ..AcquireConfig::default()
+            },
+            None,
+        )
+        .expect("start frame path");
+        let (_, r) = path.wait();
+        let fps = r.processed as f64 / r.elapsed_s;
+        println!("== replay 1440x1080 Mono8, do-nothing processor, {n} frames, {label}");
+        println!("{r}");
+        println!(
+            "RESULT [{label}] frame_path_fps={fps:.0} (target >= 2000: {}) drops={} (target 0: {}) handoff_p50_us={:.1} handoff_p99_us={:.1} (target < 20: {}) handoff_max_us={:.0} loadavg before {load_before} after {}",
+            if fps >= 2000.0 { "met" } else { "NOT met" },
+            r.dropped(),
+            if r.dropped() == 0 { "met" } else { "NOT met" },
+            r.handoff.p50_us,
+            r.handoff.p99_us,
+            if r.handoff.p99_us < 20.0 { "met" } else { "NOT met" },
+            r.handoff.max_us,
+            loadavg(),
+        );
+    }
+
+    // 2. The real pipeline on a 200 fps replay of the digital twin: drops counted exactly.
+    let twin = tmp.path().join("twin");
+    let pipeline = acquire_support::twin_capture(&twin, 2);
+    let n = 600;
     let path = FramePath::start(
-        replay(&dir, Pacing::FixedRate(200.0), 16),
-        BusyWaitProcessor {
-            per_frame: Duration::from_millis(7),
-        },
+        replay(&twin, Pacing::FixedRate(200.0), 16),
+        MeasureProcessor::new(pipeline),
         AcquireConfig {
             max_frames: Some(n),
             channel_capacity: 4,
             progress_every: None,
+            acquire_core: (ncpu > 1).then_some(0),
             ..AcquireConfig::default()
         },
         None,
     )
     .expect("start frame path");
     let (_, r) = path.wait();
-    println!("\n== 200 fps source, 7 ms busy-wait processor, {n} frames");
+    println!("\n== 200 fps twin replay, real pipeline (measure_view on the pooled frame), {n} frames");
     println!("{r}");
     println!(
-        "RESULT acquired={} processed={} dropped={} exact={}",
+        "RESULT acquired={} processed={} dropped={} exact={} process_p50_ms={:.1}",
         r.acquired,
         r.processed,
         r.dropped(),
-        r.acquired == r.processed + r.dropped()
+        r.acquired == r.processed + r.dropped(),
+        r.process.p50_us / 1000.0,
     );
 
     #[cfg(feature = "genicam")]
@@ -142,7 +119,7 @@ fn main() {
 #[cfg(feature = "genicam")]
 fn genicam_trigger_latency() {
     use threadgauge::driver::camera::genicam::{enable_fake_interface, enumerate};
-    use threadgauge::driver::camera::{self, TriggerMode};
+    use threadgauge::driver::camera::{self, CameraConfig, TriggerMode};
     enable_fake_interface();
     let Some(id) = enumerate()
         .unwrap_or_default()

@@ -1,74 +1,13 @@
 //! Frame path accounting with a replayed capture (real files written by CaptureWriter).
 
-use std::path::{Path, PathBuf};
+mod acquire_support;
+
+use acquire_support::{indexed_capture as write_capture, quiet, replay};
 use std::time::{Duration, Instant};
 use threadgauge::acquire::{AcquireConfig, BusyWaitProcessor, FramePath, NoopProcessor};
-use threadgauge::capture::{
-    now_iso8601, CameraInfo, CaptureWriter, FrameImage, FrameRecord, LaserState, Manifest,
-};
+use threadgauge::capture::LaserState;
 use threadgauge::driver::camera::replay::{Pacing, ReplayCamera, ReplayOptions};
-use threadgauge::driver::camera::{Camera, CameraConfig};
-
-/// Writes a small capture of `n` frames whose pixel (0,0) holds the frame index.
-fn write_capture(dir: &Path, n: u64, w: u32, h: u32) -> PathBuf {
-    let out = dir.join("cap");
-    let manifest = Manifest {
-        format_version: 1,
-        source: "record".into(),
-        created: now_iso8601(),
-        rig: None,
-        camera: CameraInfo {
-            id: "test".into(),
-            width_px: w,
-            height_px: h,
-            bit_depth: 8,
-            exposure_us: 500.0,
-            gain_db: 0.0,
-        },
-        thread: None,
-        target: None,
-        frames: vec![],
-        frames_failed: 0,
-        complete: false,
-    };
-    let mut wr = CaptureWriter::create(&out, manifest).unwrap();
-    for i in 0..n {
-        let mut img = image::GrayImage::new(w, h);
-        img.put_pixel(0, 0, image::Luma([i as u8]));
-        wr.add_frame(
-            &FrameImage::Mono8(img),
-            FrameRecord {
-                seq: i,
-                file: String::new(),
-                timestamp_us: i * 5000,
-                device_timestamp_ns: None,
-                exposure_us: 500.0,
-                laser: if i % 2 == 0 {
-                    LaserState::On
-                } else {
-                    LaserState::Off
-                },
-                probe_rotation_deg: None,
-            },
-        )
-        .unwrap();
-    }
-    wr.finish().unwrap();
-    out
-}
-
-fn quiet(max: u64) -> AcquireConfig {
-    AcquireConfig {
-        max_frames: Some(max),
-        progress_every: None,
-        frame_timeout: Duration::from_millis(500),
-        // Tests run in parallel: several SCHED_FIFO threads pinned to one core (some of them
-        // spinning) would starve each other. The real-time request is tested once, below.
-        pin_core: None,
-        fifo_priority: None,
-        ..AcquireConfig::default()
-    }
-}
+use threadgauge::driver::camera::Camera;
 
 #[test]
 fn replay_delivers_frames_in_order_with_recorded_metadata() {
@@ -119,23 +58,10 @@ fn replay_paces_at_recorded_timestamps() {
 fn slow_processor_drops_are_counted_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let cap = write_capture(tmp.path(), 20, 64, 48);
-    let mut cam = ReplayCamera::open(
-        &cap,
-        ReplayOptions {
-            pacing: Pacing::FixedRate(200.0),
-            looping: true,
-            preload: true,
-        },
-    )
-    .unwrap();
-    cam.configure(&CameraConfig {
-        buffer_count: 8,
-        ..CameraConfig::default()
-    })
-    .unwrap();
+    let cam = replay(&cap, Pacing::FixedRate(200.0), 8);
     // 200 fps source, 12 ms per frame processing: about 60 % must be dropped.
     let path = FramePath::start(
-        Box::new(cam),
+        cam,
         BusyWaitProcessor {
             per_frame: Duration::from_millis(12),
         },
@@ -159,17 +85,9 @@ fn slow_processor_drops_are_counted_exactly() {
 fn late_frames_are_dropped_and_counted_separately() {
     let tmp = tempfile::tempdir().unwrap();
     let cap = write_capture(tmp.path(), 10, 32, 8);
-    let cam = ReplayCamera::open(
-        &cap,
-        ReplayOptions {
-            pacing: Pacing::FixedRate(500.0),
-            looping: true,
-            preload: true,
-        },
-    )
-    .unwrap();
+    let cam = replay(&cap, Pacing::FixedRate(500.0), 16);
     let path = FramePath::start(
-        Box::new(cam),
+        cam,
         BusyWaitProcessor {
             per_frame: Duration::from_millis(5),
         },
@@ -194,22 +112,9 @@ fn buffers_held_downstream_are_not_reused() {
     // held), and the pool is never exhausted because buffers return after processing.
     let tmp = tempfile::tempdir().unwrap();
     let cap = write_capture(tmp.path(), 7, 32, 8);
-    let mut cam = ReplayCamera::open(
-        &cap,
-        ReplayOptions {
-            pacing: Pacing::AsFastAsPossible,
-            looping: true,
-            preload: true,
-        },
-    )
-    .unwrap();
-    cam.configure(&CameraConfig {
-        buffer_count: 4,
-        ..CameraConfig::default()
-    })
-    .unwrap();
+    let cam = replay(&cap, Pacing::AsFastAsPossible, 4);
     let path = FramePath::start(
-        Box::new(cam),
+        cam,
         |f: &threadgauge::driver::camera::Frame| {
             let before = f.pixel(0, 0);
             std::thread::sleep(Duration::from_micros(200));
@@ -250,21 +155,13 @@ fn buffers_held_downstream_are_not_reused() {
 fn realtime_status_is_reported_and_accounting_holds() {
     let tmp = tempfile::tempdir().unwrap();
     let cap = write_capture(tmp.path(), 10, 64, 48);
-    let cam = ReplayCamera::open(
-        &cap,
-        ReplayOptions {
-            pacing: Pacing::FixedRate(1000.0),
-            looping: true,
-            preload: true,
-        },
-    )
-    .unwrap();
+    let cam = replay(&cap, Pacing::FixedRate(1000.0), 16);
     let cfg = AcquireConfig {
         pin_core: Some(0),
         fifo_priority: Some(10),
         ..quiet(500)
     };
-    let path = FramePath::start(Box::new(cam), NoopProcessor, cfg, None).unwrap();
+    let path = FramePath::start(cam, NoopProcessor, cfg, None).unwrap();
     let (_, r) = path.wait();
     println!("{r}");
     let rt = r

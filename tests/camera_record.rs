@@ -1,54 +1,28 @@
 //! `threadgauge cameras` and `record` end to end through the real binary.
 
+mod acquire_support;
+
 use std::path::Path;
 use std::process::Command;
-use threadgauge::capture::{
-    now_iso8601, CameraInfo, Capture, CaptureWriter, FrameImage, FrameRecord, LaserState, Manifest,
-};
+use threadgauge::capture::{Capture, FrameImage, LaserState};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_threadgauge"))
 }
 
+/// `n` frames of 40x30, 2 ms apart, pixel (3,2) = 10 + frame index.
 fn write_capture(out: &Path, n: u64) {
-    let manifest = Manifest {
-        format_version: 1,
-        source: "record".into(),
-        created: now_iso8601(),
-        rig: None,
-        camera: CameraInfo {
-            id: "test".into(),
-            width_px: 40,
-            height_px: 30,
-            bit_depth: 8,
-            exposure_us: 800.0,
-            gain_db: 1.5,
+    acquire_support::write_capture(
+        out,
+        n,
+        2000,
+        |i| {
+            let mut img = image::GrayImage::new(40, 30);
+            img.put_pixel(3, 2, image::Luma([10 + i as u8]));
+            img
         },
-        thread: None,
-        target: None,
-        frames: vec![],
-        frames_failed: 0,
-        complete: false,
-    };
-    let mut wr = CaptureWriter::create(out, manifest).unwrap();
-    for i in 0..n {
-        let mut img = image::GrayImage::new(40, 30);
-        img.put_pixel(3, 2, image::Luma([10 + i as u8]));
-        wr.add_frame(
-            &FrameImage::Mono8(img),
-            FrameRecord {
-                seq: i,
-                file: String::new(),
-                timestamp_us: i * 2000,
-                device_timestamp_ns: None,
-                exposure_us: 800.0,
-                laser: LaserState::On,
-                probe_rotation_deg: None,
-            },
-        )
-        .unwrap();
-    }
-    wr.finish().unwrap();
+        |_| LaserState::On,
+    );
 }
 
 #[test]

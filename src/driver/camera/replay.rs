@@ -278,7 +278,8 @@ impl Camera for ReplayCamera {
         }
         let i = self.index;
         self.index += 1;
-        let rec = self.capture.manifest.frames[i].clone();
+        // Borrowed, not cloned: the per-frame path allocates nothing when preloaded.
+        let rec = &self.capture.manifest.frames[i];
         let seq = rec.seq + self.loops * self.seq_span();
         let Some(mut buf) = self.pool.try_take() else {
             self.counters.pool_exhausted += 1;
@@ -294,7 +295,7 @@ impl Camera for ReplayCamera {
         } else {
             loaded = self
                 .capture
-                .read_frame(&rec)
+                .read_frame(rec)
                 .map_err(|source| CameraError::Capture {
                     id: self.id.clone(),
                     source,

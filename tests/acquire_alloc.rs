@@ -1,0 +1,172 @@
+//! Allocations per frame in steady state on the frame path (pool → channel → processing
+//! thread → results channel), counted by a global allocator that counts every allocation of
+//! this test binary: with a do-nothing processor and with the real measurement pipeline
+//! measuring each pooled frame in place (`MeasureProcessor`, `Pipeline::measure_view`).
+//! One test only, so no other test's allocations fall into the counted window.
+
+mod acquire_support;
+
+use acquire_support::{quiet, replay, twin_capture};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use threadgauge::acquire::measure::MeasureProcessor;
+use threadgauge::acquire::{FramePath, NoopProcessor, Processor};
+use threadgauge::driver::camera::replay::Pacing;
+use threadgauge::driver::camera::Frame;
+
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+struct Counting;
+
+// SAFETY: every call is forwarded unchanged to the system allocator; the counter is an atomic
+// and allocates nothing.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        System.alloc(layout)
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        System.alloc_zeroed(layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        System.realloc(ptr, layout, new_size)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// What a counted run saw between the `warm_up`-th and the last processed frame.
+#[derive(Debug, Default)]
+struct Window {
+    /// Frames processed in the window.
+    frames: AtomicU64,
+    /// Allocations by any thread of the binary in the window.
+    total: AtomicU64,
+    /// Allocations made inside the processor in the window.
+    in_processor: AtomicU64,
+}
+
+/// Wraps a processor: opens the window at frame `warm_up`, closes it at `warm_up + frames`,
+/// and counts the allocations the processor itself makes in between.
+struct Counted<P> {
+    inner: P,
+    k: u64,
+    warm_up: u64,
+    frames: u64,
+    opened_at: u64,
+    in_processor: u64,
+    window: Arc<Window>,
+}
+
+impl<P: Processor> Processor for Counted<P> {
+    type Output = P::Output;
+    fn process(&mut self, frame: &Frame) -> P::Output {
+        if self.k == self.warm_up {
+            self.opened_at = ALLOCATIONS.load(Ordering::SeqCst);
+        }
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let out = self.inner.process(frame);
+        let inside = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        if self.k >= self.warm_up && self.k < self.warm_up + self.frames {
+            self.in_processor += inside;
+        }
+        self.k += 1;
+        if self.k == self.warm_up + self.frames {
+            let now = ALLOCATIONS.load(Ordering::SeqCst);
+            self.window.frames.store(self.frames, Ordering::SeqCst);
+            self.window.total.store(now - self.opened_at, Ordering::SeqCst);
+            self.window
+                .in_processor
+                .store(self.in_processor, Ordering::SeqCst);
+        }
+        out
+    }
+}
+
+/// Runs the frame path until the window has closed (at most 60 s), then stops it.
+fn counted_run<P: Processor>(
+    cap: &std::path::Path,
+    pacing: Pacing,
+    inner: P,
+    warm_up: u64,
+    frames: u64,
+) -> (Arc<Window>, threadgauge::acquire::StatsReport) {
+    let window = Arc::new(Window::default());
+    let processor = Counted {
+        inner,
+        k: 0,
+        warm_up,
+        frames,
+        opened_at: 0,
+        in_processor: 0,
+        window: window.clone(),
+    };
+    let path = FramePath::start(
+        replay(cap, pacing, 16),
+        processor,
+        threadgauge::acquire::AcquireConfig {
+            channel_capacity: 4,
+            results_capacity: 4096,
+            max_frames: None,
+            ..quiet(0)
+        },
+        None,
+    )
+    .expect("start the frame path");
+    let t0 = std::time::Instant::now();
+    while window.frames.load(Ordering::SeqCst) == 0 && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let (_, r) = path.stop();
+    (window, r)
+}
+
+#[test]
+fn frame_path_allocates_nothing_per_frame_in_steady_state() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+
+    // Do-nothing processor on a replayed capture (the frame size does not change what is
+    // allocated; the 1440x1080 rate is the benchmark's business).
+    let cap = acquire_support::indexed_capture(tmp.path(), 8, 320, 240);
+    let (w, r) = counted_run(&cap, Pacing::FixedRate(1000.0), NoopProcessor, 100, 1000);
+    let (frames, total) = (w.frames.load(Ordering::SeqCst), w.total.load(Ordering::SeqCst));
+    println!("do-nothing: {total} allocations over {frames} processed frames\n{r}");
+    assert_eq!(frames, 1000, "the window closed: {r}");
+    assert_eq!(total, 0, "allocations on the frame path in steady state: {r}");
+    assert_eq!(r.acquired, r.processed + r.dropped(), "{r}");
+
+    // The real pipeline measuring the twin's frames in place, at 200 fps (frames it cannot
+    // keep up with are dropped and counted).
+    let twin = tmp.path().join("twin");
+    let pipeline = twin_capture(&twin, 2);
+    let (w, r) = counted_run(
+        &twin,
+        Pacing::FixedRate(200.0),
+        MeasureProcessor::new(pipeline),
+        5,
+        20,
+    );
+    let frames = w.frames.load(Ordering::SeqCst);
+    let total = w.total.load(Ordering::SeqCst);
+    let inside = w.in_processor.load(Ordering::SeqCst);
+    println!(
+        "real pipeline: {total} allocations over {frames} processed frames, {inside} of them \
+         inside the pipeline ({:.1} per frame), {} by the frame path\n{r}",
+        inside as f64 / frames.max(1) as f64,
+        total - inside
+    );
+    assert_eq!(frames, 20, "the window closed: {r}");
+    assert_eq!(
+        total - inside,
+        0,
+        "the frame path around the pipeline allocated: {r}"
+    );
+    assert_eq!(r.acquired, r.processed + r.dropped(), "{r}");
+}
