@@ -1,13 +1,14 @@
 //! `threadgauge run --camera sim --laser emulator`: the whole rig loop on this machine.
 
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
-#[test]
-fn rig_loop_measures_every_frame_with_exact_accounting() {
-    let bin = env!("CARGO_BIN_EXE_threadgauge");
-    let dir = tempfile::tempdir().expect("temp dir");
-    let cap = dir.path().join("cap");
-    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+
+/// The twin's calibration for the reference rig, written by `simulate` into `dir`.
+fn twin_calibration(bin: &str, dir: &Path) -> PathBuf {
+    let cap = dir.join("cap");
+    let rig = RIG;
     let sim = Command::new(bin)
         .args([
             "simulate", "--rig", rig, "--thread", "api-10rd", "--frames", "1",
@@ -21,11 +22,28 @@ fn rig_loop_measures_every_frame_with_exact_accounting() {
         "{}",
         String::from_utf8_lossy(&sim.stderr)
     );
+    cap.join("calib.json")
+}
+
+/// Checks one JSON result line of `run`: reference thread measured, verdict pass.
+fn check_result(l: &serde_json::Value) {
+    let pitch = l["pitch_mm"].as_f64().expect("pitch_mm");
+    let height = l["thread_height_mm"].as_f64().expect("thread_height_mm");
+    assert!((pitch - 2.54).abs() < 0.01, "pitch {pitch}");
+    assert!((height - 1.412).abs() < 0.03, "height {height}");
+    assert_eq!(l["verdict"], "pass", "{l}");
+}
+
+#[test]
+fn rig_loop_measures_every_frame_with_exact_accounting() {
+    let bin = env!("CARGO_BIN_EXE_threadgauge");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let calib = twin_calibration(bin, dir.path());
     let out = Command::new(bin)
         .args([
-            "run", "--camera", "sim", "--laser", "emulator", "--rig", rig, "--calib",
+            "run", "--camera", "sim", "--laser", "emulator", "--rig", RIG, "--calib",
         ])
-        .arg(cap.join("calib.json"))
+        .arg(&calib)
         .args(["--frames", "2", "--json"])
         .output()
         .expect("run runs");
@@ -37,11 +55,8 @@ fn rig_loop_measures_every_frame_with_exact_accounting() {
         .collect();
     assert_eq!(lines.len(), 2, "one result per frame: {lines:?}");
     for l in &lines {
-        let pitch = l["pitch_mm"].as_f64().expect("pitch_mm");
-        let height = l["thread_height_mm"].as_f64().expect("thread_height_mm");
-        assert!((pitch - 2.54).abs() < 0.01, "pitch {pitch}");
-        assert!((height - 1.412).abs() < 0.03, "height {height}");
-        assert_eq!(l["verdict"], "pass", "{l}");
+        check_result(l);
+        assert_eq!(l["laser"], "on", "continuous laser: {l}");
     }
     assert!(
         stderr.contains("acquired 2")
@@ -49,4 +64,70 @@ fn rig_loop_measures_every_frame_with_exact_accounting() {
             && stderr.contains("dropped 0"),
         "frame accounting in the report: {stderr}"
     );
+}
+
+#[test]
+fn strobed_rig_loop_triggers_each_frame_and_records_the_laser_on() {
+    let bin = env!("CARGO_BIN_EXE_threadgauge");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let calib = twin_calibration(bin, dir.path());
+    let log = dir.path().join("emulator.jsonl");
+    let frames = 3;
+    let out = Command::new(bin)
+        .args([
+            "run", "--camera", "sim", "--laser", "emulator", "--rig", RIG, "--calib",
+        ])
+        .arg(&calib)
+        .args(["--frames", &frames.to_string(), "--json", "--strobe"])
+        // The emulator clocks its camera line and strobe end in a 2 ms poll loop that a loaded
+        // machine can delay by 10 ms or more; a long strobe keeps the edge inside it.
+        .args(["--strobe-us", "100000"])
+        .arg("--emulator-json")
+        .arg(&log)
+        .output()
+        .expect("run runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect();
+    assert_eq!(lines.len(), frames, "one result per frame: {lines:?}\n{stderr}");
+    for l in &lines {
+        assert_eq!(l["laser"], "on", "each strobed exposure saw the laser: {l}");
+        check_result(l);
+    }
+    assert!(
+        stderr.contains(&format!("acquired {frames}"))
+            && stderr.contains(&format!("processed {frames}"))
+            && stderr.contains("dropped 0"),
+        "frame accounting in the report: {stderr}"
+    );
+    // The emulator's own record: one TRIGGER strobe (on, then off when it ends) and one camera
+    // line edge per frame, never the laser on continuously, and off at the end.
+    let events: Vec<serde_json::Value> = std::fs::read_to_string(&log)
+        .expect("emulator JSON log written")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("emulator JSON line"))
+        .collect();
+    let count = |laser: &str, reason: &str| {
+        events
+            .iter()
+            .filter(|e| e["laser"] == laser && e["reason"] == reason)
+            .count()
+    };
+    let edges: Vec<u64> = events
+        .iter()
+        .filter_map(|e| e["camera_trigger"].as_u64())
+        .collect();
+    assert_eq!(edges, (1..=frames as u64).collect::<Vec<_>>(), "{events:?}");
+    assert_eq!(count("on", "trigger"), frames, "{events:?}");
+    assert_eq!(count("off", "trigger"), frames, "strobes end by themselves: {events:?}");
+    assert_eq!(count("on", "command"), 0, "no continuous laser: {events:?}");
+    let last_laser = events
+        .iter()
+        .rev()
+        .find(|e| e.get("laser").is_some())
+        .expect("laser events");
+    assert_eq!(last_laser["laser"], "off", "{events:?}");
 }

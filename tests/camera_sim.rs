@@ -36,3 +36,49 @@ fn sim_camera_renders_laser_profiles_and_dark_frames() {
     assert!(max < 20, "laser-off frame has a pixel at {max} DN");
     cam.stop().expect("stop");
 }
+
+#[test]
+fn sim_camera_in_hardware_trigger_mode_exposes_on_each_edge_with_its_light() {
+    use threadgauge::driver::camera::{
+        CameraConfig, CameraError, TriggerEdge, TriggerInput, TriggerMode,
+    };
+    let mut cam = open("sim").expect("the sim camera opens without hardware");
+    cam.configure(&CameraConfig {
+        trigger: TriggerMode::Hardware {
+            line: "Line0".into(),
+            edge: TriggerEdge::Rising,
+        },
+        buffer_count: 2,
+        ..CameraConfig::default()
+    })
+    .expect("hardware trigger mode");
+    let input = TriggerInput::default();
+    cam.attach_trigger_input(input.clone())
+        .expect("the sim camera takes a trigger input");
+    // The laser line says on; the edge's light decides what the exposure saw.
+    cam.attach_laser(LaserLine::new(LaserState::On));
+    cam.start().expect("start");
+    assert!(
+        matches!(
+            cam.next_frame(Duration::from_millis(50)),
+            Err(CameraError::Timeout { .. })
+        ),
+        "no edge, no frame"
+    );
+    input.fire(LaserState::Off);
+    let dark = cam
+        .next_frame(Duration::from_secs(5))
+        .expect("a frame per edge");
+    assert_eq!(dark.meta().laser, LaserState::Off);
+    let max = dark.bytes().iter().copied().max().unwrap_or(0);
+    assert!(max < 20, "edge with the laser off gave a pixel at {max} DN");
+    drop(dark);
+    input.fire(LaserState::On);
+    let lit = cam
+        .next_frame(Duration::from_secs(30))
+        .expect("a frame per edge");
+    assert_eq!(lit.meta().laser, LaserState::On);
+    let bright = lit.bytes().iter().filter(|&&v| v > 120).count();
+    assert!(bright > 1_000, "lit exposure shows laser lines ({bright} bright pixels)");
+    cam.stop().expect("stop");
+}
