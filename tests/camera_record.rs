@@ -1,10 +1,14 @@
-//! `threadgauge cameras` and `record` end to end through the real binary.
+//! `threadgauge cameras` and `record` end to end through the real binary, with the laser
+//! controller emulated on a real pty (in this process, or inside `record`).
 
 mod acquire_support;
 
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 use threadgauge::capture::{Capture, FrameImage, LaserState};
+use threadgauge::driver::laser::emulator::{Emulator, EmulatorConfig, EmulatorEvent};
+use threadgauge::driver::laser::protocol::Reason;
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_threadgauge"))
@@ -139,4 +143,141 @@ fn record_from_the_aravis_fake_camera() {
     );
     assert!(!cap.manifest.frames.is_empty());
     cap.read_frame(&cap.manifest.frames[0]).unwrap();
+}
+
+/// `record --camera sim` with the given laser argument into `out`, for `frames` frames.
+fn record_sim(laser: &str, frames: u64, out: &Path) -> Command {
+    let mut c = bin();
+    c.args(["record", "--camera", "sim", "--laser", laser])
+        .args(["--frames", &frames.to_string(), "--out"])
+        .arg(out);
+    c
+}
+
+/// The emulator's laser changes so far: (on, reason, emulator ms).
+fn laser_changes(emu: &Emulator) -> Vec<(bool, Reason, f64)> {
+    emu.events()
+        .try_iter()
+        .filter_map(|e| match e {
+            EmulatorEvent::Laser { t_ms, on, reason } => Some((on, reason, t_ms)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn assert_every_frame_lit(cap: &Capture) {
+    assert!(!cap.manifest.frames.is_empty());
+    for rec in &cap.manifest.frames {
+        assert_eq!(rec.laser, LaserState::On, "frame {}: {rec:?}", rec.seq);
+        cap.read_frame(rec)
+            .unwrap_or_else(|e| panic!("frame {} listed but unreadable: {e}", rec.seq));
+    }
+}
+
+#[test]
+fn record_with_a_laser_port_lists_the_laser_per_frame_and_switches_it_off() {
+    let tmp = tempfile::tempdir().unwrap();
+    let port = tmp.path().join("laser");
+    let emu = Emulator::start(EmulatorConfig {
+        link: Some(port.clone()),
+        ..EmulatorConfig::default()
+    })
+    .expect("laser emulator on a pty");
+    let out = tmp.path().join("rec");
+    let run = record_sim(port.to_str().unwrap(), 2, &out).output().unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let cap = Capture::open(&out).unwrap();
+    assert!(cap.manifest.complete);
+    assert_eq!(cap.manifest.frames.len(), 2, "{:?}", cap.manifest);
+    assert_every_frame_lit(&cap);
+    let changes = laser_changes(&emu);
+    assert!(
+        changes.iter().any(|c| c.0 && c.1 == Reason::Command),
+        "laser switched on: {changes:?}"
+    );
+    let last = changes.last().expect("laser changes");
+    assert_eq!((last.0, last.1), (false, Reason::Command), "{changes:?}");
+    assert!(!emu.laser_on());
+}
+
+#[test]
+fn record_with_the_built_in_emulator_logs_its_json() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("rec");
+    let log = tmp.path().join("emu.jsonl");
+    let run = record_sim("emulator", 2, &out)
+        .arg("--emulator-json")
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let cap = Capture::open(&out).unwrap();
+    assert!(cap.manifest.complete);
+    assert_every_frame_lit(&cap);
+    let lasers: Vec<(String, String)> = std::fs::read_to_string(&log)
+        .expect("emulator log")
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("JSON line"))
+        .filter(|v| v.get("laser").is_some())
+        .map(|v| (v["laser"].to_string(), v["reason"].to_string()))
+        .collect();
+    let want = |a: &str, b: &str| (format!("{a:?}"), format!("{b:?}"));
+    assert_eq!(lasers.first(), Some(&want("on", "command")), "{lasers:?}");
+    assert_eq!(lasers.last(), Some(&want("off", "command")), "{lasers:?}");
+}
+
+#[test]
+fn record_killed_mid_session_leaves_a_valid_manifest_and_the_laser_goes_off() {
+    let tmp = tempfile::tempdir().unwrap();
+    let port = tmp.path().join("laser");
+    let emu = Emulator::start(EmulatorConfig {
+        link: Some(port.clone()),
+        ..EmulatorConfig::default()
+    })
+    .expect("laser emulator on a pty");
+    let out = tmp.path().join("rec");
+    let mut child = record_sim(port.to_str().unwrap(), 1000, &out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until the manifest lists two frames, then SIGKILL the recorder.
+    let t0 = Instant::now();
+    loop {
+        let listed = Capture::open(&out).map(|c| c.manifest.frames.len()).unwrap_or(0);
+        if listed >= 2 {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no frames recorded");
+        assert!(child.try_wait().unwrap().is_none(), "record ended early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(emu.laser_on(), "laser on while recording");
+    child.kill().unwrap();
+    let killed = Instant::now();
+    child.wait().unwrap();
+    // The controller's watchdog switches the laser off (the host could not).
+    while emu.laser_on() {
+        assert!(killed.elapsed() < Duration::from_millis(600), "laser still on");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let off_after = killed.elapsed();
+    let cap = Capture::open(&out).expect("the manifest of a killed session is valid");
+    assert!(!cap.manifest.complete, "killed session is not complete");
+    assert_every_frame_lit(&cap);
+    let last = laser_changes(&emu).pop().expect("laser changes");
+    assert_eq!((last.0, last.1), (false, Reason::Watchdog));
+    println!(
+        "killed after {} frames; laser off {} ms later",
+        cap.manifest.frames.len(),
+        off_after.as_millis()
+    );
 }
