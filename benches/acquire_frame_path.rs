@@ -46,9 +46,14 @@ fn main() {
 
     // 1. Throughput and hand-off latency with a do-nothing processor: processing thread pinned
     //    to the last core, acquisition thread to the first, spin-then-park (default) and park.
-    for (label, spin) in [
-        ("spin up to 1 ms, then park", Duration::from_micros(1000)),
-        ("park at once (no spin)", Duration::ZERO),
+    //    SCHED_FIFO for both threads where permitted (a few seconds in which ordinary tasks get
+    //    only what RT throttling leaves them), for the processing thread only, for neither.
+    let us = Duration::from_micros;
+    for (label, spin, fifo, acq_fifo) in [
+        ("spin <= 1 ms; both threads SCHED_FIFO", us(1000), Some(50), Some(40)),
+        ("spin <= 1 ms; processing SCHED_FIFO", us(1000), Some(50), None),
+        ("spin <= 1 ms; normal priority", us(1000), None, None),
+        ("park at once; both threads SCHED_FIFO", Duration::ZERO, Some(50), Some(40)),
     ] {
         let n = 10_000;
         let load_before = loadavg();
@@ -61,6 +66,8 @@ fn main() {
                 progress_every: None,
                 acquire_core: (ncpu > 1).then_some(0),
                 spin_before_park: spin,
+                fifo_priority: fifo,
+                acquire_fifo_priority: acq_fifo,
                 ..AcquireConfig::default()
             },
             None,
@@ -71,7 +78,7 @@ fn main() {
         println!("== replay 1440x1080 Mono8, do-nothing processor, {n} frames, {label}");
         println!("{r}");
         println!(
-            "RESULT [{label}] frame_path_fps={fps:.0} (target >= 2000: {}) drops={} (target 0: {}) handoff_p50_us={:.1} handoff_p99_us={:.1} (target < 20: {}) handoff_max_us={:.0} loadavg before {load_before} after {}",
+            "RESULT [{label}] frame_path_fps={fps:.0} (target >= 2000: {}) drops={} (target 0: {}) handoff_p50_us={:.1} handoff_p99_us={:.1} (target < 20: {}) handoff_max_us={:.0} parked={} send_p99_us={:.1} loadavg before {load_before} after {}",
             if fps >= 2000.0 { "met" } else { "NOT met" },
             r.dropped(),
             if r.dropped() == 0 { "met" } else { "NOT met" },
@@ -79,6 +86,8 @@ fn main() {
             r.handoff.p99_us,
             if r.handoff.p99_us < 20.0 { "met" } else { "NOT met" },
             r.handoff.max_us,
+            r.handoff_parked.count,
+            r.send.p99_us,
             loadavg(),
         );
     }

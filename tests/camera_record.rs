@@ -165,6 +165,17 @@ fn laser_changes(emu: &Emulator) -> Vec<(bool, Reason, f64)> {
         .collect()
 }
 
+/// A laser controller emulated in this process on a pty, linked as `dir/laser`.
+fn linked_emulator(dir: &Path) -> (Emulator, std::path::PathBuf) {
+    let port = dir.join("laser");
+    let emu = Emulator::start(EmulatorConfig {
+        link: Some(port.clone()),
+        ..EmulatorConfig::default()
+    })
+    .expect("laser emulator on a pty");
+    (emu, port)
+}
+
 fn assert_every_frame_lit(cap: &Capture) {
     assert!(!cap.manifest.frames.is_empty());
     for rec in &cap.manifest.frames {
@@ -177,12 +188,7 @@ fn assert_every_frame_lit(cap: &Capture) {
 #[test]
 fn record_with_a_laser_port_lists_the_laser_per_frame_and_switches_it_off() {
     let tmp = tempfile::tempdir().unwrap();
-    let port = tmp.path().join("laser");
-    let emu = Emulator::start(EmulatorConfig {
-        link: Some(port.clone()),
-        ..EmulatorConfig::default()
-    })
-    .expect("laser emulator on a pty");
+    let (emu, port) = linked_emulator(tmp.path());
     let out = tmp.path().join("rec");
     let run = record_sim(port.to_str().unwrap(), 2, &out).output().unwrap();
     assert!(
@@ -237,12 +243,7 @@ fn record_with_the_built_in_emulator_logs_its_json() {
 #[test]
 fn record_killed_mid_session_leaves_a_valid_manifest_and_the_laser_goes_off() {
     let tmp = tempfile::tempdir().unwrap();
-    let port = tmp.path().join("laser");
-    let emu = Emulator::start(EmulatorConfig {
-        link: Some(port.clone()),
-        ..EmulatorConfig::default()
-    })
-    .expect("laser emulator on a pty");
+    let (emu, port) = linked_emulator(tmp.path());
     let out = tmp.path().join("rec");
     let mut child = record_sim(port.to_str().unwrap(), 1000, &out)
         .stdout(Stdio::null())

@@ -34,25 +34,32 @@ fn check_result(l: &serde_json::Value) {
     assert_eq!(l["verdict"], "pass", "{l}");
 }
 
+/// Runs `run --camera sim --laser emulator` on the reference rig with `extra` arguments; the
+/// result lines (one JSON object each) and stderr.
+fn run_sim(bin: &str, calib: &Path, extra: &[&str]) -> (Vec<serde_json::Value>, String) {
+    let out = Command::new(bin)
+        .args([
+            "run", "--camera", "sim", "--laser", "emulator", "--rig", RIG, "--json", "--calib",
+        ])
+        .arg(calib)
+        .args(extra)
+        .output()
+        .expect("run runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{stderr}");
+    let lines = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect();
+    (lines, stderr)
+}
+
 #[test]
 fn rig_loop_measures_every_frame_with_exact_accounting() {
     let bin = env!("CARGO_BIN_EXE_threadgauge");
     let dir = tempfile::tempdir().expect("temp dir");
     let calib = twin_calibration(bin, dir.path());
-    let out = Command::new(bin)
-        .args([
-            "run", "--camera", "sim", "--laser", "emulator", "--rig", RIG, "--calib",
-        ])
-        .arg(&calib)
-        .args(["--frames", "2", "--json"])
-        .output()
-        .expect("run runs");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stderr}");
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
-        .collect();
+    let (lines, stderr) = run_sim(bin, &calib, &["--frames", "2"]);
     assert_eq!(lines.len(), 2, "one result per frame: {lines:?}");
     for l in &lines {
         check_result(l);
@@ -73,25 +80,22 @@ fn strobed_rig_loop_triggers_each_frame_and_records_the_laser_on() {
     let calib = twin_calibration(bin, dir.path());
     let log = dir.path().join("emulator.jsonl");
     let frames = 3;
-    let out = Command::new(bin)
-        .args([
-            "run", "--camera", "sim", "--laser", "emulator", "--rig", RIG, "--calib",
-        ])
-        .arg(&calib)
-        .args(["--frames", &frames.to_string(), "--json", "--strobe"])
-        // The emulator clocks its camera line and strobe end in a 2 ms poll loop that a loaded
-        // machine can delay by 10 ms or more; a long strobe keeps the edge inside it.
-        .args(["--strobe-us", "100000"])
-        .arg("--emulator-json")
-        .arg(&log)
-        .output()
-        .expect("run runs");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stderr}");
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
-        .collect();
+    let log_arg = log.display().to_string();
+    let (lines, stderr) = run_sim(
+        bin,
+        &calib,
+        &[
+            "--frames",
+            &frames.to_string(),
+            "--strobe",
+            // The emulator clocks its camera line and strobe end in a 2 ms poll loop that a
+            // loaded machine can delay by 10 ms or more; a long strobe keeps the edge inside it.
+            "--strobe-us",
+            "100000",
+            "--emulator-json",
+            &log_arg,
+        ],
+    );
     assert_eq!(lines.len(), frames, "one result per frame: {lines:?}\n{stderr}");
     for l in &lines {
         assert_eq!(l["laser"], "on", "each strobed exposure saw the laser: {l}");
@@ -130,4 +134,44 @@ fn strobed_rig_loop_triggers_each_frame_and_records_the_laser_on() {
         .find(|e| e.get("laser").is_some())
         .expect("laser events");
     assert_eq!(last_laser["laser"], "off", "{events:?}");
+}
+
+#[test]
+fn dark_frames_every_third_become_the_background_of_the_lit_ones() {
+    let bin = env!("CARGO_BIN_EXE_threadgauge");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let calib = twin_calibration(bin, dir.path());
+    let log = dir.path().join("emulator.jsonl");
+    let log_arg = log.display().to_string();
+    let (lines, stderr) = run_sim(
+        bin,
+        &calib,
+        &[
+            "--frames",
+            "4",
+            "--strobe",
+            "--strobe-us",
+            "100000",
+            "--dark-every",
+            "3",
+            "--emulator-json",
+            &log_arg,
+        ],
+    );
+    let laser: Vec<&str> = lines.iter().map(|l| l["laser"].as_str().unwrap_or("?")).collect();
+    assert_eq!(laser, ["off", "on", "on", "off"], "{lines:?}\n{stderr}");
+    for l in &lines {
+        if l["laser"] == "off" {
+            assert_eq!(l["background"], true, "a dark frame is the background: {l}");
+        } else {
+            check_result(l);
+        }
+    }
+    let strobes = std::fs::read_to_string(&log)
+        .expect("emulator JSON log written")
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("emulator JSON line"))
+        .filter(|e| e["laser"] == "on")
+        .count();
+    assert_eq!(strobes, 2, "only the lit frames were strobed");
 }

@@ -1,7 +1,9 @@
 //! The measurement pipeline as a frame-path [`Processor`]: each pooled frame is measured in
-//! place through a borrowed [`FrameView`], without copying its pixels.
+//! place through a borrowed [`FrameView`], without copying its pixels; optionally laser-off
+//! frames become the pipeline's background.
 
 use super::Processor;
+use crate::capture::LaserState;
 use crate::driver::camera::pool::Pixels;
 use crate::driver::camera::Frame;
 use crate::vision::line::ImageView;
@@ -26,22 +28,52 @@ pub fn frame_view(frame: &Frame) -> Result<FrameView<'_>, FrameError> {
     }
 }
 
+/// What the measurement processor made of one frame.
+#[derive(Debug)]
+pub enum Measured {
+    /// A frame measured.
+    Frame(Result<FrameResult, FrameError>),
+    /// A laser-off frame taken as the pipeline's new background (subtracted from the next
+    /// frames).
+    Background(Result<(), FrameError>),
+}
+
 /// Measures every frame with a [`Pipeline`] on a borrowed view of the pooled buffer.
 pub struct MeasureProcessor {
     pipeline: Pipeline,
+    dark_frames_as_background: bool,
 }
 
 impl MeasureProcessor {
     /// Wraps a pipeline built for the rig, calibration and thread being measured.
     pub fn new(pipeline: Pipeline) -> MeasureProcessor {
-        MeasureProcessor { pipeline }
+        MeasureProcessor {
+            pipeline,
+            dark_frames_as_background: false,
+        }
+    }
+
+    /// As [`MeasureProcessor::new`], but a frame exposed with the laser off becomes the
+    /// background instead of being measured.
+    pub fn with_dark_frames(pipeline: Pipeline) -> MeasureProcessor {
+        MeasureProcessor {
+            pipeline,
+            dark_frames_as_background: true,
+        }
     }
 }
 
 impl Processor for MeasureProcessor {
-    type Output = Result<FrameResult, FrameError>;
-    fn process(&mut self, frame: &Frame) -> Self::Output {
-        let view = frame_view(frame)?;
-        self.pipeline.measure_view(&view)
+    type Output = Measured;
+    fn process(&mut self, frame: &Frame) -> Measured {
+        let view = match frame_view(frame) {
+            Ok(v) => v,
+            Err(e) => return Measured::Frame(Err(e)),
+        };
+        if self.dark_frames_as_background && frame.meta().laser == LaserState::Off {
+            Measured::Background(self.pipeline.set_background(Some(&view)))
+        } else {
+            Measured::Frame(self.pipeline.measure_view(&view))
+        }
     }
 }

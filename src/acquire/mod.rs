@@ -106,6 +106,9 @@ pub struct AcquireConfig {
     pub pin_core: Option<usize>,
     /// Core to pin the acquisition thread to (keep it off the processing thread's core).
     pub acquire_core: Option<usize>,
+    /// SCHED_FIFO priority to ask for the acquisition thread (so no ordinary task delays the
+    /// camera's hand-off; keep it below the processing thread's).
+    pub acquire_fifo_priority: Option<i32>,
     /// Longest time the processing thread spins on the channel before it parks (0: park at
     /// once). The spin adapts to the frame interval: at most twice the recent mean gap.
     pub spin_before_park: Duration,
@@ -132,6 +135,7 @@ impl Default for AcquireConfig {
             late_after: None,
             pin_core: Some(ncpu.saturating_sub(1)),
             acquire_core: None,
+            acquire_fifo_priority: None,
             spin_before_park: Duration::from_micros(1000),
             fifo_priority: Some(50),
             software_trigger: false,
@@ -168,25 +172,21 @@ impl SpinThenPark {
         }
     }
 
-    /// The next job, or `None` once the sender is gone.
-    fn recv<T>(&mut self, rx: &Receiver<T>) -> Option<T> {
+    /// The next job and whether it was waited for parked, or `None` once the sender is gone.
+    fn recv<T>(&mut self, rx: &Receiver<T>) -> Option<(T, bool)> {
         let budget = self
             .max_spin
             .min(Duration::from_nanos((2.0 * self.mean_gap_ns) as u64));
-        let got = if budget.is_zero() {
-            rx.recv().ok()
-        } else {
-            let t0 = Instant::now();
-            loop {
-                match rx.try_recv() {
-                    Ok(v) => break Some(v),
-                    Err(crossbeam_channel::TryRecvError::Disconnected) => break None,
-                    Err(crossbeam_channel::TryRecvError::Empty) => {
-                        if t0.elapsed() >= budget {
-                            break rx.recv().ok();
-                        }
-                        std::hint::spin_loop();
+        let t0 = Instant::now();
+        let got = loop {
+            match rx.try_recv() {
+                Ok(v) => break Some((v, false)),
+                Err(crossbeam_channel::TryRecvError::Disconnected) => break None,
+                Err(crossbeam_channel::TryRecvError::Empty) => {
+                    if t0.elapsed() >= budget {
+                        break rx.recv().ok().map(|v| (v, true));
                     }
+                    std::hint::spin_loop();
                 }
             }
         };
@@ -205,6 +205,7 @@ pub struct FramePath<O> {
     stats: Arc<FrameStats>,
     camera_counters: Arc<Mutex<crate::driver::camera::CameraCounters>>,
     rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
+    acq_rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
     results: Receiver<Processed<O>>,
     events: Receiver<AcqEvent>,
     acq: Option<JoinHandle<Box<dyn Camera>>>,
@@ -229,6 +230,7 @@ impl<O: Send + 'static> FramePath<O> {
         let stats = Arc::new(FrameStats::default());
         let camera_counters = Arc::new(Mutex::new(camera.counters()));
         let rt_status = Arc::new(Mutex::new(None));
+        let acq_rt_status = Arc::new(Mutex::new(None));
         let (job_tx, job_rx) = crossbeam_channel::bounded::<Job>(config.channel_capacity.max(1));
         let (res_tx, res_rx) = crossbeam_channel::bounded(config.results_capacity.max(1));
         let (ev_tx, ev_rx) = crossbeam_channel::bounded(256);
@@ -238,16 +240,16 @@ impl<O: Send + 'static> FramePath<O> {
             let stop = stop.clone();
             let stats = stats.clone();
             let cc = camera_counters.clone();
+            let acq_rt = acq_rt_status.clone();
             let cfg = config.clone();
             std::thread::Builder::new()
                 .name("tg-acquire".into())
                 .spawn(move || {
-                    if let Some(core) = cfg.acquire_core {
-                        if let Err(e) = rt::pin_current_thread(core) {
-                            ev_tx.try_send(AcqEvent::CameraError(format!(
-                                "acquisition thread not pinned: {e}"
-                            )))
-                            .ok();
+                    if cfg.acquire_core.is_some() || cfg.acquire_fifo_priority.is_some() {
+                        let status =
+                            rt::make_realtime(cfg.acquire_core, cfg.acquire_fifo_priority);
+                        if let Ok(mut s) = acq_rt.lock() {
+                            *s = Some(status);
                         }
                     }
                     let mut last_seq: Option<u64> = None;
@@ -300,12 +302,10 @@ impl<O: Send + 'static> FramePath<O> {
                                     }
                                 }
                                 last_seq = Some(seq);
-                                let job = Job {
-                                    frame,
-                                    sent_at: Instant::now(),
-                                };
+                                let sent_at = Instant::now();
+                                let job = Job { frame, sent_at };
                                 match job_tx.try_send(job) {
-                                    Ok(()) => {}
+                                    Ok(()) => stats.send.record(sent_at.elapsed()),
                                     Err(TrySendError::Full(job)) => {
                                         // Newest frame dropped; its buffer returns right here.
                                         drop(job);
@@ -407,9 +407,12 @@ impl<O: Send + 'static> FramePath<O> {
                         *s = Some(status);
                     }
                     let mut waiter = SpinThenPark::new(cfg.spin_before_park);
-                    while let Some(job) = waiter.recv(&job_rx) {
+                    while let Some((job, parked)) = waiter.recv(&job_rx) {
                         let now = Instant::now();
                         stats.handoff.record(now - job.sent_at);
+                        if parked {
+                            stats.handoff_parked.record(now - job.sent_at);
+                        }
                         let age = now.saturating_duration_since(job.frame.meta().host_timestamp);
                         stats.queue_age.record(age);
                         if cfg.late_after.is_some_and(|l| age > l) {
@@ -471,6 +474,7 @@ impl<O: Send + 'static> FramePath<O> {
             stats,
             camera_counters,
             rt_status,
+            acq_rt_status,
             results: res_rx,
             events: ev_rx,
             acq: Some(acq),
@@ -503,6 +507,9 @@ impl<O: Send + 'static> FramePath<O> {
         }
         if let Ok(s) = self.rt_status.lock() {
             r.realtime = s.clone();
+        }
+        if let Ok(s) = self.acq_rt_status.lock() {
+            r.realtime_acquire = s.clone();
         }
         r.elapsed_s = self.started.elapsed().as_secs_f64();
         r

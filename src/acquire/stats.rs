@@ -142,6 +142,12 @@ pub struct FrameStats {
     pub results_dropped: AtomicU64,
     /// Acquisition thread hand-off: send → processing thread receive.
     pub handoff: LatencyHistogram,
+    /// The hand-offs of frames that found the processing thread parked (the others arrived
+    /// while it spun).
+    pub handoff_parked: LatencyHistogram,
+    /// Time the acquisition thread spends in the channel send itself (waking a parked
+    /// processing thread included).
+    pub send: LatencyHistogram,
     /// Host receive of the frame → processing start.
     pub queue_age: LatencyHistogram,
     /// Processor run time.
@@ -181,6 +187,10 @@ pub struct StatsReport {
     pub results_dropped: u64,
     /// Hand-off latency.
     pub handoff: LatencySummary,
+    /// Hand-off latency of the frames that found the processing thread parked.
+    pub handoff_parked: LatencySummary,
+    /// Time spent in the channel send by the acquisition thread.
+    pub send: LatencySummary,
     /// Queue age at processing start.
     pub queue_age: LatencySummary,
     /// Processing time.
@@ -193,6 +203,8 @@ pub struct StatsReport {
     pub camera: CameraCounters,
     /// Real-time setup of the processing thread.
     pub realtime: Option<super::rt::RtStatus>,
+    /// Real-time setup of the acquisition thread, when one was asked for.
+    pub realtime_acquire: Option<super::rt::RtStatus>,
     /// Wall time since start, seconds.
     pub elapsed_s: f64,
 }
@@ -227,12 +239,15 @@ impl FrameStats {
             reconnects: l(&self.reconnects),
             results_dropped: l(&self.results_dropped),
             handoff: self.handoff.summary(),
+            handoff_parked: self.handoff_parked.summary(),
+            send: self.send.summary(),
             queue_age: self.queue_age.summary(),
             process: self.process.summary(),
             total: self.total.summary(),
             trigger_to_frame: self.trigger_to_frame.summary(),
             camera: CameraCounters::default(),
             realtime: None,
+            realtime_acquire: None,
             elapsed_s: 0.0,
         }
     }
@@ -277,6 +292,8 @@ impl std::fmt::Display for StatsReport {
             self.results_dropped
         )?;
         writeln!(f, "latency hand-off     {}", self.handoff)?;
+        writeln!(f, "  of which parked    {}", self.handoff_parked)?;
+        writeln!(f, "latency send         {}", self.send)?;
         writeln!(f, "latency queue age    {}", self.queue_age)?;
         writeln!(f, "latency processing   {}", self.process)?;
         write!(f, "latency end to end   {}", self.total)?;
@@ -285,6 +302,9 @@ impl std::fmt::Display for StatsReport {
         }
         if let Some(rt) = &self.realtime {
             write!(f, "\nprocessing thread: {}; {}", rt.affinity, rt.scheduling)?;
+        }
+        if let Some(rt) = &self.realtime_acquire {
+            write!(f, "\nacquisition thread: {}; {}", rt.affinity, rt.scheduling)?;
         }
         Ok(())
     }

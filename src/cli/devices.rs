@@ -1,6 +1,7 @@
 //! `threadgauge cameras`, `record` and `run`: the rig's devices and the live loop.
 
-use crate::acquire::{AcqEvent, AcquireConfig, FramePath};
+use crate::acquire::measure::{Measured, MeasureProcessor};
+use crate::acquire::{AcqEvent, AcquireConfig, FramePath, Processed};
 use crate::capture::{now_iso8601, CameraInfo, CaptureWriter, FrameRecord, LaserState, Manifest};
 use crate::driver::camera::{
     self, CameraConfig, Frame, LaserLine, PixelFormat, TriggerEdge, TriggerInput, TriggerMode,
@@ -104,6 +105,10 @@ pub struct RunArgs {
     /// or `software` (the host triggers the camera after the controller acknowledged).
     #[arg(long, default_value = "hardware")]
     pub trigger: String,
+    /// With --strobe: every Nth frame (the first included) is exposed with the laser off and
+    /// becomes the background subtracted from the frames after it.
+    #[arg(long)]
+    pub dark_every: Option<u64>,
     /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file.
     #[arg(long)]
     pub emulator_json: Option<PathBuf>,
@@ -411,6 +416,12 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             args.calib.display()
         )
     })?;
+    if args.dark_every.is_some() && !args.strobe {
+        bail!("--dark-every needs --strobe (the laser is switched per frame only when strobed)");
+    }
+    if args.dark_every == Some(0) {
+        bail!("--dark-every 0: expected a frame count of at least 1");
+    }
     let software = match args.trigger.as_str() {
         "hardware" => false,
         "software" => true,
@@ -462,14 +473,19 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
         laser.controller.off().context("switching the laser off for strobing")?;
         let controller = laser.controller.clone();
         let line = laser_line.clone();
+        let dark_every = args.dark_every;
         Some(Box::new(move |k: u64| {
             // The strobe covers the exposure by construction, so a frame triggered by an
-            // acknowledged strobe was exposed with the laser on.
+            // acknowledged strobe was exposed with the laser on; a dark frame's TRIGGER has no
+            // strobe (camera line only).
+            let dark = dark_every.is_some_and(|n| k % n == 0);
             line.set(LaserState::Off);
             controller
-                .trigger(delay_us, strobe_us)
+                .trigger(delay_us, if dark { 0 } else { strobe_us })
                 .map_err(|e| format!("frame {k}: laser TRIGGER: {e}"))?;
-            line.set(LaserState::On);
+            if !dark {
+                line.set(LaserState::On);
+            }
             Ok(())
         }))
     } else {
@@ -480,7 +496,11 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
 
     // The real-time thread measures each pooled frame in place (no copy, no allocation by the
     // frame path); results go back over the frame path's results channel.
-    let processor = crate::acquire::measure::MeasureProcessor::new(pipeline);
+    let processor = if args.dark_every.is_some() {
+        MeasureProcessor::with_dark_frames(pipeline)
+    } else {
+        MeasureProcessor::new(pipeline)
+    };
     let path = FramePath::start(
         cam,
         processor,
@@ -502,24 +522,31 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     };
     let interrupted = Arc::new(AtomicBool::new(false));
     let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, interrupted.clone());
-    let print = |r: crate::acquire::Processed<
-        Result<crate::vision::pipeline::FrameResult, crate::vision::pipeline::FrameError>,
-    >| {
+    let print = |r: Processed<Measured>| {
         let laser = serde_json::to_value(r.meta.laser).unwrap_or_default();
         match r.output {
-            Ok(res) if args.json => {
+            Measured::Frame(Ok(res)) if args.json => {
                 let mut v = super::measure::frame_json(r.meta.seq, &res, 0.0);
                 if let Some(o) = v.as_object_mut() {
                     o.insert("laser".into(), laser);
                 }
                 println!("{v}");
             }
-            Ok(res) => println!(
+            Measured::Frame(Ok(res)) => println!(
                 "{} (laser {})",
                 super::measure::frame_text(r.meta.seq, &res),
                 laser.as_str().unwrap_or("?")
             ),
-            Err(e) => eprintln!("frame {}: {e}", r.meta.seq),
+            Measured::Background(Ok(())) if args.json => println!(
+                "{}",
+                serde_json::json!({"frame": r.meta.seq, "laser": laser, "background": true})
+            ),
+            Measured::Background(Ok(())) => {
+                println!("frame {}: laser off, new background", r.meta.seq)
+            }
+            Measured::Frame(Err(e)) | Measured::Background(Err(e)) => {
+                eprintln!("frame {}: {e}", r.meta.seq)
+            }
         }
     };
     while !path.acquisition_finished() && !interrupted.load(Ordering::Relaxed) {
