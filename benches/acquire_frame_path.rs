@@ -50,10 +50,25 @@ fn main() {
     //    only what RT throttling leaves them), for the processing thread only, for neither.
     let us = Duration::from_micros;
     for (label, spin, fifo, acq_fifo) in [
-        ("spin <= 1 ms; both threads SCHED_FIFO", us(1000), Some(50), Some(40)),
-        ("spin <= 1 ms; processing SCHED_FIFO", us(1000), Some(50), None),
+        (
+            "spin <= 1 ms; both threads SCHED_FIFO",
+            us(1000),
+            Some(50),
+            Some(40),
+        ),
+        (
+            "spin <= 1 ms; processing SCHED_FIFO",
+            us(1000),
+            Some(50),
+            None,
+        ),
         ("spin <= 1 ms; normal priority", us(1000), None, None),
-        ("park at once; both threads SCHED_FIFO", Duration::ZERO, Some(50), Some(40)),
+        (
+            "park at once; both threads SCHED_FIFO",
+            Duration::ZERO,
+            Some(50),
+            Some(40),
+        ),
     ] {
         let n = 10_000;
         let load_before = loadavg();
@@ -110,7 +125,9 @@ fn main() {
     )
     .expect("start frame path");
     let (_, r) = path.wait();
-    println!("\n== 200 fps twin replay, real pipeline (measure_view on the pooled frame), {n} frames");
+    println!(
+        "\n== 200 fps twin replay, real pipeline (measure_view on the pooled frame), {n} frames"
+    );
     println!("{r}");
     println!(
         "RESULT acquired={} processed={} dropped={} exact={} process_p50_ms={:.1}",

@@ -81,7 +81,9 @@ impl<P: Processor> Processor for Counted<P> {
         if self.k == self.warm_up + self.frames {
             let now = ALLOCATIONS.load(Ordering::SeqCst);
             self.window.frames.store(self.frames, Ordering::SeqCst);
-            self.window.total.store(now - self.opened_at, Ordering::SeqCst);
+            self.window
+                .total
+                .store(now - self.opened_at, Ordering::SeqCst);
             self.window
                 .in_processor
                 .store(self.in_processor, Ordering::SeqCst);
@@ -136,10 +138,16 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
     // allocated; the 1440x1080 rate is the benchmark's business).
     let cap = acquire_support::indexed_capture(tmp.path(), 8, 320, 240);
     let (w, r) = counted_run(&cap, Pacing::FixedRate(1000.0), NoopProcessor, 100, 1000);
-    let (frames, total) = (w.frames.load(Ordering::SeqCst), w.total.load(Ordering::SeqCst));
+    let (frames, total) = (
+        w.frames.load(Ordering::SeqCst),
+        w.total.load(Ordering::SeqCst),
+    );
     println!("do-nothing: {total} allocations over {frames} processed frames\n{r}");
     assert_eq!(frames, 1000, "the window closed: {r}");
-    assert_eq!(total, 0, "allocations on the frame path in steady state: {r}");
+    assert_eq!(
+        total, 0,
+        "allocations on the frame path in steady state: {r}"
+    );
     assert_eq!(r.acquired, r.processed + r.dropped(), "{r}");
 
     // The real pipeline measuring the twin's frames in place, at 200 fps (frames it cannot

@@ -54,21 +54,15 @@ fn record_from_replay_writes_a_valid_capture_and_refuses_overwrite() {
     let src = tmp.path().join("src");
     write_capture(&src, 12);
     let out = tmp.path().join("rec");
-    let run = bin()
-        .args(["record", "--camera"])
-        .arg(format!("replay:{}", src.display()))
-        .args(["--frames", "8", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let cap = recorded(
+        bin()
+            .args(["record", "--camera"])
+            .arg(format!("replay:{}", src.display()))
+            .args(["--frames", "8", "--out"])
+            .arg(&out),
+        &out,
     );
-    let cap = Capture::open(&out).unwrap();
     let m = &cap.manifest;
-    assert!(m.complete);
     assert_eq!(m.source, "record");
     assert_eq!(m.frames.len() as u64 + m.frames_failed, 8, "{m:?}");
     assert!(!m.frames.is_empty());
@@ -123,26 +117,33 @@ fn record_from_the_aravis_fake_camera() {
         .unwrap_or_else(|| panic!("no Fake camera listed: {text}"));
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("rec");
-    let run = bin()
-        .args([
-            "record", "--fake", "--camera", &id, "--frames", "5", "--fps", "20", "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let cap = recorded(
+        bin()
+            .args([
+                "record", "--fake", "--camera", &id, "--frames", "5", "--fps", "20", "--out",
+            ])
+            .arg(&out),
+        &out,
     );
-    let cap = Capture::open(&out).unwrap();
-    assert!(cap.manifest.complete);
     assert_eq!(
         cap.manifest.frames.len() as u64 + cap.manifest.frames_failed,
         5
     );
     assert!(!cap.manifest.frames.is_empty());
     cap.read_frame(&cap.manifest.frames[0]).unwrap();
+}
+
+/// Runs a `record` command that must succeed; the complete capture it wrote to `out`.
+fn recorded(cmd: &mut Command, out: &Path) -> Capture {
+    let run = cmd.output().unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let cap = Capture::open(out).unwrap();
+    assert!(cap.manifest.complete, "{:?}", cap.manifest);
+    cap
 }
 
 /// `record --camera sim` with the given laser argument into `out`, for `frames` frames.
@@ -190,14 +191,7 @@ fn record_with_a_laser_port_lists_the_laser_per_frame_and_switches_it_off() {
     let tmp = tempfile::tempdir().unwrap();
     let (emu, port) = linked_emulator(tmp.path());
     let out = tmp.path().join("rec");
-    let run = record_sim(port.to_str().unwrap(), 2, &out).output().unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let cap = Capture::open(&out).unwrap();
-    assert!(cap.manifest.complete);
+    let cap = recorded(&mut record_sim(port.to_str().unwrap(), 2, &out), &out);
     assert_eq!(cap.manifest.frames.len(), 2, "{:?}", cap.manifest);
     assert_every_frame_lit(&cap);
     let changes = laser_changes(&emu);
@@ -215,18 +209,12 @@ fn record_with_the_built_in_emulator_logs_its_json() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("rec");
     let log = tmp.path().join("emu.jsonl");
-    let run = record_sim("emulator", 2, &out)
-        .arg("--emulator-json")
-        .arg(&log)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let cap = recorded(
+        record_sim("emulator", 2, &out)
+            .arg("--emulator-json")
+            .arg(&log),
+        &out,
     );
-    let cap = Capture::open(&out).unwrap();
-    assert!(cap.manifest.complete);
     assert_every_frame_lit(&cap);
     let lasers: Vec<(String, String)> = std::fs::read_to_string(&log)
         .expect("emulator log")
@@ -253,7 +241,9 @@ fn record_killed_mid_session_leaves_a_valid_manifest_and_the_laser_goes_off() {
     // Wait until the manifest lists two frames, then SIGKILL the recorder.
     let t0 = Instant::now();
     loop {
-        let listed = Capture::open(&out).map(|c| c.manifest.frames.len()).unwrap_or(0);
+        let listed = Capture::open(&out)
+            .map(|c| c.manifest.frames.len())
+            .unwrap_or(0);
         if listed >= 2 {
             break;
         }
@@ -267,7 +257,10 @@ fn record_killed_mid_session_leaves_a_valid_manifest_and_the_laser_goes_off() {
     child.wait().unwrap();
     // The controller's watchdog switches the laser off (the host could not).
     while emu.laser_on() {
-        assert!(killed.elapsed() < Duration::from_millis(600), "laser still on");
+        assert!(
+            killed.elapsed() < Duration::from_millis(600),
+            "laser still on"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
     let off_after = killed.elapsed();

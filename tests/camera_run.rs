@@ -96,7 +96,11 @@ fn strobed_rig_loop_triggers_each_frame_and_records_the_laser_on() {
             &log_arg,
         ],
     );
-    assert_eq!(lines.len(), frames, "one result per frame: {lines:?}\n{stderr}");
+    assert_eq!(
+        lines.len(),
+        frames,
+        "one result per frame: {lines:?}\n{stderr}"
+    );
     for l in &lines {
         assert_eq!(l["laser"], "on", "each strobed exposure saw the laser: {l}");
         check_result(l);
@@ -126,7 +130,11 @@ fn strobed_rig_loop_triggers_each_frame_and_records_the_laser_on() {
         .collect();
     assert_eq!(edges, (1..=frames as u64).collect::<Vec<_>>(), "{events:?}");
     assert_eq!(count("on", "trigger"), frames, "{events:?}");
-    assert_eq!(count("off", "trigger"), frames, "strobes end by themselves: {events:?}");
+    assert_eq!(
+        count("off", "trigger"),
+        frames,
+        "strobes end by themselves: {events:?}"
+    );
     assert_eq!(count("on", "command"), 0, "no continuous laser: {events:?}");
     let last_laser = events
         .iter()
@@ -158,7 +166,10 @@ fn dark_frames_every_third_become_the_background_of_the_lit_ones() {
             &log_arg,
         ],
     );
-    let laser: Vec<&str> = lines.iter().map(|l| l["laser"].as_str().unwrap_or("?")).collect();
+    let laser: Vec<&str> = lines
+        .iter()
+        .map(|l| l["laser"].as_str().unwrap_or("?"))
+        .collect();
     assert_eq!(laser, ["off", "on", "on", "off"], "{lines:?}\n{stderr}");
     for l in &lines {
         if l["laser"] == "off" {

@@ -79,6 +79,9 @@ fn sim_camera_in_hardware_trigger_mode_exposes_on_each_edge_with_its_light() {
         .expect("a frame per edge");
     assert_eq!(lit.meta().laser, LaserState::On);
     let bright = lit.bytes().iter().filter(|&&v| v > 120).count();
-    assert!(bright > 1_000, "lit exposure shows laser lines ({bright} bright pixels)");
+    assert!(
+        bright > 1_000,
+        "lit exposure shows laser lines ({bright} bright pixels)"
+    );
     cam.stop().expect("stop");
 }

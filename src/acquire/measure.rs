@@ -30,6 +30,8 @@ pub fn frame_view(frame: &Frame) -> Result<FrameView<'_>, FrameError> {
 
 /// What the measurement processor made of one frame.
 #[derive(Debug)]
+// Boxing the large variant would allocate once per frame; results are moved, not stored.
+#[allow(clippy::large_enum_variant)]
 pub enum Measured {
     /// A frame measured.
     Frame(Result<FrameResult, FrameError>),

@@ -246,8 +246,7 @@ impl<O: Send + 'static> FramePath<O> {
                 .name("tg-acquire".into())
                 .spawn(move || {
                     if cfg.acquire_core.is_some() || cfg.acquire_fifo_priority.is_some() {
-                        let status =
-                            rt::make_realtime(cfg.acquire_core, cfg.acquire_fifo_priority);
+                        let status = rt::make_realtime(cfg.acquire_core, cfg.acquire_fifo_priority);
                         if let Ok(mut s) = acq_rt.lock() {
                             *s = Some(status);
                         }

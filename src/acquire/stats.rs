@@ -304,7 +304,11 @@ impl std::fmt::Display for StatsReport {
             write!(f, "\nprocessing thread: {}; {}", rt.affinity, rt.scheduling)?;
         }
         if let Some(rt) = &self.realtime_acquire {
-            write!(f, "\nacquisition thread: {}; {}", rt.affinity, rt.scheduling)?;
+            write!(
+                f,
+                "\nacquisition thread: {}; {}",
+                rt.affinity, rt.scheduling
+            )?;
         }
         Ok(())
     }

@@ -1,6 +1,6 @@
 //! `threadgauge cameras`, `record` and `run`: the rig's devices and the live loop.
 
-use crate::acquire::measure::{Measured, MeasureProcessor};
+use crate::acquire::measure::{MeasureProcessor, Measured};
 use crate::acquire::{AcqEvent, AcquireConfig, FramePath, Processed};
 use crate::capture::{now_iso8601, CameraInfo, CaptureWriter, FrameRecord, LaserState, Manifest};
 use crate::driver::camera::{
@@ -12,9 +12,9 @@ use anyhow::{bail, Context};
 use clap::Args;
 use std::io::Write;
 use std::path::PathBuf;
-use std::thread::JoinHandle;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Arguments of `cameras`.
@@ -470,7 +470,10 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
                 settings.exposure_us
             );
         }
-        laser.controller.off().context("switching the laser off for strobing")?;
+        laser
+            .controller
+            .off()
+            .context("switching the laser off for strobing")?;
         let controller = laser.controller.clone();
         let line = laser_line.clone();
         let dark_every = args.dark_every;
@@ -478,7 +481,7 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             // The strobe covers the exposure by construction, so a frame triggered by an
             // acknowledged strobe was exposed with the laser on; a dark frame's TRIGGER has no
             // strobe (camera line only).
-            let dark = dark_every.is_some_and(|n| k % n == 0);
+            let dark = dark_every.is_some_and(|n| k.is_multiple_of(n));
             line.set(LaserState::Off);
             controller
                 .trigger(delay_us, if dark { 0 } else { strobe_us })

@@ -145,8 +145,9 @@ pub fn twin_capture(out: &Path, n: u64) -> threadgauge::vision::pipeline::Pipeli
     let form = ThreadForm::Api10Rd;
     let thread = InternalThread::new(form, PipeSize::Tubing2_7_8, ThreadErrors::default())
         .expect("reference thread");
-    let sim = threadgauge::sim::Simulator::new(&rig, thread, threadgauge::sim::SimOptions::default())
-        .expect("simulator");
+    let sim =
+        threadgauge::sim::Simulator::new(&rig, thread, threadgauge::sim::SimOptions::default())
+            .expect("simulator");
     let images: Vec<FrameImage> = (0..n).map(|seq| sim.render_frame(seq, true).0).collect();
     write_images(out, &images, 2000.0, 0.0, 5000, &|_| LaserState::On);
     let calib = threadgauge::optics::true_calibration(&rig);
