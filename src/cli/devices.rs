@@ -509,7 +509,9 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
         processor,
         AcquireConfig {
             max_frames: args.frames,
-            channel_capacity: 4,
+            // Two frames in flight at most: when the pipeline is slower than the camera, the
+            // newest frame is dropped rather than results going stale behind a long queue.
+            channel_capacity: 2,
             frame_timeout: Duration::from_secs(5),
             software_trigger: args.strobe && software,
             ..AcquireConfig::default()
