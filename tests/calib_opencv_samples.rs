@@ -1,6 +1,7 @@
 //! Checkerboard detection and calibration on real photographs (OpenCV's stereo sample set,
 //! 9x6 inner corners, 640x480), compared with OpenCV's calibrateCamera (docs/calibration.md).
 
+use nalgebra::Point2;
 use std::sync::OnceLock;
 use threadgauge::calib::camera::{calibrate_camera, SolveOptions, View};
 use threadgauge::calib::detect::checkerboard::{detect_checkerboard, CheckerboardOptions};
@@ -20,14 +21,17 @@ fn load(side: &str, i: u32) -> GreyImage {
         .unwrap_or_else(|e| panic!("reference image missing ({e}): needs ../shared/reference-data"))
 }
 
-fn views(side: &str) -> Vec<View> {
-    let target = Target::Checkerboard(Checkerboard {
+fn board() -> Target {
+    Target::Checkerboard(Checkerboard {
         cols: 9,
         rows: 6,
         square_mm: 30.0,
         accuracy_um: None,
-    });
-    let obj = target.object_points();
+    })
+}
+
+fn views(side: &str) -> Vec<View> {
+    let obj = board().object_points();
     let mut out = Vec::new();
     for i in IDS {
         let img = load(side, i);
@@ -43,18 +47,54 @@ fn views(side: &str) -> Vec<View> {
     out
 }
 
-/// OpenCV 5.1.0 calibrateCamera on the same images (findChessboardCorners + cornerSubPix with
-/// half-window 8, default model), from `python3 benches/peer/calib_opencv.py`; docs/calibration.md.
-/// (fx, fy, cx, cy, rms_px)
-const OPENCV_LEFT: (f64, f64, f64, f64, f64) = (532.99, 533.11, 342.23, 233.96, 0.1797);
-const OPENCV_RIGHT: (f64, f64, f64, f64, f64) = (537.74, 537.23, 327.72, 249.14, 0.2224);
+/// OpenCV's corners and calibrateCamera results on the same images (findChessboardCorners +
+/// cornerSubPix half-window 8, default model), written by
+/// `python3 benches/peer/calib_opencv.py --save-corners tests/data/calib_opencv_corners.json`.
+#[derive(serde::Deserialize)]
+struct Peer {
+    opencv: String,
+    cameras: std::collections::BTreeMap<String, PeerCamera>,
+}
+
+#[derive(serde::Deserialize)]
+struct PeerCamera {
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    rms_px: f64,
+    images_used: Vec<String>,
+    corners: Vec<Vec<[f64; 2]>>,
+}
+
+fn peer() -> &'static Peer {
+    static P: OnceLock<Peer> = OnceLock::new();
+    P.get_or_init(|| {
+        let p = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/data/calib_opencv_corners.json"
+        );
+        let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{p}: {e}"));
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{p}: {e}"))
+    })
+}
+
+fn peer_camera(side: &str) -> &'static PeerCamera {
+    peer()
+        .cameras
+        .get(side)
+        .unwrap_or_else(|| panic!("fixture has no `{side}` camera"))
+}
 
 fn both() -> &'static (Vec<View>, Vec<View>) {
     static V: OnceLock<(Vec<View>, Vec<View>)> = OnceLock::new();
     V.get_or_init(|| (views("left"), views("right")))
 }
 
-fn compare(v: &[View], peer: (f64, f64, f64, f64, f64), side: &str) {
+/// Our solver on `v`, against OpenCV's result; `rms_band` = (lowest, highest) allowed ratio of
+/// our RMS to OpenCV's.
+fn compare(v: &[View], side: &str, what: &str, rms_band: (f64, f64)) {
+    let pc = peer_camera(side);
     assert_eq!(
         v.len(),
         13,
@@ -70,57 +110,130 @@ fn compare(v: &[View], peer: (f64, f64, f64, f64, f64), side: &str) {
     .expect("calib");
     let k = cal.intrinsics;
     eprintln!(
-        "{side}: fx {:.2} fy {:.2} cx {:.2} cy {:.2} dist {:?} rms {:.4}",
-        k.fx, k.fy, k.cx, k.cy, k.dist, cal.rms_px
+        "{side} ({what}): fx {:.2} fy {:.2} cx {:.2} cy {:.2} rms {:.4} | OpenCV {}: fx {:.2} fy {:.2} cx {:.2} cy {:.2} rms {:.4}",
+        k.fx, k.fy, k.cx, k.cy, cal.rms_px, peer().opencv, pc.fx, pc.fy, pc.cx, pc.cy, pc.rms_px
     );
     assert!(
-        (k.fx / peer.0 - 1.0).abs() < 0.005,
+        (k.fx / pc.fx - 1.0).abs() < 0.005,
         "{side} fx {} vs OpenCV {}",
         k.fx,
-        peer.0
+        pc.fx
     );
     assert!(
-        (k.fy / peer.1 - 1.0).abs() < 0.005,
+        (k.fy / pc.fy - 1.0).abs() < 0.005,
         "{side} fy {} vs OpenCV {}",
         k.fy,
-        peer.1
+        pc.fy
     );
     assert!(
-        (k.cx - peer.2).abs() < 2.0,
+        (k.cx - pc.cx).abs() < 2.0,
         "{side} cx {} vs OpenCV {}",
         k.cx,
-        peer.2
+        pc.cx
     );
     assert!(
-        (k.cy - peer.3).abs() < 2.0,
+        (k.cy - pc.cy).abs() < 2.0,
         "{side} cy {} vs OpenCV {}",
         k.cy,
-        peer.3
+        pc.cy
     );
-    // Our corners may be sharper than OpenCV's (right camera: 0.184 vs 0.222 px): the RMS must
-    // not be more than 10 % worse than OpenCV's (docs/calibration.md).
+    let ratio = cal.rms_px / pc.rms_px;
     assert!(
-        cal.rms_px < 1.10 * peer.4,
-        "{side} rms {} vs OpenCV {}",
+        ratio > rms_band.0 && ratio < rms_band.1,
+        "{side} rms {} vs OpenCV {} (ratio {ratio}, allowed {rms_band:?})",
         cal.rms_px,
-        peer.4
+        pc.rms_px
     );
-    assert!(
-        cal.rms_px > 0.5 * peer.4,
-        "{side} rms {} implausibly below OpenCV {}",
-        cal.rms_px,
-        peer.4
-    );
+}
+
+/// OpenCV's corners of one camera as views (its order: row-major, as our target points).
+fn peer_views(side: &str) -> Vec<View> {
+    let obj = board().object_points();
+    let p = peer_camera(side);
+    p.images_used
+        .iter()
+        .zip(&p.corners)
+        .map(|(n, c)| View {
+            name: n.clone(),
+            image_points: c.iter().map(|q| Point2::new(q[0], q[1])).collect(),
+            object_points: obj.clone(),
+        })
+        .collect()
+}
+
+#[test]
+fn solver_on_opencv_corners_agrees_with_opencv() {
+    // Identical corners: the solvers alone, within the bounds (RMS within 10 %).
+    for side in ["left", "right"] {
+        compare(&peer_views(side), side, "OpenCV's corners", (0.9, 1.1));
+    }
 }
 
 #[test]
 fn left_camera_agrees_with_opencv() {
-    compare(&both().0, OPENCV_LEFT, "left");
+    // Own detector: its corners are closer to the true ones than cornerSubPix's (see
+    // docs/calibration.md), so the RMS may be lower, never more than 10 % higher.
+    compare(&both().0, "left", "own corners", (0.5, 1.1));
 }
 
 #[test]
 fn right_camera_agrees_with_opencv() {
-    compare(&both().1, OPENCV_RIGHT, "right");
+    compare(&both().1, "right", "own corners", (0.5, 1.1));
+}
+
+#[test]
+fn own_corners_match_opencvs() {
+    for (side, ours) in [("left", &both().0), ("right", &both().1)] {
+        let theirs = peer_views(side);
+        let (mut s2, mut n, mut mx, mut far) = (0.0, 0usize, 0.0f64, 0usize);
+        let mut worst = (0.0f64, String::new(), 0usize);
+        for t in &theirs {
+            let o = ours
+                .iter()
+                .find(|v| v.name == t.name)
+                .unwrap_or_else(|| panic!("{side}: {} not detected by us", t.name));
+            // Either feature order (OpenCV may start from the opposite corner).
+            let fwd: f64 = o
+                .image_points
+                .iter()
+                .zip(&t.image_points)
+                .map(|(a, b)| (a - b).norm())
+                .sum();
+            let rev: f64 = o
+                .image_points
+                .iter()
+                .rev()
+                .zip(&t.image_points)
+                .map(|(a, b)| (a - b).norm())
+                .sum();
+            let pts: Vec<_> = if fwd <= rev {
+                o.image_points.clone()
+            } else {
+                o.image_points.iter().rev().copied().collect()
+            };
+            for (i, (a, b)) in pts.iter().zip(&t.image_points).enumerate() {
+                let d = (a - b).norm();
+                if d > worst.0 {
+                    worst = (d, t.name.clone(), i);
+                }
+                if d > 1.0 {
+                    // Counted apart: OpenCV's cornerSubPix misses right02.jpg's corners 0 and 18
+                    // (its own reprojection errors there are 2.67 and 1.44 px, the only ones
+                    // above 0.8 px in all 26 images; docs/calibration.md).
+                    far += 1;
+                    continue;
+                }
+                s2 += d * d;
+                n += 1;
+                mx = mx.max(d);
+            }
+        }
+        let rms = (s2 / n as f64).sqrt();
+        eprintln!("{side}: own vs OpenCV corners over {n}: rms {rms:.4} px, max {mx:.4} px (corner {} of {}), {far} corners apart by > 1 px", worst.2, worst.1);
+        assert!(n + far == 13 * 54, "{side}: {} corners compared", n + far);
+        assert!(far <= 2, "{side}: {far} corners differ by more than 1 px");
+        assert!(rms < 0.15, "{side}: rms {rms} px");
+    }
 }
 
 #[test]
