@@ -7,6 +7,7 @@ pub mod detect;
 pub mod faces;
 pub mod lm;
 pub mod model;
+pub mod session;
 pub mod stereo;
 pub mod target;
 pub mod verify;

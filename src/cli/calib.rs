@@ -1,4 +1,4 @@
-//! `threadgauge calib`: solve and verify calibrations (capture: see issue 5, not built yet).
+//! `threadgauge calib`: capture sessions, solve and verify calibrations.
 
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
@@ -18,7 +18,8 @@ pub enum CalibCommand {
     Solve(SolveArgs),
     /// Check a calibration against a dot target: dot-to-dot distances vs nominal.
     Verify(VerifyArgs),
-    /// Record a calibration capture (only `--camera sim` so far: the twin renders the target).
+    /// Record a calibration capture from any camera (or the twin): views kept as they add
+    /// coverage, laser off.
     Capture(CaptureArgs),
     /// Solve the prism faces from a setting-ring capture (`simulate --ring`).
     Faces(super::calib_faces::FacesArgs),
@@ -27,25 +28,36 @@ pub enum CalibCommand {
 /// Arguments of `calib capture`.
 #[derive(Debug, Args)]
 pub struct CaptureArgs {
-    /// Camera id; only `sim` (the digital twin) is supported yet.
+    /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir>, or sim (the twin renders the
+    /// target at varied poses).
     #[arg(long)]
     pub camera: String,
     /// Target TOML file.
     #[arg(long)]
     pub target: PathBuf,
-    /// Rig file (the twin's optics).
-    #[arg(long, default_value = "hw/rigs/reference.toml")]
-    pub rig: PathBuf,
+    /// Rig file: the target is then detected in both virtual cameras' halves of every frame
+    /// (and the rig is recorded). Default for `sim`: hw/rigs/reference.toml.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// Laser controller port, or `emulator`: switched off, and kept off, for the session.
+    #[arg(long)]
+    pub laser: Option<String>,
     /// Output capture directory (must not hold a capture).
     #[arg(long)]
     pub out: PathBuf,
-    /// Number of views.
+    /// Stop when this many views are kept.
     #[arg(long, default_value_t = 20)]
-    pub frames: usize,
-    /// Tilt range of the views, degrees (min,max).
-    #[arg(long, value_delimiter = ',', default_values_t = [28.0, 45.0])]
+    pub views: usize,
+    /// Stop after examining this many frames.
+    #[arg(long, default_value_t = 600)]
+    pub max_frames: u64,
+    /// Enable libaravis's in-process Fake camera (genicam backend).
+    #[arg(long)]
+    pub fake: bool,
+    /// sim: tilt range of the rendered poses, degrees (min,max).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 45.0])]
     pub tilt_deg: Vec<f64>,
-    /// Seed of the poses and the noise.
+    /// sim: seed of the poses and the noise.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
 }
@@ -436,33 +448,329 @@ fn run_verify(a: VerifyArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
-    if a.camera != "sim" {
-        bail!("calib capture --camera {}: only `sim` is supported yet (live capture from real cameras is not built)", a.camera);
+/// Where a capture session's frames come from: a camera of any backend, or the twin.
+enum FrameSource {
+    Camera(Box<dyn crate::driver::camera::Camera>),
+    Twin {
+        field: crate::sim::target::RayField,
+        poses: Vec<crate::calib::model::RigidTransform>,
+        target: Target,
+        seed: u64,
+        next: usize,
+    },
+}
+
+impl FrameSource {
+    /// The next frame, `None` at the end of the stream.
+    fn next(&mut self) -> anyhow::Result<Option<crate::capture::FrameImage>> {
+        use crate::driver::camera::CameraError;
+        match self {
+            FrameSource::Camera(cam) => {
+                // Frames lost while the previous one was being examined (a free-running camera
+                // outpaces detection) are expected here: skip them, a few times in a row.
+                let mut lost = 0;
+                loop {
+                    match cam.next_frame(std::time::Duration::from_secs(3)) {
+                        Ok(f) => return Ok(Some(f.to_frame_image())),
+                        Err(CameraError::EndOfStream { .. }) => return Ok(None),
+                        Err(
+                            e @ (CameraError::PoolExhausted { .. }
+                            | CameraError::Incomplete { .. }
+                            | CameraError::Timeout { .. }),
+                        ) if lost < 10 => {
+                            lost += 1;
+                            if lost == 1 {
+                                eprintln!("note: {e}");
+                            }
+                        }
+                        Err(e) => return Err(e.into()),
+                    }
+                }
+            }
+            FrameSource::Twin {
+                field,
+                poses,
+                target,
+                seed,
+                next,
+            } => {
+                let Some(pose) = poses.get(*next) else {
+                    return Ok(None);
+                };
+                let img = crate::sim::target::render_target(
+                    field,
+                    target,
+                    pose,
+                    &crate::sim::target::TargetRenderOptions::default(),
+                    *seed + *next as u64,
+                );
+                *next += 1;
+                Ok(Some(img))
+            }
+        }
     }
-    let [t0, t1] = a.tilt_deg[..] else {
+}
+
+/// Prints the coverage summary: redrawn in place on a terminal, plain lines otherwise.
+struct Summary {
+    tty: bool,
+    drawn: usize,
+}
+
+impl Summary {
+    fn show(&mut self, status: &str, cov: &crate::calib::session::Coverage) {
+        use std::io::Write;
+        let mut lines = vec![status.to_string()];
+        lines.extend(cov.summary());
+        let mut err = std::io::stderr().lock();
+        if self.tty && self.drawn > 0 {
+            let _ = write!(err, "\x1b[{}F\x1b[J", self.drawn);
+        }
+        for l in &lines {
+            let _ = writeln!(err, "{l}");
+        }
+        self.drawn = lines.len();
+    }
+}
+
+fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
+    use crate::calib::session::{view_bins, Coverage, CoverageRules};
+    use crate::capture::{CameraInfo, CaptureWriter, FrameRecord, LaserState, Manifest};
+    use crate::driver::camera::{CameraConfig, LaserLine};
+    use std::io::IsTerminal;
+    if a.out.join("manifest.json").exists() || a.out.join("frames").exists() {
         bail!(
-            "--tilt-deg: expected MIN,MAX in degrees, got {:?}",
-            a.tilt_deg
+            "{} already holds a capture: refusing to overwrite recorded data",
+            a.out.display()
+        );
+    }
+    if a.views == 0 || a.max_frames == 0 {
+        bail!("--views and --max-frames must be at least 1");
+    }
+    let target = Target::load(&a.target)?;
+    let rig_path = match (&a.rig, a.camera.as_str()) {
+        (Some(p), _) => Some(p.clone()),
+        (None, "sim") => Some(PathBuf::from("hw/rigs/reference.toml")),
+        (None, _) => None,
+    };
+    let rig = rig_path.as_deref().map(Rig::load).transpose()?;
+    // The laser: off for the whole session (a lit line would spoil the target's image).
+    let laser = match &a.laser {
+        Some(p) => {
+            let l = super::devices::open_laser(p)?;
+            l.controller
+                .off()
+                .with_context(|| format!("switching the laser on {p} off"))?;
+            Some(l)
+        }
+        None => None,
+    };
+    let t0 = std::time::Instant::now();
+    let (mut source, mut info) = if a.camera == "sim" {
+        let rig = rig.as_ref().context("--camera sim needs a rig")?;
+        let [t_lo, t_hi] = a.tilt_deg[..] else {
+            bail!(
+                "--tilt-deg: expected MIN,MAX in degrees, got {:?}",
+                a.tilt_deg
+            );
+        };
+        let probe = crate::optics::Probe::new(rig);
+        let poses = crate::sim::target::poses_with_tilt(
+            &probe,
+            &target,
+            a.max_frames as usize,
+            a.seed,
+            [t_lo, t_hi],
+        );
+        let info = CameraInfo {
+            id: "sim".into(),
+            width_px: probe.width_px,
+            height_px: probe.height_px,
+            bit_depth: 8,
+            exposure_us: 1000.0,
+            gain_db: 0.0,
+        };
+        let field = crate::sim::target::RayField::new(&probe);
+        let src = FrameSource::Twin {
+            field,
+            poses,
+            target: target.clone(),
+            seed: a.seed * 1000,
+            next: 0,
+        };
+        (src, info)
+    } else {
+        super::devices::enable_fake(a.fake);
+        let mut cam = crate::driver::camera::open(&a.camera)?;
+        let st = cam.configure(&CameraConfig::default())?;
+        cam.attach_laser(LaserLine::new(if laser.is_some() {
+            LaserState::Off
+        } else {
+            LaserState::Unknown
+        }));
+        cam.start()?;
+        let info = CameraInfo {
+            id: a.camera.clone(),
+            width_px: st.width_px,
+            height_px: st.height_px,
+            bit_depth: st.pixel_format.bit_depth(),
+            exposure_us: st.exposure_us,
+            gain_db: st.gain_db,
+        };
+        (FrameSource::Camera(cam), info)
+    };
+    let rules = CoverageRules {
+        min_views: a.views.min(CoverageRules::default().min_views),
+        ..CoverageRules::default()
+    };
+    let mut cov = Coverage::new(rules);
+    let mut summary = Summary {
+        tty: std::io::stderr().is_terminal(),
+        drawn: 0,
+    };
+    let obj = target.object_points();
+    let mut writer: Option<CaptureWriter> = None;
+    let (mut frames, mut found, mut announced) = (0u64, 0u64, false);
+    let mut last_error = String::new();
+    let end = loop {
+        if cov.views >= a.views {
+            break format!("{} views kept (--views {})", cov.views, a.views);
+        }
+        if frames >= a.max_frames {
+            break format!("--max-frames {} reached", a.max_frames);
+        }
+        let Some(img) = source.next()? else {
+            break "the camera's stream ended".to_string();
+        };
+        frames += 1;
+        if frames == 1 && writer.is_none() {
+            info.width_px = img.width();
+            info.height_px = img.height();
+        }
+        let (w, h) = (img.width(), img.height());
+        let scale = if img.is_16bit() { 255.0 / 65535.0 } else { 1.0 };
+        let grey = crate::calib::detect::GreyImage::new(
+            w as usize,
+            h as usize,
+            img.to_f32().into_iter().map(|v| v * scale).collect(),
+        );
+        // Detection areas: both virtual cameras of the rig, or the whole image.
+        let areas: Vec<Option<[u32; 2]>> = match &rig {
+            Some(r) if r.camera.width_px == w && r.camera.height_px == h => {
+                let c = workflow::split_columns(r);
+                vec![Some(c.0), Some(c.1)]
+            }
+            _ => vec![None],
+        };
+        let mut points = Vec::new();
+        for ar in &areas {
+            match workflow::detect_target(&grey, &target, *ar) {
+                Ok(p) => points.push(p),
+                Err(e) => {
+                    last_error = e.to_string();
+                    break;
+                }
+            }
+        }
+        let status = format!("frame {frames}: ");
+        if points.len() < areas.len() {
+            summary.show(&format!("{status}no target ({last_error})"), &cov);
+            continue;
+        }
+        found += 1;
+        let [c0, c1] = areas[0].unwrap_or([0, w]);
+        let guess = match &rig {
+            Some(r) => crate::optics::Probe::new(r).intrinsics,
+            None => crate::calib::model::Intrinsics {
+                fx: f64::from(w),
+                fy: f64::from(w),
+                cx: (f64::from(w) - 1.0) / 2.0,
+                cy: (f64::from(h) - 1.0) / 2.0,
+                skew: 0.0,
+                dist: [0.0; 5],
+            },
+        };
+        let area = [f64::from(c0), 0.0, f64::from(c1), f64::from(h)];
+        let Some(bins) = view_bins(&points[0], &obj, area, &guess, &rules) else {
+            summary.show(&format!("{status}target found, pose not estimable"), &cov);
+            continue;
+        };
+        if !cov.adds(&bins) {
+            summary.show(&format!("{status}target found, adds no coverage"), &cov);
+            continue;
+        }
+        if writer.is_none() {
+            let manifest = Manifest {
+                format_version: crate::capture::CAPTURE_FORMAT_VERSION,
+                source: "calib-capture".into(),
+                created: crate::capture::now_iso8601(),
+                rig: rig.clone(),
+                camera: info.clone(),
+                thread: None,
+                target: Some(target.to_toml()),
+                frames: Vec::new(),
+                frames_failed: 0,
+                complete: false,
+            };
+            writer = Some(CaptureWriter::create(&a.out, manifest)?);
+        }
+        if let Some(wr) = writer.as_mut() {
+            wr.add_frame(
+                &img,
+                FrameRecord {
+                    seq: frames - 1,
+                    file: String::new(),
+                    timestamp_us: t0.elapsed().as_micros() as u64,
+                    device_timestamp_ns: None,
+                    exposure_us: info.exposure_us,
+                    laser: if laser.is_some() {
+                        LaserState::Off
+                    } else {
+                        LaserState::Unknown
+                    },
+                    probe_rotation_deg: None,
+                },
+            )?;
+        }
+        cov.add(&bins);
+        summary.show(&format!("{status}view kept"), &cov);
+        if cov.enough() && !announced {
+            announced = true;
+            eprintln!(
+                "enough views collected for a calibration ({} views); continuing to --views {}",
+                cov.views, a.views
+            );
+            summary.drawn = 0;
+        }
+    };
+    if let FrameSource::Camera(cam) = &mut source {
+        let _ = cam.stop();
+    }
+    if let Some(l) = &laser {
+        let _ = l.controller.off();
+    }
+    let Some(wr) = writer else {
+        bail!(
+            "no target found in {frames} frames ({}; last: {}); nothing written to {}",
+            target.describe(),
+            if last_error.is_empty() {
+                "no frames"
+            } else {
+                &last_error
+            },
+            a.out.display()
         );
     };
-    let target = Target::load(&a.target)?;
-    let rig = Rig::load(&a.rig)?;
-    let probe = crate::optics::Probe::new(&rig);
-    let poses = crate::sim::target::poses_with_tilt(&probe, &target, a.frames, a.seed, [t0, t1]);
-    let m = crate::sim::target::render_target_capture(
-        &rig,
-        &target,
-        &poses,
-        &crate::sim::target::TargetRenderOptions::default(),
-        a.seed * 1000,
-        &a.out,
-    )?;
+    let m = wr.finish()?;
     println!(
-        "rendered {} views of {} into {}",
+        "{end}: target found in {found} of {frames} frames, {} views kept in {}{}",
         m.frames.len(),
-        target.describe(),
-        a.out.display()
+        a.out.display(),
+        if cov.enough() {
+            " (enough for a calibration)"
+        } else {
+            " (NOT enough for a good calibration: see the coverage above)"
+        }
     );
     Ok(())
 }

@@ -84,15 +84,17 @@ pub struct RunArgs {
     pub json: bool,
 }
 
+/// Enables libaravis's in-process Fake camera when asked (genicam backend).
 #[cfg(feature = "genicam")]
-fn enable_fake(fake: bool) {
+pub(super) fn enable_fake(fake: bool) {
     if fake {
         camera::genicam::enable_fake_interface();
     }
 }
 
+/// Enables libaravis's in-process Fake camera when asked (genicam backend).
 #[cfg(not(feature = "genicam"))]
-fn enable_fake(fake: bool) {
+pub(super) fn enable_fake(fake: bool) {
     if fake {
         eprintln!("warning: --fake needs the genicam feature; ignored");
     }
@@ -116,12 +118,14 @@ pub fn run_cameras(args: CamerasArgs) -> anyhow::Result<()> {
 }
 
 /// The laser for a session: a controller on a port, or one on an emulator started here.
-struct Laser {
-    controller: LaserController,
+pub(super) struct Laser {
+    /// The controller.
+    pub(super) controller: LaserController,
     _emulator: Option<Emulator>,
 }
 
-fn open_laser(port: &str) -> anyhow::Result<Laser> {
+/// Opens the laser controller on `port`, or on an emulator started here for `emulator`.
+pub(super) fn open_laser(port: &str) -> anyhow::Result<Laser> {
     if port == "emulator" {
         let emu = Emulator::start(EmulatorConfig::default())
             .context("starting the laser controller emulator")?;
