@@ -1,6 +1,7 @@
 //! The frame path: acquisition thread → bounded channel → real-time processing thread → results
 //! channel → sinks, with drop accounting and per-stage latency statistics. Takes frames from a
-//! `driver::camera::Camera` through its trait only; knows nothing of backends or measurement.
+//! `driver::camera::Camera` through its trait only and knows nothing of backends; the
+//! measurement plugs in through `vision::pipeline`'s pub API only (`measure.rs`).
 
 use crate::driver::camera::{Camera, CameraError, Frame, FrameMeta};
 use crossbeam_channel::{Receiver, TrySendError};
@@ -10,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+pub mod measure;
 pub mod rt;
 pub mod stats;
 
@@ -102,6 +104,14 @@ pub struct AcquireConfig {
     pub late_after: Option<Duration>,
     /// Core to pin the processing thread to.
     pub pin_core: Option<usize>,
+    /// Core to pin the acquisition thread to (keep it off the processing thread's core).
+    pub acquire_core: Option<usize>,
+    /// SCHED_FIFO priority to ask for the acquisition thread (so no ordinary task delays the
+    /// camera's hand-off; keep it below the processing thread's).
+    pub acquire_fifo_priority: Option<i32>,
+    /// Longest time the processing thread spins on the channel before it parks (0: park at
+    /// once). The spin adapts to the frame interval: at most twice the recent mean gap.
+    pub spin_before_park: Duration,
     /// SCHED_FIFO priority to ask for the processing thread.
     pub fifo_priority: Option<i32>,
     /// Fire a software trigger before each frame wait.
@@ -124,6 +134,9 @@ impl Default for AcquireConfig {
             max_frames: None,
             late_after: None,
             pin_core: Some(ncpu.saturating_sub(1)),
+            acquire_core: None,
+            acquire_fifo_priority: None,
+            spin_before_park: Duration::from_micros(1000),
             fifo_priority: Some(50),
             software_trigger: false,
             reconnect_interval: Duration::from_millis(500),
@@ -132,12 +145,58 @@ impl Default for AcquireConfig {
     }
 }
 
-/// Hook run before each software trigger (e.g. strobe the laser); gets the frame count so far.
-pub type TriggerHook = Box<dyn FnMut(u64) + Send>;
+/// Hook run before each frame wait (e.g. send the laser controller's TRIGGER: laser strobe plus
+/// camera trigger line); gets the frame count so far. An error is counted as a camera error and
+/// that frame is not waited for.
+pub type TriggerHook = Box<dyn FnMut(u64) -> Result<(), String> + Send>;
 
 struct Job {
     frame: Frame,
     sent_at: Instant,
+}
+
+/// The processing thread's wait for the next frame: spin on `try_recv` for a bounded, adaptive
+/// time (a parked thread takes tens to hundreds of µs to wake), then park in `recv`.
+struct SpinThenPark {
+    max_spin: Duration,
+    last_arrival: Option<Instant>,
+    mean_gap_ns: f64,
+}
+
+impl SpinThenPark {
+    fn new(max_spin: Duration) -> SpinThenPark {
+        SpinThenPark {
+            max_spin,
+            last_arrival: None,
+            mean_gap_ns: max_spin.as_nanos() as f64,
+        }
+    }
+
+    /// The next job and whether it was waited for parked, or `None` once the sender is gone.
+    fn recv<T>(&mut self, rx: &Receiver<T>) -> Option<(T, bool)> {
+        let budget = self
+            .max_spin
+            .min(Duration::from_nanos((2.0 * self.mean_gap_ns) as u64));
+        let t0 = Instant::now();
+        let got = loop {
+            match rx.try_recv() {
+                Ok(v) => break Some((v, false)),
+                Err(crossbeam_channel::TryRecvError::Disconnected) => break None,
+                Err(crossbeam_channel::TryRecvError::Empty) => {
+                    if t0.elapsed() >= budget {
+                        break rx.recv().ok().map(|v| (v, true));
+                    }
+                    std::hint::spin_loop();
+                }
+            }
+        };
+        let now = Instant::now();
+        if let Some(prev) = self.last_arrival.replace(now) {
+            let gap = (now - prev).as_nanos() as f64;
+            self.mean_gap_ns += (gap - self.mean_gap_ns) / 16.0;
+        }
+        got
+    }
 }
 
 /// A running frame path.
@@ -146,6 +205,7 @@ pub struct FramePath<O> {
     stats: Arc<FrameStats>,
     camera_counters: Arc<Mutex<crate::driver::camera::CameraCounters>>,
     rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
+    acq_rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
     results: Receiver<Processed<O>>,
     events: Receiver<AcqEvent>,
     acq: Option<JoinHandle<Box<dyn Camera>>>,
@@ -170,6 +230,7 @@ impl<O: Send + 'static> FramePath<O> {
         let stats = Arc::new(FrameStats::default());
         let camera_counters = Arc::new(Mutex::new(camera.counters()));
         let rt_status = Arc::new(Mutex::new(None));
+        let acq_rt_status = Arc::new(Mutex::new(None));
         let (job_tx, job_rx) = crossbeam_channel::bounded::<Job>(config.channel_capacity.max(1));
         let (res_tx, res_rx) = crossbeam_channel::bounded(config.results_capacity.max(1));
         let (ev_tx, ev_rx) = crossbeam_channel::bounded(256);
@@ -179,10 +240,17 @@ impl<O: Send + 'static> FramePath<O> {
             let stop = stop.clone();
             let stats = stats.clone();
             let cc = camera_counters.clone();
+            let acq_rt = acq_rt_status.clone();
             let cfg = config.clone();
             std::thread::Builder::new()
                 .name("tg-acquire".into())
                 .spawn(move || {
+                    if cfg.acquire_core.is_some() || cfg.acquire_fifo_priority.is_some() {
+                        let status = rt::make_realtime(cfg.acquire_core, cfg.acquire_fifo_priority);
+                        if let Ok(mut s) = acq_rt.lock() {
+                            *s = Some(status);
+                        }
+                    }
                     let mut last_seq: Option<u64> = None;
                     let mut acquired = 0u64;
                     let mut trigger_at: Option<Instant> = None;
@@ -194,15 +262,26 @@ impl<O: Send + 'static> FramePath<O> {
                         if cfg.max_frames.is_some_and(|m| acquired >= m) {
                             break;
                         }
-                        if cfg.software_trigger && trigger_at.is_none() {
+                        if trigger_at.is_none() {
                             if let Some(h) = trigger_hook.as_mut() {
-                                h(acquired);
-                            }
-                            match camera.software_trigger() {
-                                Ok(()) => trigger_at = Some(Instant::now()),
-                                Err(e) => {
+                                let t = Instant::now();
+                                if let Err(e) = h(acquired) {
                                     stats.camera_errors.fetch_add(1, Ordering::Relaxed);
-                                    ev(AcqEvent::CameraError(e.to_string()));
+                                    ev(AcqEvent::CameraError(e));
+                                    std::thread::sleep(Duration::from_millis(10));
+                                    continue;
+                                }
+                                trigger_at = Some(t);
+                            }
+                            if cfg.software_trigger {
+                                match camera.software_trigger() {
+                                    Ok(()) => {
+                                        trigger_at.get_or_insert_with(Instant::now);
+                                    }
+                                    Err(e) => {
+                                        stats.camera_errors.fetch_add(1, Ordering::Relaxed);
+                                        ev(AcqEvent::CameraError(e.to_string()));
+                                    }
                                 }
                             }
                         }
@@ -222,12 +301,10 @@ impl<O: Send + 'static> FramePath<O> {
                                     }
                                 }
                                 last_seq = Some(seq);
-                                let job = Job {
-                                    frame,
-                                    sent_at: Instant::now(),
-                                };
+                                let sent_at = Instant::now();
+                                let job = Job { frame, sent_at };
                                 match job_tx.try_send(job) {
-                                    Ok(()) => {}
+                                    Ok(()) => stats.send.record(sent_at.elapsed()),
                                     Err(TrySendError::Full(job)) => {
                                         // Newest frame dropped; its buffer returns right here.
                                         drop(job);
@@ -328,9 +405,13 @@ impl<O: Send + 'static> FramePath<O> {
                     if let Ok(mut s) = rt_status.lock() {
                         *s = Some(status);
                     }
-                    for job in job_rx.iter() {
+                    let mut waiter = SpinThenPark::new(cfg.spin_before_park);
+                    while let Some((job, parked)) = waiter.recv(&job_rx) {
                         let now = Instant::now();
                         stats.handoff.record(now - job.sent_at);
+                        if parked {
+                            stats.handoff_parked.record(now - job.sent_at);
+                        }
                         let age = now.saturating_duration_since(job.frame.meta().host_timestamp);
                         stats.queue_age.record(age);
                         if cfg.late_after.is_some_and(|l| age > l) {
@@ -392,6 +473,7 @@ impl<O: Send + 'static> FramePath<O> {
             stats,
             camera_counters,
             rt_status,
+            acq_rt_status,
             results: res_rx,
             events: ev_rx,
             acq: Some(acq),
@@ -424,6 +506,9 @@ impl<O: Send + 'static> FramePath<O> {
         }
         if let Ok(s) = self.rt_status.lock() {
             r.realtime = s.clone();
+        }
+        if let Ok(s) = self.acq_rt_status.lock() {
+            r.realtime_acquire = s.clone();
         }
         r.elapsed_s = self.started.elapsed().as_secs_f64();
         r

@@ -557,7 +557,7 @@ fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
     // The laser: off for the whole session (a lit line would spoil the target's image).
     let laser = match &a.laser {
         Some(p) => {
-            let l = super::devices::open_laser(p)?;
+            let l = super::devices::open_laser(p, super::devices::EmulatorWiring::default())?;
             l.controller
                 .off()
                 .with_context(|| format!("switching the laser on {p} off"))?;
@@ -746,8 +746,8 @@ fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
     if let FrameSource::Camera(cam) = &mut source {
         let _ = cam.stop();
     }
-    if let Some(l) = &laser {
-        let _ = l.controller.off();
+    if let Some(l) = laser {
+        l.close()?;
     }
     let Some(wr) = writer else {
         bail!(
