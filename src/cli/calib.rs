@@ -187,6 +187,31 @@ fn resolve_target(
     bail!("no target: pass --target FILE or --checkerboard COLSxROWS --square MM (the images record none)")
 }
 
+/// Provenance of a solved calibration: target, images used, residuals, date, command and the
+/// images rejected.
+fn provenance(
+    target: String,
+    images: Vec<String>,
+    rms_px: f64,
+    per_image_rms_px: Vec<f64>,
+    date: String,
+    rejected: &[(String, String)],
+) -> Provenance {
+    Provenance {
+        source: "solved".into(),
+        target: Some(target),
+        images,
+        rms_px: Some(rms_px),
+        per_image_rms_px,
+        date,
+        command: command_line(),
+        notes: rejected
+            .iter()
+            .map(|(n, r)| format!("rejected {n}: {r}"))
+            .collect(),
+    }
+}
+
 fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
     let opts = options(&a)?;
     if a.out.exists() && !a.force {
@@ -196,58 +221,49 @@ fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
         );
     }
     let date = crate::capture::now_iso8601();
-    if let (Some(l), Some(r)) = (&a.left, &a.right) {
-        let sl = workflow::load_image_set(l)?;
-        let sr = workflow::load_image_set(r)?;
-        let (target, tdesc) = resolve_target(
-            a.target.as_deref(),
-            a.checkerboard.as_deref(),
-            a.square,
-            sl.target.as_ref(),
-        )?;
-        let rig = load_rig(a.rig.as_deref(), sl.rig.as_ref())?;
-        let (st, pairs, rejected) =
-            workflow::solve_stereo((&sl, None), (&sr, None), &target, &opts)?;
-        let full = [0, sl.size[0]];
-        return finish_stereo(
-            &a,
-            st,
-            pairs,
-            rejected,
-            sl.size,
-            (full, full),
-            rig.as_ref(),
-            tdesc,
-            date,
-        );
-    }
-    let Some(dir) = &a.images else {
-        bail!("no images: pass --images DIR, or --left DIR --right DIR");
+    // One set (a camera, or the rig's two halves), or a left and a right set.
+    let (set, right) = match (&a.left, &a.right, &a.images) {
+        (Some(l), Some(r), _) => (
+            workflow::load_image_set(l)?,
+            Some(workflow::load_image_set(r)?),
+        ),
+        (_, _, Some(dir)) => (workflow::load_image_set(dir)?, None),
+        _ => bail!("no images: pass --images DIR, or --left DIR --right DIR"),
     };
-    let set = workflow::load_image_set(dir)?;
     let (target, tdesc) = resolve_target(
         a.target.as_deref(),
         a.checkerboard.as_deref(),
         a.square,
         set.target.as_ref(),
     )?;
-    if a.split_halves {
-        let rig = load_rig(a.rig.as_deref(), set.rig.as_ref())?
+    let rig = load_rig(a.rig.as_deref(), set.rig.as_ref())?;
+    // Stereo: the second set and its columns, the columns of both, the options.
+    let stereo = if let Some(sr) = &right {
+        let full = [0, set.size[0]];
+        Some((sr, [None, None], (full, full), opts))
+    } else if a.split_halves {
+        let r = rig
+            .as_ref()
             .context("--split-halves needs the rig: pass --rig FILE (the capture records none)")?;
-        if rig.camera.width_px != set.size[0] || rig.camera.height_px != set.size[1] {
+        if r.camera.width_px != set.size[0] || r.camera.height_px != set.size[1] {
             bail!(
                 "rig `{}` has a {}x{} sensor but the images are {}x{}",
-                rig.name,
-                rig.camera.width_px,
-                rig.camera.height_px,
+                r.name,
+                r.camera.width_px,
+                r.camera.height_px,
                 set.size[0],
                 set.size[1]
             );
         }
-        let cols = workflow::split_columns(&rig);
+        let cols = workflow::split_columns(r);
         let opts = opts.shared(!a.separate_intrinsics);
+        Some((&set, [Some(cols.0), Some(cols.1)], cols, opts))
+    } else {
+        None
+    };
+    if let Some((second, [c0, c1], cols, opts)) = stereo {
         let (st, pairs, rejected) =
-            workflow::solve_stereo((&set, Some(cols.0)), (&set, Some(cols.1)), &target, &opts)?;
+            workflow::solve_stereo((&set, c0), (second, c1), &target, &opts)?;
         return finish_stereo(
             &a,
             st,
@@ -255,26 +271,21 @@ fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
             rejected,
             set.size,
             cols,
-            Some(&rig),
+            rig.as_ref(),
             tdesc,
             date,
         );
     }
     let (cal, views, rejected) = workflow::solve_mono(&set, &target, &opts)?;
     let k = cal.intrinsics;
-    let prov = Provenance {
-        source: "solved".into(),
-        target: Some(tdesc),
-        images: views.iter().map(|v| v.name.clone()).collect(),
-        rms_px: Some(cal.rms_px),
-        per_image_rms_px: cal.per_image_rms_px.clone(),
+    let prov = provenance(
+        tdesc,
+        views.iter().map(|v| v.name.clone()).collect(),
+        cal.rms_px,
+        cal.per_image_rms_px.clone(),
         date,
-        command: command_line(),
-        notes: rejected
-            .iter()
-            .map(|(n, r)| format!("rejected {n}: {r}"))
-            .collect(),
-    };
+        &rejected,
+    );
     let std: serde_json::Map<String, serde_json::Value> = crate::calib::camera::INTRINSIC_NAMES
         .iter()
         .zip(cal.std_devs)
@@ -346,19 +357,14 @@ fn finish_stereo(
     tdesc: String,
     date: String,
 ) -> anyhow::Result<()> {
-    let prov = Provenance {
-        source: "solved".into(),
-        target: Some(tdesc),
-        images: pairs.iter().map(|v| v.name.clone()).collect(),
-        rms_px: Some(st.rms_px),
-        per_image_rms_px: st.per_view_rms_px.clone(),
+    let prov = provenance(
+        tdesc,
+        pairs.iter().map(|v| v.name.clone()).collect(),
+        st.rms_px,
+        st.per_view_rms_px.clone(),
         date,
-        command: command_line(),
-        notes: rejected
-            .iter()
-            .map(|(n, r)| format!("rejected {n}: {r}"))
-            .collect(),
-    };
+        &rejected,
+    );
     let cal = workflow::build_calibration(&st, size, cols, rig, prov);
     cal.save(&a.out, a.force)?;
     let rvec = nalgebra::Rotation3::from_matrix_unchecked(st.right_from_left.r()).scaled_axis();
