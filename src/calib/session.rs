@@ -20,8 +20,9 @@ pub const DISTANCE_NAMES: [&str; 3] = ["far", "mid", "near"];
 /// Where one view of the target falls in the coverage bins.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ViewBins {
-    /// Region of the board's centroid, row-major in the [`REGION_GRID`] grid.
-    pub region: usize,
+    /// Regions the board's features fall in: bit r set for region r, row-major in the
+    /// [`REGION_GRID`] grid.
+    pub regions: u16,
     /// Tilt bin ([`TILT_NAMES`]).
     pub tilt: usize,
     /// Distance bin ([`DISTANCE_NAMES`]).
@@ -57,7 +58,7 @@ impl Default for CoverageRules {
 pub struct Coverage {
     /// Thresholds.
     pub rules: CoverageRules,
-    /// Views per region (row-major [`REGION_GRID`]^2).
+    /// Views touching each region (row-major [`REGION_GRID`]^2).
     pub regions: [usize; REGION_GRID * REGION_GRID],
     /// Views per tilt bin.
     pub tilts: [usize; TILT_BINS],
@@ -82,12 +83,18 @@ impl Coverage {
     /// True if a view in these bins fills a bin that still wants views.
     pub fn adds(&self, b: &ViewBins) -> bool {
         let n = self.rules.per_bin;
-        self.regions[b.region] < n || self.tilts[b.tilt] < n || self.distances[b.distance] < n
+        let region_wanted = (0..REGION_GRID * REGION_GRID)
+            .any(|r| b.regions & (1 << r) != 0 && self.regions[r] < n);
+        region_wanted || self.tilts[b.tilt] < n || self.distances[b.distance] < n
     }
 
     /// Counts a kept view.
     pub fn add(&mut self, b: &ViewBins) {
-        self.regions[b.region] += 1;
+        for (r, c) in self.regions.iter_mut().enumerate() {
+            if b.regions & (1 << r) != 0 {
+                *c += 1;
+            }
+        }
         self.tilts[b.tilt] += 1;
         self.distances[b.distance] += 1;
         self.views += 1;
@@ -140,7 +147,7 @@ impl Coverage {
     }
 }
 
-/// Coverage bins of a detected board: `image_points` (target order) of `object_points` (Z = 0),
+/// Coverage bins of a detected board (the regions its features fall in): `image_points` (target order) of `object_points` (Z = 0),
 /// found in the detection area `area` = [u0, v0, u1, v1] (pixels); `guess` gives the camera
 /// matrix used for the tilt (a rough focal length is enough for binning).
 pub fn view_bins(
@@ -150,18 +157,16 @@ pub fn view_bins(
     guess: &Intrinsics,
     rules: &CoverageRules,
 ) -> Option<ViewBins> {
-    let n = image_points.len() as f64;
     if image_points.len() < 4 || image_points.len() != object_points.len() {
         return None;
     }
-    let (mx, my) = image_points
-        .iter()
-        .fold((0.0, 0.0), |a, p| (a.0 + p.x / n, a.1 + p.y / n));
     let (w, h) = (area[2] - area[0], area[3] - area[1]);
     let cell = |x: f64, len: f64| {
         ((x / len * REGION_GRID as f64).floor().max(0.0) as usize).min(REGION_GRID - 1)
     };
-    let region = cell(my - area[1], h) * REGION_GRID + cell(mx - area[0], w);
+    let regions = image_points.iter().fold(0u16, |m, p| {
+        m | 1 << (cell(p.y - area[1], h) * REGION_GRID + cell(p.x - area[0], w))
+    });
     // Distance: the board's extent (bounding-box diagonal) against the area's diagonal.
     let (lo, hi) = image_points.iter().fold(
         (
@@ -218,7 +223,7 @@ pub fn view_bins(
         dir + strong
     };
     Some(ViewBins {
-        region,
+        regions,
         tilt,
         distance,
     })
@@ -238,7 +243,7 @@ mod tests {
         let tilts = [1, 3, 5, 7, 0, 2, 4, 6, 8];
         for (r, &tilt) in tilts.iter().enumerate() {
             let b = ViewBins {
-                region: r,
+                regions: 1 << r,
                 tilt,
                 distance: r % 3,
             };
@@ -247,7 +252,7 @@ mod tests {
         }
         assert!(c.enough(), "{:?}", c.summary());
         let again = ViewBins {
-            region: 4,
+            regions: 1 << 4,
             tilt: 0,
             distance: 1,
         };
@@ -288,7 +293,7 @@ mod tests {
             &CoverageRules::default(),
         )
         .expect("bins");
-        assert_eq!(b.region, 4, "centred board");
+        assert!(b.regions & (1 << 4) != 0, "centred board covers the centre");
         assert!(
             b.tilt == 5 || b.tilt == 6,
             "strong left/right tilt, got {}",
