@@ -11,6 +11,20 @@ use threadgauge::thread::params::ThreadNominal;
 use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
 use threadgauge::vision::pipeline::{Pipeline, PipelineOptions, StageTimings};
 
+/// CPU time of this thread, microseconds (robust to other processes on the machine).
+fn thread_cpu_us() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 * 1e6 + ts.tv_nsec as f64 * 1e-3
+}
+
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(|a, b| a.total_cmp(b));
     (v[v.len() / 2], v[(v.len() * 9) / 10])
@@ -223,8 +237,10 @@ fn extract_detail(pipe: &Pipeline, img: &threadgauge::capture::FrameImage) {
     // All regions in turn, as the pipeline runs them.
     let mut seq = Vec::new();
     let mut stage_sum = [0f64; 4];
+    let mut cpu = Vec::new();
     for _ in 0..runs {
         let t = Instant::now();
+        let c0 = thread_cpu_us();
         for vi in 0..2 {
             for reg in &regs.regions[vi] {
                 if reg.area_px == 0 {
@@ -245,11 +261,34 @@ fn extract_detail(pipe: &Pipeline, img: &threadgauge::capture::FrameImage) {
             }
         }
         seq.push(t.elapsed().as_secs_f64() * 1e6);
+        cpu.push(thread_cpu_us() - c0);
     }
+    let min = seq.iter().copied().fold(f64::INFINITY, f64::min);
+    let cpu_min = cpu.iter().copied().fold(f64::INFINITY, f64::min);
+    let (cpu_med, _) = stats(cpu);
     let (m, p90) = stats(seq);
     println!(
-        "all regions in turn (one extractor): median {m:.0} us, p90 {p90:.0} us; mean stages: cleanup {:.0}, filter {:.0}, link {:.0}, refine {:.0}",
+        "ours, 8 regions in turn: min {min:.0} us, median {m:.0} us, p90 {p90:.0} us; mean stages: cleanup {:.0}, filter {:.0}, link {:.0}, refine {:.0}",
         stage_sum[0], stage_sum[1], stage_sum[2], stage_sum[3]
+    );
+    println!("ours, 8 regions in turn, CPU time: min {cpu_min:.0} us, median {cpu_med:.0} us");
+    // The whole frame as one region (no regions from the geometry).
+    let full = Region::full(w, h);
+    let (mut fr, mut fc) = (Vec::new(), Vec::new());
+    for _ in 0..10 {
+        let t = Instant::now();
+        let c0 = thread_cpu_us();
+        if let Ok(l) = ex.extract(&view, &full, None) {
+            std::hint::black_box(l);
+        }
+        fr.push(t.elapsed().as_secs_f64() * 1e6);
+        fc.push(thread_cpu_us() - c0);
+    }
+    let fmin = fr.iter().copied().fold(f64::INFINITY, f64::min);
+    let (fm, _) = stats(fr);
+    let (fcm, _) = stats(fc);
+    println!(
+        "ours, whole frame as one region: min {fmin:.0} us, median {fm:.0} us, CPU median {fcm:.0} us"
     );
     let sum = |k: usize| totals.iter().map(|m| m[k]).sum::<f64>();
     println!(

@@ -1,15 +1,22 @@
 #!/usr/bin/env python3
 """OpenCV peer of threadgauge's laser-line extraction, the usual way people script it:
-Gaussian smoothing and derivatives (cv2.GaussianBlur + cv2.Sobel) over each ROI, the
+Gaussian smoothing and derivatives (cv2.GaussianBlur + cv2.Sobel) over each region, the
 Hessian's eigenvector per pixel with numpy, Steger's sub-pixel offset where the first
 directional derivative vanishes inside the pixel, a threshold on the second derivative.
-No linking (a scripted peer usually stops at the point cloud), so it does less than ours.
+No clean-up, linking or refinement (a scripted peer usually stops at the point cloud), so it
+does less than ours.
 
-Reads the frame and ROIs written by `cargo bench --bench extract` (target/extract-bench/).
-Run: python3 benches/peer/extract_opencv.py [target/extract-bench]
+Input (both written by threadgauge's benches into target/extract-bench/):
+  pipeline-frame.png + pipeline-regions.json  from `cargo bench --bench pipeline`: the twin's
+      1440x1080 reference frame and the bounding rectangles of the pipeline's own regions
+      (FaceRegions), the same pixels our extractor processes (default);
+  frame.png + rois.json                       from `cargo bench --bench extract` (synthetic
+      frame, 8 ROIs of 330x60): pass `--synthetic`.
+Run: python3 benches/peer/extract_opencv.py [--synthetic] [target/extract-bench]
 Needs: pip install opencv-python-headless numpy
 """
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -43,41 +50,57 @@ def steger_roi(img, sigma, min_strength):
     return xs + dx[ok], ys + dy[ok], -lam[ok]
 
 
+def timed(fn, iters, warm):
+    """Wall-clock min and median, process CPU-time median (all threads), microseconds."""
+    times, cpu = [], []
+    out = None
+    for it in range(iters + warm):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        t, c = (time.perf_counter() - t0) * 1e6, (time.process_time() - c0) * 1e6
+        if it >= warm:
+            times.append(t)
+            cpu.append(c)
+    times.sort()
+    cpu.sort()
+    return times[0], times[len(times) // 2], cpu[len(cpu) // 2], out
+
+
 def main():
-    d = Path(sys.argv[1] if len(sys.argv) > 1 else "target/extract-bench")
-    frame = cv2.imread(str(d / "frame.png"), cv2.IMREAD_GRAYSCALE)
-    if frame is None:
-        sys.exit(f"cannot read {d / 'frame.png'}: run `cargo bench --bench extract` first")
-    rois = json.loads((d / "rois.json").read_text())
-    fwhm = 4.0
-    sigma = max(1.2, fwhm / (2 * np.sqrt(3)))
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    synthetic = "--synthetic" in sys.argv
+    d = Path(args[0] if args else "target/extract-bench")
+    if synthetic:
+        frame_path, rois_path = d / "frame.png", d / "rois.json"
+        rois = json.loads(rois_path.read_text()) if rois_path.exists() else None
+        fwhm, sigma, low = 4.0, max(1.2, 4.0 / (2 * np.sqrt(3))), 8.0
+        what = "synthetic frame, 8 ROIs of 330x60"
+    else:
+        frame_path, rois_path = d / "pipeline-frame.png", d / "pipeline-regions.json"
+        meta = json.loads(rois_path.read_text()) if rois_path.exists() else None
+        rois = [r["rect"] for r in meta["regions"]] if meta else None
+        if meta:
+            fwhm, sigma, low = meta["fwhm_px"], meta["sigma_px"], meta["low_contrast_dn"]
+        what = "twin reference frame, the pipeline's 8 regions"
+    frame = cv2.imread(str(frame_path), cv2.IMREAD_GRAYSCALE)
+    if frame is None or rois is None:
+        bench = "extract" if synthetic else "pipeline"
+        sys.exit(f"cannot read {frame_path} / {rois_path}: run `cargo bench --bench {bench}` first")
     s = fwhm / 2.3548
-    min_strength = 8.0 * s / (s * s + sigma * sigma) ** 1.5
-    times = []
-    npts = 0
-    for it in range(120):
-        t0 = time.perf_counter()
+    min_strength = low * s / (s * s + sigma * sigma) ** 1.5
+    cv2.setNumThreads(int(os.environ.get("PEER_THREADS", "0")) or cv2.getNumThreads())
+
+    def regions():
         n = 0
         for x, y, w, h in rois:
-            u, v, _ = steger_roi(frame[y : y + h, x : x + w], sigma, min_strength)
+            u, _, _ = steger_roi(frame[y : y + h, x : x + w], sigma, min_strength)
             n += len(u)
-        t = (time.perf_counter() - t0) * 1e6
-        if it >= 20:
-            times.append(t)
-            npts = n
-    times.sort()
-    med = times[len(times) // 2]
-    p90 = times[int(0.9 * (len(times) - 1))]
-    print(f"opencv peer ({cv2.__version__}): 8 ROIs, {npts} points, median {med:.1f} us  p90 {p90:.1f} us  min {times[0]:.1f} us")
-    # Whole frame, as a scripted peer without ROIs would do it.
-    full = []
-    for it in range(15):
-        t0 = time.perf_counter()
-        steger_roi(frame, sigma, min_strength)
-        if it >= 3:
-            full.append((time.perf_counter() - t0) * 1e6)
-    full.sort()
-    print(f"opencv peer full frame: median {full[len(full) // 2]:.1f} us  min {full[0]:.1f} us")
+        return n
+
+    mn, med, cpu, npts = timed(regions, 40, 5)
+    print(f"opencv peer ({cv2.__version__}, {cv2.getNumThreads()} threads), {what}: {npts} points, min {mn:.0f} us, median {med:.0f} us, CPU median {cpu:.0f} us")
+    mn, med, cpu, _ = timed(lambda: steger_roi(frame, sigma, min_strength), 15, 3)
+    print(f"opencv peer, whole frame: min {mn:.0f} us, median {med:.0f} us, CPU median {cpu:.0f} us")
 
 
 if __name__ == "__main__":
