@@ -136,7 +136,34 @@ pub(crate) enum Src<'b, 'a, T: Sample> {
     Dense(&'b Work),
 }
 
+/// floor(x) as an integer without a libm call (x > -2^20).
+#[inline(always)]
+pub(crate) fn floor_i(x: f64) -> isize {
+    (x + 1048576.0) as isize - 1048576
+}
+
 impl<T: Sample> Src<'_, '_, T> {
+    /// Region row `j`, columns `i0 .. i0 + n` straight from the image, if that span lies
+    /// inside it and no background is subtracted.
+    #[inline]
+    pub fn direct(&self, j: isize, i0: isize, n: usize) -> Option<&[T]> {
+        match self {
+            Src::Image {
+                img,
+                bg: None,
+                x0,
+                y0,
+            } => {
+                let (x, y) = (*x0 as isize + i0, *y0 as isize + j);
+                if x < 0 || y < 0 || y >= img.height() as isize || x as usize + n > img.width() {
+                    return None;
+                }
+                img.row_slice(y as usize, x as usize, n)
+            }
+            _ => None,
+        }
+    }
+
     /// Fills `out` with region row `j`, columns `i0 .. i0 + out.len()`.
     pub fn fill(&self, j: isize, i0: isize, out: &mut [f32]) {
         let n = out.len() as isize;

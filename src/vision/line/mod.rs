@@ -187,7 +187,7 @@ impl ExtractParams {
             binarise_dn: 25.0,
             top_hat_px: None,
             dilate_px: None,
-            search_px: 2,
+            search_px: 1,
             min_area_px: 20,
             low_contrast_dn: 8.0,
             high_contrast_dn: 20.0,
@@ -470,17 +470,15 @@ fn refine_chain<T: Sample>(
     let sigma = kernels.sigma;
     let r = kernels.r;
     let (rw, rh) = (region.width, region.height);
-    let inside = |x: f64, y: f64| {
-        let (i, j) = (x.round(), y.round());
-        let m = margin as f64;
-        i >= -m && j >= -m && i < (rw + margin) as f64 && j < (rh + margin) as f64
-    };
     let sample = |x: f64, y: f64, patch: &mut Vec<f32>| -> Option<f64> {
-        if !inside(x, y) {
+        // Nearest pixel (round half up), if within the region plus the margin.
+        let (i, j) = (cleanup::floor_i(x + 0.5), cleanup::floor_i(y + 0.5));
+        let m = margin as isize;
+        if i < -m || j < -m || i >= (rw + margin) as isize || j >= (rh + margin) as isize {
             return None;
         }
         patch.resize(1, 0.0);
-        src.fill(y.round() as isize, x.round() as isize, patch);
+        src.fill(j, i, patch);
         Some(patch[0] as f64)
     };
     let mut out: Vec<LinePoint> = Vec::with_capacity(chain.len());

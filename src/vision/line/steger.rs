@@ -3,7 +3,7 @@
 //! eigenvector across the line, and the sub-pixel point where the first directional
 //! derivative vanishes inside the pixel; then an exact Newton refinement at that point.
 
-use super::cleanup::{need_set, RowRuns, Src};
+use super::cleanup::{floor_i, need_set, RowRuns, Src};
 use super::image::Sample;
 
 /// Sampled, moment-normalised Gaussian kernels g, g', g'' on -r..=r (correlation form).
@@ -325,9 +325,10 @@ pub(crate) fn jet_at<T: Sample>(
     py: f64,
     patch: &mut Vec<f32>,
 ) -> Option<[f64; 6]> {
-    let (fx, fy) = (px.floor(), py.floor());
-    let x0 = fx as isize - r as isize;
-    let y0 = fy as isize - r as isize;
+    let (ix, iy) = (floor_i(px), floor_i(py));
+    let (fx, fy) = (ix as f64, iy as f64);
+    let x0 = ix - r as isize;
+    let y0 = iy - r as isize;
     let n = 2 * r + 2;
     let m = margin as isize;
     if n > JET_MAX
@@ -343,22 +344,40 @@ pub(crate) fn jet_at<T: Sample>(
     jet_weights(sigma, r, px - fx, &mut gx[..n]);
     jet_weights(sigma, r, py - fy, &mut gy[..n]);
     patch.resize(n, 0.0);
-    let mut out = [0f64; 6];
+    // Column sums first (element-wise over the row, so it vectorises), then 6 short dots.
+    let mut c0 = [0f64; JET_MAX];
+    let mut c1 = [0f64; JET_MAX];
+    let mut c2 = [0f64; JET_MAX];
     for (b, wy) in gy.iter().enumerate().take(n) {
-        src.fill(y0 + b as isize, x0, patch);
-        let (mut h0, mut h1, mut h2) = (0f64, 0f64, 0f64);
-        for (v, wx) in patch.iter().zip(gx.iter()) {
-            let v = *v as f64;
-            h0 += v * wx[0];
-            h1 += v * wx[1];
-            h2 += v * wx[2];
+        let [w0, w1, w2] = *wy;
+        let mut add = |v: f64, a: usize| {
+            c0[a] += v * w0;
+            c1[a] += v * w1;
+            c2[a] += v * w2;
+        };
+        match src.direct(y0 + b as isize, x0, n) {
+            Some(row) => {
+                for (a, v) in row.iter().enumerate() {
+                    add(v.to_f32() as f64, a);
+                }
+            }
+            None => {
+                src.fill(y0 + b as isize, x0, patch);
+                for (a, v) in patch.iter().enumerate() {
+                    add(*v as f64, a);
+                }
+            }
         }
-        out[0] += wy[0] * h0;
-        out[1] += wy[0] * h1;
-        out[2] += wy[1] * h0;
-        out[3] += wy[0] * h2;
-        out[4] += wy[1] * h1;
-        out[5] += wy[2] * h0;
+    }
+    let mut out = [0f64; 6];
+    for a in 0..n {
+        let [g0, g1, g2] = gx[a];
+        out[0] += c0[a] * g0;
+        out[1] += c0[a] * g1;
+        out[2] += c1[a] * g0;
+        out[3] += c0[a] * g2;
+        out[4] += c1[a] * g1;
+        out[5] += c2[a] * g0;
     }
     Some(out)
 }
