@@ -114,15 +114,17 @@ pub struct RunArgs {
     pub emulator_json: Option<PathBuf>,
 }
 
+/// Enables libaravis's in-process Fake camera when asked (genicam backend).
 #[cfg(feature = "genicam")]
-fn enable_fake(fake: bool) {
+pub(super) fn enable_fake(fake: bool) {
     if fake {
         camera::genicam::enable_fake_interface();
     }
 }
 
+/// Enables libaravis's in-process Fake camera when asked (genicam backend).
 #[cfg(not(feature = "genicam"))]
-fn enable_fake(fake: bool) {
+pub(super) fn enable_fake(fake: bool) {
     if fake {
         eprintln!("warning: --fake needs the genicam feature; ignored");
     }
@@ -147,15 +149,16 @@ pub fn run_cameras(args: CamerasArgs) -> anyhow::Result<()> {
 
 /// The laser for a session: a controller on a port, or one on an emulator started here (whose
 /// events are relayed: logged as JSON lines, and its camera line wired to a camera input).
-struct Laser {
-    controller: Arc<LaserController>,
+pub(super) struct Laser {
+    /// The controller.
+    pub(super) controller: Arc<LaserController>,
     emulator: Option<Emulator>,
     relay: Option<JoinHandle<std::io::Result<()>>>,
 }
 
 /// What an emulated controller is connected to.
 #[derive(Default)]
-struct EmulatorWiring {
+pub(super) struct EmulatorWiring {
     /// Its JSON event log.
     json: Option<PathBuf>,
     /// The camera input its trigger line drives.
@@ -164,7 +167,7 @@ struct EmulatorWiring {
 
 impl Laser {
     /// Switches the laser off, closes the controller (and emulator) and ends the relay.
-    fn close(mut self) -> anyhow::Result<()> {
+    pub(super) fn close(mut self) -> anyhow::Result<()> {
         let off = self.controller.off().context("switching the laser off");
         drop(self.controller);
         drop(self.emulator.take());
@@ -177,7 +180,8 @@ impl Laser {
     }
 }
 
-fn open_laser(port: &str, wiring: EmulatorWiring) -> anyhow::Result<Laser> {
+/// Opens the laser controller on `port`, or on an emulator started here for `emulator`.
+pub(super) fn open_laser(port: &str, wiring: EmulatorWiring) -> anyhow::Result<Laser> {
     if port == "emulator" {
         let emu = Emulator::start(EmulatorConfig::default())
             .context("starting the laser controller emulator")?;
