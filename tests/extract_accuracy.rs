@@ -130,15 +130,9 @@ fn circular_arcs() {
 #[test]
 fn tooth_shaped_ripple_as_the_probe_sees_it() {
     let mut seed = 200;
-    // Flanks over 10 %, 20 %, 30 % of the period; the steepest (a 2.5 px rise over 5.5 px)
-    // is left out at FWHM 12, where it gives rms 0.071 px (sigma 3.5 px smooths the corner
-    // more than the first-order curvature correction can undo).
+    // Flanks over 10 %, 20 %, 30 % of the period; the steepest is a 2.5 px rise over 5.5 px.
     for &fwhm in &[3.0, 5.0, 8.0, 12.0] {
-        let shapes: &[(f64, f64)] = if fwhm > 10.0 {
-            &[(0.2, 2.0), (0.3, 1.5)]
-        } else {
-            &[(0.2, 2.0), (0.3, 1.5), (0.1, 2.5)]
-        };
+        let shapes: &[(f64, f64)] = &[(0.2, 2.0), (0.3, 1.5), (0.1, 2.5)];
         for &(flank, round) in shapes {
             let o = opts(330, 60, fwhm, 3.0, seed);
             seed += 1;

@@ -198,10 +198,12 @@ impl ExtractParams {
         }
     }
 
-    /// The Gaussian sigma used, pixels.
+    /// The Gaussian sigma used, pixels: Steger's w / sqrt 3 (w = FWHM / 2), kept within
+    /// [1.2, 2.5] px. The upper cap is for Gaussian laser profiles, which stay ridges under any
+    /// smoothing (Steger's bound is for bar profiles); wider smoothing only rounds tooth corners.
     pub fn sigma(&self) -> f64 {
         self.sigma_px
-            .unwrap_or_else(|| (self.line_width_px / (2.0 * 3f64.sqrt())).max(1.2))
+            .unwrap_or_else(|| (self.line_width_px / (2.0 * 3f64.sqrt())).clamp(1.2, 2.5))
     }
 
     fn validate(&self) -> Result<(), ExtractError> {
