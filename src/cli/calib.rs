@@ -588,14 +588,7 @@ fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
             a.seed,
             [t_lo, t_hi],
         );
-        let info = CameraInfo {
-            id: "sim".into(),
-            width_px: probe.width_px,
-            height_px: probe.height_px,
-            bit_depth: 8,
-            exposure_us: 1000.0,
-            gain_db: 0.0,
-        };
+        let info = crate::sim::target::sim_camera_info(&probe);
         let field = crate::sim::target::RayField::new(&probe);
         let src = FrameSource::Twin {
             field,

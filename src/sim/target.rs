@@ -242,6 +242,18 @@ pub fn convergence_point(probe: &Probe) -> (Point3<f64>, f64) {
     (p, (p - probe.left.centre()).norm())
 }
 
+/// The camera record of a twin target capture (8-bit, the probe's sensor).
+pub fn sim_camera_info(probe: &Probe) -> CameraInfo {
+    CameraInfo {
+        id: "sim".into(),
+        width_px: probe.width_px,
+        height_px: probe.height_px,
+        bit_depth: 8,
+        exposure_us: 1000.0,
+        gain_db: 0.0,
+    }
+}
+
 /// `n` varied target poses (position across the common field, tilts 28-45 deg, depth
 /// +-12 %), deterministic per seed, for a target centred on its grid.
 pub fn calibration_poses(
@@ -324,14 +336,7 @@ pub fn render_target_capture(
         source: "simulate".into(),
         created: crate::capture::now_iso8601(),
         rig: Some(rig.clone()),
-        camera: CameraInfo {
-            id: "sim".into(),
-            width_px: probe.width_px,
-            height_px: probe.height_px,
-            bit_depth: 8,
-            exposure_us: 1000.0,
-            gain_db: 0.0,
-        },
+        camera: sim_camera_info(&probe),
         thread: None,
         target: Some(target.to_toml()),
         frames: Vec::new(),
