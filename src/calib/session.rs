@@ -18,7 +18,7 @@ pub const TILT_NAMES: [&str; TILT_BINS] = [
 pub const DISTANCE_NAMES: [&str; 3] = ["far", "mid", "near"];
 
 /// Where one view of the target falls in the coverage bins.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ViewBins {
     /// Regions the board's features fall in: bit r set for region r, row-major in the
     /// [`REGION_GRID`] grid.
@@ -27,6 +27,8 @@ pub struct ViewBins {
     pub tilt: usize,
     /// Distance bin ([`DISTANCE_NAMES`]).
     pub distance: usize,
+    /// Board extent in the image (bounding-box diagonal over the area's diagonal).
+    pub size: f64,
 }
 
 /// Thresholds of the coverage bins and of "enough views".
@@ -40,6 +42,9 @@ pub struct CoverageRules {
     pub per_bin: usize,
     /// Views a session needs at least.
     pub min_views: usize,
+    /// Largest over smallest board extent that counts as depth coverage when the views
+    /// stay in one distance bin (a probe's working volume is shallow).
+    pub min_size_ratio: f64,
 }
 
 impl Default for CoverageRules {
@@ -49,6 +54,7 @@ impl Default for CoverageRules {
             strong_tilt_deg: 30.0,
             per_bin: 2,
             min_views: 12,
+            min_size_ratio: 1.2,
         }
     }
 }
@@ -66,6 +72,8 @@ pub struct Coverage {
     pub distances: [usize; 3],
     /// Views kept.
     pub views: usize,
+    /// Smallest and largest board extent kept.
+    pub size_range: Option<(f64, f64)>,
 }
 
 impl Coverage {
@@ -77,6 +85,7 @@ impl Coverage {
             tilts: [0; TILT_BINS],
             distances: [0; 3],
             views: 0,
+            size_range: None,
         }
     }
 
@@ -85,7 +94,24 @@ impl Coverage {
         let n = self.rules.per_bin;
         let region_wanted = (0..REGION_GRID * REGION_GRID)
             .any(|r| b.regions & (1 << r) != 0 && self.regions[r] < n);
-        region_wanted || self.tilts[b.tilt] < n || self.distances[b.distance] < n
+        region_wanted
+            || self.tilts[b.tilt] < n
+            || self.distances[b.distance] < n
+            || (!self.depth_covered() && self.widens_size_range(b.size))
+    }
+
+    /// True if a board of extent `size` widens the kept range by more than 5 %.
+    fn widens_size_range(&self, size: f64) -> bool {
+        match self.size_range {
+            None => true,
+            Some((lo, hi)) => size < lo / 1.05 || size > hi * 1.05,
+        }
+    }
+
+    /// Depth coverage: two distance bins, or a spread of board extents of `min_size_ratio`.
+    fn depth_covered(&self) -> bool {
+        let ratio = self.size_range.map_or(1.0, |(lo, hi)| hi / lo.max(1e-9));
+        self.distances.iter().filter(|&&c| c > 0).count() >= 2 || ratio >= self.rules.min_size_ratio
     }
 
     /// Counts a kept view.
@@ -98,10 +124,15 @@ impl Coverage {
         self.tilts[b.tilt] += 1;
         self.distances[b.distance] += 1;
         self.views += 1;
+        self.size_range = Some(match self.size_range {
+            None => (b.size, b.size),
+            Some((lo, hi)) => (lo.min(b.size), hi.max(b.size)),
+        });
     }
 
     /// Enough for a calibration: every region seen, at least five tilt bins (both axes
-    /// tilted), two distances, and the minimum number of views.
+    /// tilted), depth coverage (two distances or a spread of board sizes), and the minimum
+    /// number of views.
     pub fn enough(&self) -> bool {
         let tilts = self.tilts.iter().filter(|&&c| c > 0).count();
         let both_axes = (self.tilts[1] + self.tilts[2] + self.tilts[5] + self.tilts[6] > 0)
@@ -109,7 +140,7 @@ impl Coverage {
         self.regions.iter().all(|&c| c > 0)
             && tilts >= 5
             && both_axes
-            && self.distances.iter().filter(|&&c| c > 0).count() >= 2
+            && self.depth_covered()
             && self.views >= self.rules.min_views
     }
 
@@ -142,7 +173,12 @@ impl Coverage {
             .zip(self.distances)
             .map(|(n, c)| format!("{n} {c}"))
             .collect();
-        out.push(format!("  distance {}", dist.join(", ")));
+        let spread = self.size_range.map_or(1.0, |(lo, hi)| hi / lo.max(1e-9));
+        out.push(format!(
+            "  distance {}; board size spread x{spread:.2} (wanted x{:.2} or two distances)",
+            dist.join(", "),
+            self.rules.min_size_ratio
+        ));
         out
     }
 }
@@ -226,6 +262,7 @@ pub fn view_bins(
         regions,
         tilt,
         distance,
+        size,
     })
 }
 
@@ -246,6 +283,7 @@ mod tests {
                 regions: 1 << r,
                 tilt,
                 distance: r % 3,
+                size: 0.45,
             };
             assert!(c.adds(&b), "view {r} adds a region");
             c.add(&b);
@@ -255,8 +293,42 @@ mod tests {
             regions: 1 << 4,
             tilt: 0,
             distance: 1,
+            size: 0.45,
         };
         assert!(!c.adds(&again), "every bin full");
+    }
+
+    #[test]
+    fn a_spread_of_board_sizes_counts_as_depth_within_one_distance_bin() {
+        let rules = CoverageRules {
+            per_bin: 1,
+            min_views: 9,
+            ..CoverageRules::default()
+        };
+        let tilts = [1, 3, 5, 7, 0, 2, 4, 6, 8];
+        let fill = |sizes: &dyn Fn(usize) -> f64| {
+            let mut c = Coverage::new(rules);
+            for (r, &tilt) in tilts.iter().enumerate() {
+                c.add(&ViewBins {
+                    regions: 1 << r,
+                    tilt,
+                    distance: 1,
+                    size: sizes(r),
+                });
+            }
+            c
+        };
+        let flat = fill(&|_| 0.45);
+        assert!(!flat.enough(), "one board size is no depth coverage");
+        let probe = ViewBins {
+            regions: 1 << 4,
+            tilt: 0,
+            distance: 1,
+            size: 0.55,
+        };
+        assert!(flat.adds(&probe), "a larger board adds depth coverage");
+        let spread = fill(&|r| 0.40 + 0.01 * r as f64);
+        assert!(spread.enough(), "{:?}", spread.summary());
     }
 
     #[test]
