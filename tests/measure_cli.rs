@@ -31,6 +31,32 @@ fn simulate(cap: &std::path::Path, thread: &str, frames: &str, seed: &str, extra
 }
 
 /// Runs `threadgauge replay CAP --json --truth` and parses its JSON lines.
+/// `measure FRAME --rig RIG --calib CAP/calib.json --thread THREAD --json EXTRA...`, which must
+/// succeed; its JSON result.
+fn measure_json(
+    frame: &std::path::Path,
+    rig: &str,
+    cap: &std::path::Path,
+    thread: &str,
+    extra: &[&str],
+) -> Value {
+    let out = bin()
+        .arg("measure")
+        .arg(frame)
+        .args(["--rig", rig, "--calib"])
+        .arg(cap.join("calib.json"))
+        .args(["--thread", thread, "--json"])
+        .args(extra)
+        .output()
+        .expect("measure");
+    assert!(
+        out.status.success(),
+        "measure: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("json")
+}
+
 fn replay_json(cap: &std::path::Path) -> Vec<Value> {
     let out = bin()
         .arg("replay")
@@ -119,21 +145,8 @@ fn replay_and_measure_a_simulated_capture() {
     assert_eq!(s["verdict"], "pass");
 
     let ply = dir.path().join("p.ply");
-    let out = bin()
-        .arg("measure")
-        .arg(&good)
-        .args(["--rig", rig, "--calib"])
-        .arg(cap.join("calib.json"))
-        .args(["--thread", "api-10rd", "--json", "--ply"])
-        .arg(&ply)
-        .output()
-        .expect("measure");
-    assert!(
-        out.status.success(),
-        "measure: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    let ply_arg = ply.to_str().expect("utf-8 path");
+    let v = measure_json(&good, rig, &cap, "api-10rd", &["--ply", ply_arg]);
     assert_eq!(v["verdict"], "pass", "{v}");
     let ply_text = std::fs::read_to_string(&ply).expect("ply");
     assert!(ply_text.starts_with("ply\n"));
@@ -196,20 +209,7 @@ fn replay_buttress_with_laser_off_frames_as_background() {
     }
 
     // `measure --thread buttress` on the laser-on frame 0.
-    let out = bin()
-        .arg("measure")
-        .arg(cap.join("frames/000000.png"))
-        .args(["--rig", rig, "--calib"])
-        .arg(cap.join("calib.json"))
-        .args(["--thread", "buttress", "--json"])
-        .output()
-        .expect("measure");
-    assert!(
-        out.status.success(),
-        "measure: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    let v = measure_json(&cap.join("frames/000000.png"), rig, &cap, "buttress", &[]);
     assert_eq!(v["verdict"], "pass", "{v}");
     assert!(v["teeth"].as_u64().is_some_and(|t| t >= 2), "{v}");
 }
