@@ -245,10 +245,13 @@ fn match_directed(
     let nb = to.points.len().clamp(16, 4096);
     let width = ((tmax - tmin) / nb as f64).max(1e-15);
     let bucket = |t: f64| ((t - tmin) / width).floor();
-    for b in scratch.buckets.iter_mut() {
+    // Buckets are only ever added (never dropped), so their capacity is reused frame to frame.
+    if scratch.buckets.len() < nb {
+        scratch.buckets.resize_with(nb, Vec::new);
+    }
+    for b in scratch.buckets[..nb].iter_mut() {
         b.clear();
     }
-    scratch.buckets.resize_with(nb, Vec::new);
     scratch.piece_of.clear();
     scratch.piece_of.resize(to.points.len(), 0);
     for piece in 0..to.starts.len() {
