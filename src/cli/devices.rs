@@ -72,15 +72,9 @@ pub struct RunArgs {
     /// Laser controller port, or `emulator`.
     #[arg(long)]
     pub laser: String,
-    /// Rig file (TOML).
-    #[arg(long)]
-    pub rig: PathBuf,
-    /// Calibration file (JSON).
-    #[arg(long)]
-    pub calib: PathBuf,
-    /// Thread form measured: api-10rd or api-8rd.
-    #[arg(long, default_value = "api-10rd")]
-    pub thread: String,
+    /// Rig, calibration and thread form.
+    #[command(flatten)]
+    pub setup: super::measure::MeasureSetup,
     /// Stop after this many frames (default: run until Ctrl-C).
     #[arg(long)]
     pub frames: Option<u64>,
@@ -404,22 +398,7 @@ fn report_event(ev: &AcqEvent) {
 
 /// Runs `run`: laser on, camera free-running, every frame measured in the real-time thread.
 pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
-    let rig = crate::optics::rig::Rig::load(&args.rig)?;
-    let calib = crate::calib::model::Calibration::load(&args.calib)?;
-    let nominal = super::measure::thread_nominal(&args.thread)?;
-    let pipeline = crate::vision::pipeline::Pipeline::new(
-        &calib,
-        &rig,
-        &nominal,
-        crate::vision::pipeline::PipelineOptions::default(),
-    )
-    .with_context(|| {
-        format!(
-            "setting up the measurement for rig {} and calibration {}",
-            args.rig.display(),
-            args.calib.display()
-        )
-    })?;
+    let pipeline = args.setup.pipeline()?;
     if args.dark_every.is_some() && !args.strobe {
         bail!("--dark-every needs --strobe (the laser is switched per frame only when strobed)");
     }

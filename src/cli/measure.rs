@@ -17,6 +17,20 @@ use std::time::Instant;
 pub struct MeasureArgs {
     /// The frame (8- or 16-bit greyscale PNG).
     pub frame: PathBuf,
+    /// Rig, calibration and thread form.
+    #[command(flatten)]
+    pub setup: MeasureSetup,
+    /// Print one JSON line instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the 3D profiles (probe frame, mm) as a PLY point cloud.
+    #[arg(long)]
+    pub ply: Option<PathBuf>,
+}
+
+/// Rig, calibration and thread form of a measurement (shared by `measure` and `run`).
+#[derive(Debug, Args)]
+pub struct MeasureSetup {
     /// Rig file (hw/rigs/*.toml).
     #[arg(long)]
     pub rig: PathBuf,
@@ -26,12 +40,22 @@ pub struct MeasureArgs {
     /// Thread form: api-10rd, api-8rd or buttress.
     #[arg(long, default_value = "api-10rd")]
     pub thread: String,
-    /// Print one JSON line instead of text.
-    #[arg(long)]
-    pub json: bool,
-    /// Write the 3D profiles (probe frame, mm) as a PLY point cloud.
-    #[arg(long)]
-    pub ply: Option<PathBuf>,
+}
+
+impl MeasureSetup {
+    /// The measurement pipeline for this rig, calibration and thread.
+    pub fn pipeline(&self) -> anyhow::Result<Pipeline> {
+        let rig = Rig::load(&self.rig)?;
+        let calib = Calibration::load(&self.calib)?;
+        let nominal = thread_nominal(&self.thread)?;
+        Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default()).with_context(|| {
+            format!(
+                "setting up the measurement for rig {} and calibration {}",
+                self.rig.display(),
+                self.calib.display()
+            )
+        })
+    }
 }
 
 /// Arguments of `replay`.
@@ -173,10 +197,7 @@ pub fn frame_text(frame: u64, res: &FrameResult) -> String {
 
 /// Runs `measure`.
 pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
-    let rig = Rig::load(&args.rig)?;
-    let calib = Calibration::load(&args.calib)?;
-    let nominal = thread_nominal(&args.thread)?;
-    let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())?;
+    let mut pipe = args.setup.pipeline()?;
     let t = Instant::now();
     let img = read_frame(&args.frame)?;
     let decode_us = t.elapsed().as_secs_f64() * 1e6;
