@@ -195,6 +195,21 @@ pub fn frame_text(frame: u64, res: &FrameResult) -> String {
     s
 }
 
+/// Prints why a frame of a replay was not measured (a JSON line with `--json`); the replay
+/// goes on with the next frame.
+fn report_frame_error(json: bool, seq: u64, e: &dyn std::fmt::Display) -> std::io::Result<()> {
+    let msg = format!("frame {seq}: {e}");
+    if json {
+        writeln!(
+            std::io::stdout().lock(),
+            "{}",
+            json!({"frame": seq, "error": msg})
+        )
+    } else {
+        writeln!(std::io::stdout().lock(), "{msg}")
+    }
+}
+
 /// Runs `measure`.
 pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
     let mut pipe = args.setup.pipeline()?;
@@ -298,12 +313,7 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
         let img = match cap.read_frame(rec) {
             Ok(img) => img,
             Err(e) => {
-                let msg = format!("frame {}: {e}", rec.seq);
-                if args.json {
-                    writeln!(stdout.lock(), "{}", json!({"frame": rec.seq, "error": msg}))?;
-                } else {
-                    writeln!(stdout.lock(), "{msg}")?;
-                }
+                report_frame_error(args.json, rec.seq, &e)?;
                 results.push(None);
                 seqs.push(rec.seq);
                 continue;
@@ -339,12 +349,7 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
         let res = match pipe.measure_frame(&img) {
             Ok(r) => r,
             Err(e) => {
-                let msg = format!("frame {}: {e}", rec.seq);
-                if args.json {
-                    writeln!(stdout.lock(), "{}", json!({"frame": rec.seq, "error": msg}))?;
-                } else {
-                    writeln!(stdout.lock(), "{msg}")?;
-                }
+                report_frame_error(args.json, rec.seq, &e)?;
                 results.push(None);
                 seqs.push(rec.seq);
                 continue;

@@ -20,35 +20,28 @@ pub trait Sample: Copy + Send + Sync + 'static {
     }
 }
 
-impl Sample for u8 {
-    #[inline(always)]
-    fn to_f32(self) -> f32 {
-        self as f32
-    }
+/// Integer samples: the maximum is taken in the integer type (vectorises), then converted.
+macro_rules! integer_sample {
+    ($t:ty) => {
+        impl Sample for $t {
+            #[inline(always)]
+            fn to_f32(self) -> f32 {
+                self as f32
+            }
 
-    #[inline]
-    fn max_of(s: &[Self]) -> f32 {
-        if s.is_empty() {
-            return f32::NEG_INFINITY;
+            #[inline]
+            fn max_of(s: &[Self]) -> f32 {
+                if s.is_empty() {
+                    return f32::NEG_INFINITY;
+                }
+                s.iter().fold(0, |m: $t, &v| m.max(v)) as f32
+            }
         }
-        s.iter().fold(0u8, |m, &v| m.max(v)) as f32
-    }
+    };
 }
 
-impl Sample for u16 {
-    #[inline(always)]
-    fn to_f32(self) -> f32 {
-        self as f32
-    }
-
-    #[inline]
-    fn max_of(s: &[Self]) -> f32 {
-        if s.is_empty() {
-            return f32::NEG_INFINITY;
-        }
-        s.iter().fold(0u16, |m, &v| m.max(v)) as f32
-    }
-}
+integer_sample!(u8);
+integer_sample!(u16);
 
 impl Sample for f32 {
     #[inline(always)]
