@@ -4,9 +4,92 @@
 //! wall gives 1-2 whole teeth for the per-tooth pitch; the form fit uses every lit point.
 
 mod measure_common;
-use measure_common::{params, render_and_measure};
+use measure_common::{params, reference_rig, render_and_measure};
+use threadgauge::capture::{CentrelineTruth, View};
+use threadgauge::optics::true_calibration;
+use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::params::{combine_frames, ThreadNominal};
-use threadgauge::thread::spec::{ThreadErrors, ThreadForm};
+use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
+use threadgauge::vision::line::{LinePoint, Polyline};
+use threadgauge::vision::pipeline::{Pipeline, PipelineOptions};
+
+/// The twin's true centrelines as the extractor would deliver them: one polyline per visible
+/// run, resampled to a point every pixel of arc, `[view][face]` with view 0 = left.
+fn true_polylines(centrelines: &[CentrelineTruth]) -> [[Vec<Polyline>; 4]; 2] {
+    let mut lines: [[Vec<Polyline>; 4]; 2] = Default::default();
+    for c in centrelines {
+        let view = if c.view == View::Left { 0 } else { 1 };
+        let mut points = Vec::new();
+        let mut arc = f64::INFINITY;
+        for w in c.points_px.windows(2) {
+            arc += (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+            if arc >= 1.0 {
+                arc = 0.0;
+                points.push(LinePoint {
+                    u: w[0][0],
+                    v: w[0][1],
+                    normal: [0.0, 0.0],
+                    width_px: 0.0,
+                    strength: 1.0,
+                });
+            }
+        }
+        if points.len() >= 4 {
+            lines[view][c.face as usize % 4].push(Polyline { points });
+        }
+    }
+    lines
+}
+
+#[test]
+fn buttress_lead_is_recovered_exactly_from_the_true_centrelines() {
+    // Stages 4-6 (stereo, triangulation, wall fit) on the twin's true image centrelines of
+    // rendered buttress frames: the lead comes out exact wherever the teeth sit in the window,
+    // so the buttress lead loss of the full pipeline lies in the extracted centrelines. On the
+    // reference rig the near-radial load flank is hidden from at least one view (in the frames
+    // examined no true load-flank point survived the stereo match): the pitch rests on the
+    // stab flanks.
+    let nominal = ThreadNominal::from_spec(ThreadForm::Buttress.spec());
+    for lead in [0.0, 0.10] {
+        for (axial, off, tilt) in [(30.0, 0.0, 0.0), (31.524, 0.2, 0.1), (33.556, -0.3, -0.2)] {
+            let mut rig = reference_rig(off, tilt);
+            rig.placement.axial_position_mm = axial;
+            let errors = ThreadErrors {
+                lead_error_mm_per_in: lead,
+                ..Default::default()
+            };
+            let thread = InternalThread::new(ThreadForm::Buttress, PipeSize::Tubing2_7_8, errors)
+                .expect("thread");
+            let sim = Simulator::new(&rig, thread, SimOptions::noise_free(7)).expect("simulator");
+            let calib = true_calibration(&rig);
+            let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())
+                .expect("pipeline");
+            let (_, truth) = sim.render_frame(0, true);
+            let lines = true_polylines(&truth.centrelines);
+            let refs: [[&[Polyline]; 4]; 2] =
+                [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
+            let r = pipe.measure_polylines(&refs, 0.0, Vec::new());
+            assert_eq!(r.sections.len(), 2, "failures {:?}", r.failures);
+            let p = params(&r);
+            eprintln!(
+                "true centrelines, lead {lead} mm/in, axial {axial} mm, offset {off}, tilt {tilt}: \
+                 measured {:+.4} mm/in, walls {:?} um",
+                p.verdict.lead.deviation,
+                r.sections
+                    .iter()
+                    .flat_map(|s| s.walls.iter())
+                    .map(|w| ((w.pitch_mm - sim.thread().pitch_mm()) * 1e4).round() / 10.0)
+                    .collect::<Vec<_>>()
+            );
+            assert!(
+                (p.verdict.lead.deviation - lead).abs() < 0.005,
+                "lead {lead}: measured {} mm/in from the true centrelines",
+                p.verdict.lead.deviation
+            );
+            assert_eq!(p.verdict.lead.pass, lead == 0.0, "{:?}", p.verdict.lead);
+        }
+    }
+}
 
 #[test]
 fn buttress_single_frames_meet_the_round_thread_targets() {
@@ -81,10 +164,11 @@ fn buttress_deliberate_errors_are_caught_as_fail() {
         // A lead error of 0.10 mm/in is 0.024 mm/in (4.8 um per 5.08 mm tooth) outside the
         // tolerance, and one frame sees about two teeth per wall: the lead case takes a
         // capture of 4 frames turned 5 deg, combined. NOT MET: the buttress lead comes out
-        // about 20 % low on rendered frames (0.065-0.091 mm/in per frame for 0.10; the form fit
-        // on the twin's exact section recovers it to 0.5 um, unit test
-        // `wall_fit_recovers_buttress_from_the_twin_section`), so the capture lands at the
-        // limit and the verdict is not asserted; the measured lead error is.
+        // low here (0.065-0.091 mm/in per frame for 0.10), so the capture lands at the limit
+        // and the verdict is not asserted; the measured lead error is. Not a scale loss but
+        // placement-dependent scatter from the extracted centrelines (over 10 placements
+        // across one pitch the frames give 0.021-0.167, mean 0.095; from the true centrelines
+        // every placement gives 0.100, test above; docs/measurement.md, Buttress).
         let frames = if i == 0 { 4 } else { 1 };
         let m = render_and_measure(
             ThreadForm::Buttress,
