@@ -39,13 +39,26 @@ pub fn render_and_measure(
     frames: u64,
     rotate_deg: f64,
 ) -> Measured {
-    let rig = reference_rig(offset_mm, tilt_deg);
-    let thread = InternalThread::new(form, PipeSize::Tubing2_7_8, errors).expect("thread");
     let opts = SimOptions {
         seed,
         rotate_deg_per_frame: rotate_deg,
         ..SimOptions::default()
     };
+    render_and_measure_with(form, errors, offset_mm, tilt_deg, opts, frames)
+}
+
+/// As [`render_and_measure`] with the twin's options given in full (noise, speckle, blur,
+/// seed and the turn between frames all from `opts`).
+pub fn render_and_measure_with(
+    form: ThreadForm,
+    errors: ThreadErrors,
+    offset_mm: f64,
+    tilt_deg: f64,
+    opts: SimOptions,
+    frames: u64,
+) -> Measured {
+    let rig = reference_rig(offset_mm, tilt_deg);
+    let thread = InternalThread::new(form, PipeSize::Tubing2_7_8, errors).expect("thread");
     let sim = Simulator::new(&rig, thread, opts).expect("simulator");
     let calib = true_calibration(&rig);
     let nominal = ThreadNominal::from_spec(form.spec());
