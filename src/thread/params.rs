@@ -664,6 +664,7 @@ pub fn fit_wall(
     let mut rms = 0.0;
     let mut used = n;
     let mut cov = Matrix6::<f64>::zeros();
+    let mut outlier_lim = f64::INFINITY;
     for round in 0..2 {
         let (t, jtj) = levenberg_marquardt(&shape, scratch, &keep, th, form)?;
         th = t;
@@ -677,6 +678,7 @@ pub fn fit_wall(
         let sigma = 1.4826 * res[res.len() / 2];
         if round == 0 {
             let lim = (4.0 * sigma).max(1e-4);
+            outlier_lim = lim;
             used = 0;
             // Also leave out the points near the junctions of arcs and flanks: the centreline
             // extractor's smoothing rounds the curvature step there (it flattens the 3D profile
@@ -699,9 +701,29 @@ pub fn fit_wall(
         } else {
             let ss = res.iter().map(|r| r * r).sum::<f64>();
             rms = (ss / res.len() as f64).sqrt();
-            let dof = (res.len() as f64 - 6.0).max(1.0);
-            if let Some(inv) = jtj.try_inverse() {
-                cov = inv * (ss / dof);
+            if let Some(c) = fit_covariance(&shape, scratch, &keep, &th, &jtj) {
+                cov = c;
+            }
+        }
+    }
+
+    // Slope (round forms) from a refit over every inlier point, junction zones included: the
+    // junction bias repeats with every tooth and leaves the slope alone, while the slope's
+    // speckle error falls with the points (twin, 12 captures x 8 frames: per-section taper SD
+    // 1.07 -> 0.91 mm/m). Buttress corners are sharp and their bias differs between the load and
+    // the stab flank, so the buttress slope keeps the fit without its corners.
+    let (mut slope, mut u_slope) = (th[1], cov[(1, 1)].max(0.0).sqrt());
+    if matches!(shape.kind, Kind::Round) {
+        let keep_all: Vec<bool> = scratch
+            .iter()
+            .map(|p| residual(&shape, &th, p).abs() <= outlier_lim)
+            .collect();
+        if keep_all.iter().filter(|&&k| k).count() > used {
+            if let Ok((t2, jtj2)) = levenberg_marquardt(&shape, scratch, &keep_all, th, form) {
+                if let Some(c2) = fit_covariance(&shape, scratch, &keep_all, &t2, &jtj2) {
+                    slope = t2[1];
+                    u_slope = c2[(1, 1)].max(0.0).sqrt();
+                }
             }
         }
     }
@@ -738,7 +760,7 @@ pub fn fit_wall(
     Ok(WallFit {
         z_ref_mm: z_ref,
         centre_radius_mm: th[0],
-        slope: th[1],
+        slope,
         crest_z_mm: z_ref + z0,
         pitch_mm: th[3],
         crest_truncation_mm: crest_f,
@@ -751,9 +773,67 @@ pub fn fit_wall(
         points_used: used,
         length_mm: length,
         u_pitch_mm: cov[(3, 3)].max(0.0).sqrt(),
-        u_slope: cov[(1, 1)].max(0.0).sqrt(),
+        u_slope,
         u_height_mm: var_h.max(0.0).sqrt(),
     })
+}
+
+/// Covariance of the fitted parameters over the kept points: residual variance x (J^T J)^-1,
+/// inflated by [`residual_correlation_factor`] (neighbouring centreline points share speckle
+/// and smoothing, so they are not independent); None when J^T J is singular.
+fn fit_covariance(
+    shape: &Shape,
+    pts: &[[f64; 2]],
+    keep: &[bool],
+    th: &Params,
+    jtj: &Matrix6<f64>,
+) -> Option<Matrix6<f64>> {
+    let (ss, n) = pts
+        .iter()
+        .zip(keep)
+        .filter(|(_, &k)| k)
+        .fold((0.0, 0usize), |(s, n), (p, _)| {
+            (s + residual(shape, th, p).powi(2), n + 1)
+        });
+    let dof = (n as f64 - 6.0).max(1.0);
+    let k = residual_correlation_factor(shape, pts, keep, th);
+    jtj.try_inverse().map(|inv| inv * (ss / dof * k))
+}
+
+/// Longest lag of the residual autocorrelation summed by [`residual_correlation_factor`].
+pub const RESIDUAL_CORRELATION_MAX_LAG: usize = 40;
+
+/// Variance inflation of a least-squares estimate from residuals correlated along the wall:
+/// 1 + 2 sum of the lag autocorrelations of the residuals taken in axial order (summed while
+/// positive, up to [`RESIDUAL_CORRELATION_MAX_LAG`] points), i.e. the ratio of the points to the
+/// effective number of independent ones; at least 1.
+fn residual_correlation_factor(shape: &Shape, pts: &[[f64; 2]], keep: &[bool], th: &Params) -> f64 {
+    let mut zr: Vec<(f64, f64)> = pts
+        .iter()
+        .zip(keep)
+        .filter(|(_, &k)| k)
+        .map(|(p, _)| (p[0], residual(shape, th, p)))
+        .collect();
+    if zr.len() < 3 * RESIDUAL_CORRELATION_MAX_LAG {
+        return 1.0;
+    }
+    zr.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let n = zr.len() as f64;
+    let mean = zr.iter().map(|e| e.1).sum::<f64>() / n;
+    let e: Vec<f64> = zr.iter().map(|e| e.1 - mean).collect();
+    let c0 = e.iter().map(|x| x * x).sum::<f64>();
+    if c0 <= 0.0 {
+        return 1.0;
+    }
+    let mut sum = 0.0;
+    for lag in 1..=RESIDUAL_CORRELATION_MAX_LAG {
+        let rho = e.iter().zip(&e[lag..]).map(|(a, b)| a * b).sum::<f64>() / c0;
+        if rho <= 0.0 {
+            break;
+        }
+        sum += rho;
+    }
+    (1.0 + 2.0 * sum).max(1.0)
 }
 
 /// Damped Gauss-Newton on the six form parameters over the kept points; returns the
@@ -1123,11 +1203,16 @@ pub struct Combined {
 }
 
 /// Combines estimates `(value, standard uncertainty)` (see [`Combined`]); None when empty.
-/// Uncertainties below `u_floor` are raised to it.
+/// Uncertainties below `u_floor`, or below the median of the estimates' uncertainties, are
+/// raised to it: no estimate weighs more than a typical one, since a small u from a wall fit
+/// did not come with a small error on the twin (docs/measurement.md), while a large u (a short
+/// or sparse wall) still lowers its estimate's weight.
 pub fn combine_weighted(est: &[(f64, f64)], u_floor: f64) -> Option<Combined> {
     if est.is_empty() {
         return None;
     }
+    let mut us: Vec<f64> = est.iter().map(|e| e.1).collect();
+    let u_floor = u_floor.max(median_of(&mut us));
     let var = |u: f64| u.max(u_floor).max(1e-15).powi(2);
     let wmean = |tau2: f64| {
         let sw: f64 = est.iter().map(|e| 1.0 / (var(e.1) + tau2)).sum();
