@@ -1,30 +1,31 @@
-//! An 8-frame capture with the probe turned 5 deg between frames: the combined result beats
+//! 8-frame captures with the probe turned 5 deg between frames: the combined result beats
 //! the single frame (height <= 0.005 mm, taper <= 0.5 mm/m against the twin's truth).
+//! The wider evaluation (12 captures) is `cargo bench --bench measure_eval -- multi`.
 
 mod measure_common;
 use measure_common::{params, render_and_measure};
 use threadgauge::thread::params::ThreadNominal;
 use threadgauge::thread::spec::{ThreadErrors, ThreadForm};
 
-#[test]
-fn eight_frames_turned_5_deg_combine_to_the_targets() {
+/// Renders and measures one 8-frame capture, combines it and checks the targets.
+fn check_eight_frames(form: ThreadForm, offset_mm: f64, tilt_deg: f64, seed: u64) {
     let m = render_and_measure(
-        ThreadForm::Api10Rd,
+        form,
         ThreadErrors::default(),
-        0.3,
-        0.2,
-        21,
+        offset_mm,
+        tilt_deg,
+        seed,
         8,
         5.0,
     );
     let results: Vec<_> = m.frames.iter().map(|f| Some(params(f).clone())).collect();
-    let nominal = ThreadNominal::from_spec(ThreadForm::Api10Rd.spec());
+    let nominal = ThreadNominal::from_spec(form.spec());
     let s = threadgauge::thread::params::combine_frames(&results, &nominal).expect("summary");
     let dh = s.thread_height.value - m.truth.thread_height_mm;
     let dt = s.taper.value - m.truth.taper_mm_per_m;
     let dp = s.pitch.value - m.truth.pitch_mm;
     eprintln!(
-        "8 frames ({} used): pitch {dp:+.5} mm (u {:.5}), height {dh:+.5} mm (u {:.5}, spread {:.5}), taper {dt:+.3} mm/m (u {:.3}, spread {:.3}), rejected {:?}",
+        "{form:?} seed {seed}, 8 frames ({} used): pitch {dp:+.5} mm (u {:.5}), height {dh:+.5} mm (u {:.5}, spread {:.5}), taper {dt:+.3} mm/m (u {:.3}, spread {:.3}), rejected {:?}",
         s.used, s.pitch.u, s.thread_height.u, s.thread_height.spread, s.taper.u, s.taper.spread, s.rejected
     );
     for (i, f) in m.frames.iter().enumerate() {
@@ -42,4 +43,14 @@ fn eight_frames_turned_5_deg_combine_to_the_targets() {
     assert!(dt.abs() <= 0.5, "taper error {dt} mm/m");
     assert!(dp.abs() <= 0.002, "pitch error {dp} mm");
     assert!(s.verdict.pass);
+}
+
+#[test]
+fn eight_frames_turned_5_deg_combine_to_the_targets() {
+    check_eight_frames(ThreadForm::Api10Rd, 0.3, 0.2, 21);
+}
+
+#[test]
+fn eight_frames_of_an_8_round_thread_combine_to_the_targets() {
+    check_eight_frames(ThreadForm::Api8Rd, -0.4, -0.25, 22);
 }
