@@ -262,10 +262,10 @@ pub struct WallFit {
     pub points_used: usize,
     /// Axial extent of the points, mm.
     pub length_mm: f64,
-    /// Standard uncertainty of the pitch from the fit (residual scatter, points taken as
-    /// independent), mm.
+    /// Standard uncertainty of the pitch from the fit (residual scatter, inflated for the
+    /// residuals' correlation along the wall), mm.
     pub u_pitch_mm: f64,
-    /// Standard uncertainty of the slope from the fit, mm/mm.
+    /// Standard uncertainty of the slope from the fit (as `u_pitch_mm`), mm/mm.
     pub u_slope: f64,
     /// Standard uncertainty of the thread height from the fit, mm.
     pub u_height_mm: f64,
@@ -1243,9 +1243,9 @@ pub fn combine_weighted(est: &[(f64, f64)], u_floor: f64) -> Option<Combined> {
     })
 }
 
-/// Floors of the standard uncertainties used as weights (pitch mm, height mm, taper mm/m): the
-/// fits' formal uncertainties treat neighbouring centreline points as independent and can come
-/// out far below what a wall really gives.
+/// Floors of the standard uncertainties used as weights (pitch mm, height mm, taper mm/m): a
+/// fit's uncertainty can still come out below what a wall really gives (a short wall, few
+/// residual lags); [`combine_weighted`] also floors each u at the median u.
 pub const U_FLOOR: (f64, f64, f64) = (0.0005, 0.0005, 0.05);
 
 /// Combines section results into the frame's parameters (weighted by their uncertainties).
