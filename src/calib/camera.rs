@@ -412,33 +412,15 @@ impl LeastSquares for MonoProblem<'_> {
     }
 
     fn jacobian(&self, p: &[f64], n_res: usize) -> DMatrix<f64> {
-        let mut j = DMatrix::zeros(n_res, p.len());
-        let f0 = self.full(p);
-        let mut rp = Vec::new();
-        let mut rm = Vec::new();
-        for (col, &gi) in self.free.iter().enumerate() {
-            let h = 1e-6 * f0[gi].abs().max(1e-3);
-            let mut fp = f0.clone();
-            let mut fm = f0.clone();
-            fp[gi] += h;
-            fm[gi] -= h;
-            let views: Vec<usize> = if gi < 10 {
-                (0..self.views.len()).collect()
-            } else {
-                vec![(gi - 10) / 6]
-            };
-            for i in views {
-                rp.clear();
-                rm.clear();
-                self.view_res(&fp, i, &mut rp);
-                self.view_res(&fm, i, &mut rm);
-                let o = self.offsets[i];
-                for r in 0..rp.len() {
-                    j[(o + r, col)] = (rp[r] - rm[r]) / (2.0 * h);
-                }
-            }
-        }
-        j
+        crate::calib::lm::view_block_jacobian(
+            &self.full(p),
+            &self.free,
+            10,
+            6,
+            &self.offsets,
+            n_res,
+            |f, i, out| self.view_res(f, i, out),
+        )
     }
 }
 

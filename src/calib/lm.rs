@@ -30,6 +30,50 @@ pub trait LeastSquares {
     }
 }
 
+/// Central-difference Jacobian of a problem whose residuals come in per-view blocks: a full
+/// parameter below `n_global` touches every view, one at or above it touches only view
+/// `(index - n_global) / per_view`. `full` holds every parameter, `free` the full-vector index of
+/// each column, `offsets[i]` the first residual row of view `i`, and `view_res(f, i, out)`
+/// appends view `i`'s residuals at the full parameters `f`.
+pub fn view_block_jacobian(
+    full: &[f64],
+    free: &[usize],
+    n_global: usize,
+    per_view: usize,
+    offsets: &[usize],
+    n_res: usize,
+    view_res: impl Fn(&[f64], usize, &mut Vec<f64>),
+) -> DMatrix<f64> {
+    let n_views = offsets.len().saturating_sub(1);
+    let mut j = DMatrix::zeros(n_res, free.len());
+    let (mut rp, mut rm) = (Vec::new(), Vec::new());
+    let (mut fp, mut fm) = (full.to_vec(), full.to_vec());
+    for (col, &gi) in free.iter().enumerate() {
+        let h = 1e-6 * full[gi].abs().max(1e-3);
+        fp[gi] = full[gi] + h;
+        fm[gi] = full[gi] - h;
+        let views = if gi < n_global {
+            0..n_views
+        } else {
+            let v = (gi - n_global) / per_view;
+            v..(v + 1).min(n_views)
+        };
+        for i in views {
+            rp.clear();
+            rm.clear();
+            view_res(&fp, i, &mut rp);
+            view_res(&fm, i, &mut rm);
+            let o = offsets[i];
+            for (r, (a, b)) in rp.iter().zip(&rm).enumerate() {
+                j[(o + r, col)] = (a - b) / (2.0 * h);
+            }
+        }
+        fp[gi] = full[gi];
+        fm[gi] = full[gi];
+    }
+    j
+}
+
 /// Stopping rules of [`solve`].
 #[derive(Debug, Clone, Copy)]
 pub struct LmOptions {
