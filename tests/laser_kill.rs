@@ -163,20 +163,27 @@ fn status_command_prints_json() {
     let dir = tempfile::tempdir().unwrap();
     let link = dir.path().join("laser");
     let _emu = start_emulator(&link);
-    let out = Command::new(BIN)
-        .args(["laser", "--json", "--port"])
-        .arg(&link)
-        .arg("status")
-        .output()
-        .expect("run threadgauge laser status");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).expect("JSON status");
-    assert_eq!(v["serial"], "TG-EMU-0001");
-    assert_eq!(v["laser"], "off");
-    assert_eq!(v["interlock"], "closed");
-    assert_eq!(v["last_reason"], "boot");
+    // The spelling (`laser --port P status --json`) and the flag before the command.
+    for json_after in [true, false] {
+        let mut cmd = Command::new(BIN);
+        cmd.arg("laser");
+        if !json_after {
+            cmd.arg("--json");
+        }
+        cmd.arg("--port").arg(&link).arg("status");
+        if json_after {
+            cmd.arg("--json");
+        }
+        let out = cmd.output().expect("run threadgauge laser status");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_slice(&out.stdout).expect("JSON status");
+        assert_eq!(v["serial"], "TG-EMU-0001");
+        assert_eq!(v["laser"], "off");
+        assert_eq!(v["interlock"], "closed");
+        assert_eq!(v["last_reason"], "boot");
+    }
 }

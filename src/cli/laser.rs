@@ -17,10 +17,10 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Args)]
 pub struct LaserArgs {
     /// Serial port of the controller (device, udev symlink or pty).
-    #[arg(long, default_value = DEFAULT_PORT)]
+    #[arg(long, default_value = DEFAULT_PORT, global = true)]
     pub port: PathBuf,
     /// Print results as one JSON object per line.
-    #[arg(long)]
+    #[arg(long, global = true)]
     pub json: bool,
     /// How long to wait for the controller's HELLO banner after opening (Arduino reset), ms.
     #[arg(long, default_value_t = 2500)]
