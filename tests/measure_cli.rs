@@ -150,6 +150,24 @@ fn replay_and_measure_a_simulated_capture() {
     assert_eq!(v["verdict"], "pass", "{v}");
     let ply_text = std::fs::read_to_string(&ply).expect("ply");
     assert!(ply_text.starts_with("ply\n"));
+    // An existing PLY is kept unless --force.
+    let out = bin()
+        .arg("measure")
+        .arg(&good)
+        .args(["--rig", rig, "--calib"])
+        .arg(cap.join("calib.json"))
+        .args(["--ply", ply_arg])
+        .output()
+        .expect("measure again");
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--force"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(std::fs::read_to_string(&ply).expect("ply kept"), ply_text);
+    let v = measure_json(&good, rig, &cap, "api-10rd", &["--ply", ply_arg, "--force"]);
+    assert_eq!(v["verdict"], "pass", "{v}");
 
     // A frame of the wrong size is refused with the reason.
     let small = dir.path().join("small.png");

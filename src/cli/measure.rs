@@ -26,6 +26,9 @@ pub struct MeasureArgs {
     /// Write the 3D profiles (probe frame, mm) as a PLY point cloud.
     #[arg(long)]
     pub ply: Option<PathBuf>,
+    /// Replace an existing --ply file.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Rig, calibration and thread form of a measurement (shared by `measure` and `run`).
@@ -212,6 +215,14 @@ fn report_frame_error(json: bool, seq: u64, e: &dyn std::fmt::Display) -> std::i
 
 /// Runs `measure`.
 pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
+    if let Some(ply) = &args.ply {
+        if ply.exists() && !args.force {
+            anyhow::bail!(
+                "PLY file {} exists: refusing to overwrite it (pass --force to replace it)",
+                ply.display()
+            );
+        }
+    }
     let mut pipe = args.setup.pipeline()?;
     let t = Instant::now();
     let img = read_frame(&args.frame)?;
