@@ -186,3 +186,50 @@ fn dark_frames_every_third_become_the_background_of_the_lit_ones() {
         .count();
     assert_eq!(strobes, 2, "only the lit frames were strobed");
 }
+
+#[test]
+fn replayed_capture_loops_at_a_fixed_rate() {
+    let bin = env!("CARGO_BIN_EXE_threadgauge");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let calib = twin_calibration(bin, dir.path());
+    let cap = dir.path().join("cap");
+    let replay = format!("replay:{}", cap.display());
+    let out = Command::new(bin)
+        .args([
+            "run", "--camera", &replay, "--laser", "emulator", "--rig", RIG,
+        ])
+        .arg("--calib")
+        .arg(&calib)
+        .args(["--json", "--frames", "3", "--replay-loop", "--fps", "20"])
+        .output()
+        .expect("run runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect();
+    // A one-frame capture, looped: three results with increasing sequence numbers.
+    assert_eq!(lines.len(), 3, "{lines:?}\n{stderr}");
+    for l in &lines {
+        check_result(l);
+    }
+    let seqs: Vec<u64> = lines.iter().filter_map(|l| l["frame"].as_u64()).collect();
+    assert_eq!(seqs.len(), 3, "{lines:?}");
+    assert!(seqs.windows(2).all(|w| w[1] > w[0]), "{seqs:?}");
+    assert!(stderr.contains("acquired 3"), "{stderr}");
+
+    // Without --replay-loop the one frame is all there is.
+    let out = Command::new(bin)
+        .args([
+            "run", "--camera", &replay, "--laser", "emulator", "--rig", RIG,
+        ])
+        .arg("--calib")
+        .arg(&calib)
+        .args(["--json", "--frames", "3", "--replay-pace", "fast"])
+        .output()
+        .expect("run runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 1);
+}

@@ -106,6 +106,24 @@ pub struct RunArgs {
     /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file.
     #[arg(long)]
     pub emulator_json: Option<PathBuf>,
+    /// Replay cameras: `recorded` (at the recorded timestamps) or `fast` (as fast as the
+    /// camera is read: frames processing cannot take are dropped and counted); --fps sets a
+    /// fixed rate instead.
+    #[arg(long, value_enum, default_value_t = ReplayPace::Recorded)]
+    pub replay_pace: ReplayPace,
+    /// Replay cameras: start again from the first frame after the last (until --frames or
+    /// Ctrl-C).
+    #[arg(long)]
+    pub replay_loop: bool,
+}
+
+/// Pacing of a replayed capture in `run`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ReplayPace {
+    /// At the recorded timestamps.
+    Recorded,
+    /// As fast as the camera is read.
+    Fast,
 }
 
 /// Enables libaravis's in-process Fake camera when asked (genicam backend).
@@ -418,7 +436,15 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
         },
         (true, true) => TriggerMode::Software,
     };
-    let mut cam = camera::open(&args.camera)?;
+    let replay_options = camera::replay::ReplayOptions {
+        pacing: match args.replay_pace {
+            ReplayPace::Recorded => camera::replay::Pacing::Recorded,
+            ReplayPace::Fast => camera::replay::Pacing::AsFastAsPossible,
+        },
+        looping: args.replay_loop,
+        ..camera::replay::ReplayOptions::default()
+    };
+    let mut cam = camera::open_with(&args.camera, replay_options)?;
     let settings = cam
         .configure(&CameraConfig {
             frame_rate_hz: args.fps,

@@ -473,11 +473,19 @@ pub fn enumerate() -> Result<Vec<CameraDescriptor>, CameraError> {
 
 /// Opens a camera by id (see [`CameraId`]); replay uses [`replay::Pacing::Recorded`].
 pub fn open(id: &str) -> Result<Box<dyn Camera>, CameraError> {
+    open_with(id, replay::ReplayOptions::default())
+}
+
+/// Opens a camera by id, a replay camera with the given pacing and looping.
+pub fn open_with(
+    id: &str,
+    replay_options: replay::ReplayOptions,
+) -> Result<Box<dyn Camera>, CameraError> {
     match CameraId::parse(id)? {
         CameraId::Sim => Ok(Box::new(sim::SimCamera::new(sim::SimOptions::default())?)),
         CameraId::Replay(dir) => Ok(Box::new(replay::ReplayCamera::open(
             std::path::Path::new(&dir),
-            replay::ReplayOptions::default(),
+            replay_options,
         )?)),
         #[cfg(feature = "genicam")]
         CameraId::Genicam(dev) => Ok(Box::new(genicam::GenicamCamera::open(&dev)?)),
