@@ -2,13 +2,13 @@
 //! reference rig, api-10rd, noise 2 DN, speckle): median and p90 per stage over repeated runs.
 //! Run: `cargo bench --bench pipeline` (a few seconds after the one render).
 
-use std::path::Path;
+mod common;
+
 use std::time::Instant;
-use threadgauge::optics::rig::Rig;
 use threadgauge::optics::true_calibration;
-use threadgauge::sim::{SimOptions, Simulator};
+use threadgauge::sim::SimOptions;
 use threadgauge::thread::params::ThreadNominal;
-use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
+use threadgauge::thread::spec::{ThreadErrors, ThreadForm};
 use threadgauge::vision::pipeline::{Pipeline, PipelineOptions, StageTimings};
 
 /// CPU time of this thread, microseconds (robust to other processes on the machine).
@@ -31,39 +31,16 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 }
 
 fn main() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    let rig = match Rig::load(Path::new(path)) {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("cannot load the reference rig: {e}");
-            std::process::exit(1);
-        }
-    };
-    let thread = match InternalThread::new(
-        ThreadForm::Api10Rd,
-        PipeSize::Tubing2_7_8,
-        ThreadErrors::default(),
-    ) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("thread: {e}");
-            std::process::exit(1);
-        }
-    };
-    let sim = match Simulator::new(
+    let rig = common::reference_rig();
+    let sim = common::simulator(
         &rig,
-        thread,
+        ThreadForm::Api10Rd,
+        ThreadErrors::default(),
         SimOptions {
             seed: 5,
             ..SimOptions::default()
         },
-    ) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("simulator: {e}");
-            std::process::exit(1);
-        }
-    };
+    );
     let t = Instant::now();
     let (img, _) = sim.render_frame(0, true);
     eprintln!(

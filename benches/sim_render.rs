@@ -1,10 +1,11 @@
 //! Speed of the digital twin: one 1440x1080 reference frame (target: under 3 s on the
 //! project's 2-core machine). Run: `cargo bench --bench sim_render`.
 
+mod common;
+
 use std::time::Instant;
-use threadgauge::optics::rig::Rig;
-use threadgauge::sim::{SimOptions, Simulator};
-use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
+use threadgauge::sim::SimOptions;
+use threadgauge::thread::spec::{ThreadErrors, ThreadForm};
 
 /// CPU time of this process (user + system), seconds, from /proc/self/stat.
 fn cpu_seconds() -> Option<f64> {
@@ -16,37 +17,13 @@ fn cpu_seconds() -> Option<f64> {
 }
 
 fn main() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    let rig = match Rig::load(std::path::Path::new(path)) {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("sim_render bench: {e}");
-            std::process::exit(1);
-        }
-    };
-    let thread = match InternalThread::new(
-        ThreadForm::Api10Rd,
-        PipeSize::Tubing2_7_8,
-        ThreadErrors::default(),
-    ) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("sim_render bench: {e}");
-            std::process::exit(1);
-        }
-    };
+    let rig = common::reference_rig();
     let opts = SimOptions {
         seed: 1,
         rotate_deg_per_frame: 5.0,
         ..SimOptions::default()
     };
-    let sim = match Simulator::new(&rig, thread, opts) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("sim_render bench: {e}");
-            std::process::exit(1);
-        }
-    };
+    let sim = common::simulator(&rig, ThreadForm::Api10Rd, ThreadErrors::default(), opts);
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
