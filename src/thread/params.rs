@@ -808,26 +808,34 @@ pub const RESIDUAL_CORRELATION_MAX_LAG: usize = 40;
 /// positive, up to [`RESIDUAL_CORRELATION_MAX_LAG`] points), i.e. the ratio of the points to the
 /// effective number of independent ones; at least 1.
 fn residual_correlation_factor(shape: &Shape, pts: &[[f64; 2]], keep: &[bool], th: &Params) -> f64 {
-    let mut zr: Vec<(f64, f64)> = pts
-        .iter()
-        .zip(keep)
-        .filter(|(_, &k)| k)
-        .map(|(p, _)| (p[0], residual(shape, th, p)))
-        .collect();
+    let mut zr: Vec<(f64, f64)> = Vec::with_capacity(pts.len());
+    zr.extend(
+        pts.iter()
+            .zip(keep)
+            .filter(|(_, &k)| k)
+            .map(|(p, _)| (p[0], residual(shape, th, p))),
+    );
     if zr.len() < 3 * RESIDUAL_CORRELATION_MAX_LAG {
         return 1.0;
     }
     zr.sort_by(|a, b| a.0.total_cmp(&b.0));
     let n = zr.len() as f64;
     let mean = zr.iter().map(|e| e.1).sum::<f64>() / n;
-    let e: Vec<f64> = zr.iter().map(|e| e.1 - mean).collect();
-    let c0 = e.iter().map(|x| x * x).sum::<f64>();
+    for e in zr.iter_mut() {
+        e.1 -= mean;
+    }
+    let c0 = zr.iter().map(|x| x.1 * x.1).sum::<f64>();
     if c0 <= 0.0 {
         return 1.0;
     }
     let mut sum = 0.0;
     for lag in 1..=RESIDUAL_CORRELATION_MAX_LAG {
-        let rho = e.iter().zip(&e[lag..]).map(|(a, b)| a * b).sum::<f64>() / c0;
+        let rho = zr
+            .iter()
+            .zip(&zr[lag..])
+            .map(|(a, b)| a.1 * b.1)
+            .sum::<f64>()
+            / c0;
         if rho <= 0.0 {
             break;
         }
