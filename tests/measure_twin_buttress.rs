@@ -164,7 +164,7 @@ fn buttress_deliberate_errors_are_caught_as_fail() {
         // A lead error of 0.10 mm/in is 0.024 mm/in (4.8 um per 5.08 mm tooth) outside the
         // tolerance, and one frame sees about two teeth per wall: the lead case takes a
         // capture of 4 frames turned 5 deg, combined. NOT MET: the buttress lead comes out
-        // low here (0.065-0.091 mm/in per frame for 0.10), so the capture lands at the limit
+        // low here (0.065-0.094 mm/in per frame for 0.10), so the capture lands at the limit
         // and the verdict is not asserted; the measured lead error is. Not a scale loss but
         // placement-dependent scatter from the extracted centrelines (over 10 placements
         // across one pitch the frames give 0.021-0.167, mean 0.095; from the true centrelines
