@@ -224,3 +224,51 @@ fn residuals_are_consistent_with_the_corner_errors() {
         s.rms_px
     );
 }
+
+#[test]
+fn dot_check_with_the_solved_calibration_meets_the_paper() {
+    // The check: the calibration solved from the rendered checkerboards above, then the
+    // dot target (paper Fig. 15): at least 400 distances, mean <= 2.5 um, max <= 5 um.
+    use threadgauge::calib::target::DotGrid;
+    use threadgauge::calib::verify;
+    use threadgauge::sim::target::poses_with_tilt;
+    let rig = rig();
+    let dots = DotGrid {
+        cols: 7,
+        rows: 9,
+        pitch_mm: 2.0,
+        dot_diameter_mm: 0.8,
+        accuracy_um: Some(1.5),
+    };
+    let target = Target::Dots(dots.clone());
+    let poses = poses_with_tilt(&Probe::new(&rig), &target, 8, 21, [10.0, 25.0]);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("dots");
+    render_target_capture(
+        &rig,
+        &target,
+        &poses,
+        &TargetRenderOptions::default(),
+        500,
+        &cap,
+    )
+    .expect("render dots");
+    let set = workflow::load_image_set(&cap).expect("load dots");
+    let rep = verify::verify_dots(&set, &dots, &solved().cal).expect("verify");
+    eprintln!(
+        "solved calibration: {} distances from {} images (rejected {:?}): max {:.2} um, mean {:.2} um, rms {:.2} um",
+        rep.errors_um.len(),
+        rep.images_used.len(),
+        rep.rejected,
+        rep.max_error_um,
+        rep.mean_error_um,
+        rep.rms_error_um
+    );
+    assert!(
+        rep.errors_um.len() >= 400,
+        "{} distances",
+        rep.errors_um.len()
+    );
+    assert!(rep.mean_error_um <= 2.5, "mean {} um", rep.mean_error_um);
+    assert!(rep.max_error_um <= 5.0, "max {} um", rep.max_error_um);
+}

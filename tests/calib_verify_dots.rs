@@ -1,6 +1,7 @@
 //! The dot-target check (paper Fig. 15) on the twin: rendered dot-grid views of the reference
 //! rig, reconstructed with the twin's true calibration, every grid-adjacent distance vs nominal.
-//! (With a calibration solved from rendered checkerboards: see calib/reference/README.md.)
+//! (With a calibration solved from rendered checkerboards: tests/calib_twin.rs and
+//! calib/reference/README.md.)
 
 use threadgauge::calib::target::{DotGrid, Target};
 use threadgauge::calib::{verify, workflow};
