@@ -274,11 +274,23 @@ impl Calibration {
             path: path.to_path_buf(),
             source,
         })?;
-        let cal: Calibration =
-            serde_json::from_str(&text).map_err(|e| CalibFileError::Invalid {
+        let cal: Calibration = serde_json::from_str(&text).map_err(|e| {
+            // A single-camera result (`calib solve --images DIR`) is a different file.
+            let kind = serde_json::from_str::<serde_json::Value>(&text)
+                .ok()
+                .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(str::to_owned));
+            let message = match kind.as_deref() {
+                Some("camera") => "a single-camera calibration; this needs the probe's stereo \
+                    calibration (calib solve --images CAPTURE --split-halves, or --left DIR \
+                    --right DIR)"
+                    .to_string(),
+                _ => e.to_string(),
+            };
+            CalibFileError::Invalid {
                 path: path.to_path_buf(),
-                message: e.to_string(),
-            })?;
+                message,
+            }
+        })?;
         if cal.format_version != CALIBRATION_FORMAT_VERSION {
             return Err(CalibFileError::Invalid {
                 path: path.to_path_buf(),
