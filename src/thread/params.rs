@@ -269,6 +269,11 @@ pub struct WallFit {
     pub u_slope: f64,
     /// Standard uncertainty of the thread height from the fit, mm.
     pub u_height_mm: f64,
+    /// Kept points on the buttress load flank (0 for round forms).
+    pub load_flank_points: usize,
+    /// False when the buttress crest flat width was held (fewer than
+    /// [`MIN_LOAD_FLANK_POINTS`] load-flank points): it is then not a measurement.
+    pub crest_flat_fitted: bool,
 }
 
 impl WallFit {
@@ -403,6 +408,20 @@ impl Shape {
                 [0.0, cw, cw + h * tl, p - h * ts, p]
                     .iter()
                     .any(|c| (x - c).abs() < jx)
+            }
+        }
+    }
+
+    /// True where the point at `zeta` from a crest lies on a buttress load flank (never for
+    /// round forms).
+    fn on_load_flank(&self, zeta: f64, th: &Params) -> bool {
+        match self.kind {
+            Kind::Round => false,
+            Kind::Buttress { tl, mirror, .. } => {
+                let (p, h, cw) = (th[3], th[4], th[5]);
+                let z = if mirror { -zeta } else { zeta };
+                let x = (z + 0.5 * cw).rem_euclid(p);
+                x > cw && x < cw + h * tl
             }
         }
     }
@@ -550,6 +569,17 @@ pub const JUNCTION_EXCLUSION_MM: f64 = 0.15;
 /// load flank is only 0.08 mm wide, so a wider zone removes it and the phase weakens.
 pub const BUTTRESS_CORNER_EXCLUSION_MM: f64 = 0.03;
 
+/// Fewest kept load-flank points for the buttress crest flat width (q5) to be fitted. The
+/// width shows only in where the load flank sits against the stab flank: without the load
+/// flank (hidden from one view on the reference rig, docs/measurement.md) the phase z0 and the
+/// width move the stab flanks the same way (J^T J singular along dz0 = dcw/2), so the width is
+/// held at the first round's value and left out of the covariance; the pitch and the height
+/// do not depend on it.
+pub const MIN_LOAD_FLANK_POINTS: usize = 3;
+
+/// All six parameters fitted.
+const ALL_FREE: [bool; 6] = [true; 6];
+
 /// Parameter vector: [m, b, z0, p, q4, q5] (round: q4, q5 = crest and root arc radii;
 /// buttress: height and crest flat width).
 type Params = Vector6<f64>;
@@ -665,8 +695,10 @@ pub fn fit_wall(
     let mut used = n;
     let mut cov = Matrix6::<f64>::zeros();
     let mut outlier_lim = f64::INFINITY;
+    let mut free = ALL_FREE;
+    let mut load_points = 0;
     for round in 0..2 {
-        let (t, jtj) = levenberg_marquardt(&shape, scratch, &keep, th, form)?;
+        let (t, jtj) = levenberg_marquardt(&shape, scratch, &keep, th, form, &free)?;
         th = t;
         let mut res: Vec<f64> = scratch
             .iter()
@@ -698,12 +730,25 @@ pub fn fit_wall(
                     reason: format!("only {used} of {n} points agree with the tooth form"),
                 });
             }
+            if matches!(shape.kind, Kind::Buttress { .. }) {
+                load_points = scratch
+                    .iter()
+                    .zip(&keep)
+                    .filter(|(p, &k)| k && shape.on_load_flank(p[0] - th[2], &th))
+                    .count();
+                free[5] = load_points >= MIN_LOAD_FLANK_POINTS;
+            }
         } else {
             let ss = res.iter().map(|r| r * r).sum::<f64>();
             rms = (ss / res.len() as f64).sqrt();
-            if let Some(c) = fit_covariance(&shape, scratch, &keep, &th, &jtj) {
-                cov = c;
-            }
+            cov = fit_covariance(&shape, scratch, &keep, &th, &jtj, &free).ok_or_else(|| {
+                ParamError::FitFailed {
+                    reason: format!(
+                        "the wall's {used} points do not determine the tooth form \
+                         (singular normal matrix)"
+                    ),
+                }
+            })?;
         }
     }
 
@@ -719,8 +764,11 @@ pub fn fit_wall(
             .map(|p| residual(&shape, &th, p).abs() <= outlier_lim)
             .collect();
         if keep_all.iter().filter(|&&k| k).count() > used {
-            if let Ok((t2, jtj2)) = levenberg_marquardt(&shape, scratch, &keep_all, th, form) {
-                if let Some(c2) = fit_covariance(&shape, scratch, &keep_all, &t2, &jtj2) {
+            if let Ok((t2, jtj2)) =
+                levenberg_marquardt(&shape, scratch, &keep_all, th, form, &ALL_FREE)
+            {
+                if let Some(c2) = fit_covariance(&shape, scratch, &keep_all, &t2, &jtj2, &ALL_FREE)
+                {
                     slope = t2[1];
                     u_slope = c2[(1, 1)].max(0.0).sqrt();
                 }
@@ -775,18 +823,23 @@ pub fn fit_wall(
         u_pitch_mm: cov[(3, 3)].max(0.0).sqrt(),
         u_slope,
         u_height_mm: var_h.max(0.0).sqrt(),
+        load_flank_points: load_points,
+        crest_flat_fitted: free[5],
     })
 }
 
 /// Covariance of the fitted parameters over the kept points: residual variance x (J^T J)^-1,
 /// inflated by [`residual_correlation_factor`] (neighbouring centreline points share speckle
-/// and smoothing, so they are not independent); None when J^T J is singular.
+/// and smoothing, so they are not independent). Held parameters (`free[k]` false) are left
+/// out of the inverse and get zero (co)variance: they were not estimated. None when the normal
+/// matrix of the free parameters is singular or not positive on its diagonal.
 fn fit_covariance(
     shape: &Shape,
     pts: &[[f64; 2]],
     keep: &[bool],
     th: &Params,
     jtj: &Matrix6<f64>,
+    free: &[bool; 6],
 ) -> Option<Matrix6<f64>> {
     let (ss, n) = pts
         .iter()
@@ -795,9 +848,27 @@ fn fit_covariance(
         .fold((0.0, 0usize), |(s, n), (p, _)| {
             (s + residual(shape, th, p).powi(2), n + 1)
         });
-    let dof = (n as f64 - 6.0).max(1.0);
+    let nfree = free.iter().filter(|&&f| f).count();
+    let dof = (n as f64 - nfree as f64).max(1.0);
     let k = residual_correlation_factor(shape, pts, keep, th);
-    jtj.try_inverse().map(|inv| inv * (ss / dof * k))
+    let mut a = *jtj;
+    for i in 0..6 {
+        for j in 0..6 {
+            if !free[i] || !free[j] {
+                a[(i, j)] = if i == j { 1.0 } else { 0.0 };
+            }
+        }
+    }
+    let mut inv = a.try_inverse()?;
+    for i in 0..6 {
+        for j in 0..6 {
+            if !free[i] || !free[j] {
+                inv[(i, j)] = 0.0;
+            }
+        }
+    }
+    let ok = (0..6).all(|i| !free[i] || (inv[(i, i)].is_finite() && inv[(i, i)] > 0.0));
+    ok.then(|| inv * (ss / dof * k))
 }
 
 /// Longest lag of the residual autocorrelation summed by [`residual_correlation_factor`].
@@ -844,14 +915,16 @@ fn residual_correlation_factor(shape: &Shape, pts: &[[f64; 2]], keep: &[bool], t
     (1.0 + 2.0 * sum).max(1.0)
 }
 
-/// Damped Gauss-Newton on the six form parameters over the kept points; returns the
-/// parameters and the (weighted) normal matrix J^T J at the solution.
+/// Damped Gauss-Newton on the six form parameters over the kept points, the parameters with
+/// `free[k]` false held at their start values; returns the parameters and the (weighted)
+/// normal matrix J^T J at the solution (zero rows and columns for the held parameters).
 fn levenberg_marquardt(
     shape: &Shape,
     pts: &[[f64; 2]],
     keep: &[bool],
     mut th: Params,
     form: &ToothForm,
+    free: &[bool; 6],
 ) -> Result<(Params, Matrix6<f64>), ParamError> {
     let cost = |th: &Params| -> f64 {
         pts.iter()
@@ -867,7 +940,12 @@ fn levenberg_marquardt(
             let g = shape.value_grad(p[0] - th[2], th[3], th[4], th[5]);
             let sw = shape.weight(g[1]).sqrt();
             let f0 = th[0] + th[1] * p[0] + g[0];
-            let j = Vector6::new(1.0, p[0], -g[1], g[2], g[3], g[4]) * sw;
+            let mut j = Vector6::new(1.0, p[0], -g[1], g[2], g[3], g[4]) * sw;
+            for (jk, &f) in j.iter_mut().zip(free) {
+                if !f {
+                    *jk = 0.0;
+                }
+            }
             let r = (p[1] - f0) * sw;
             jtj += j * j.transpose();
             jtr += j * r;
@@ -883,6 +961,10 @@ fn levenberg_marquardt(
             let mut a = jtj;
             for k in 0..6 {
                 a[(k, k)] += lambda * jtj[(k, k)].max(1e-9);
+                if !free[k] {
+                    // A held parameter: its row and column are zero, its step is zero.
+                    a[(k, k)] = 1.0;
+                }
             }
             let Some(delta) = a.lu().solve(&jtr) else {
                 lambda *= 10.0;
@@ -1577,6 +1659,59 @@ mod tests {
             );
             assert!((fit.slope - 0.03125).abs() < 2e-4, "slope {}", fit.slope);
         }
+    }
+
+    /// A buttress wall without its load flank (hidden from one view on the rig): the crest
+    /// flat width is not seen, so it is held, and the pitch and height still carry a nonzero
+    /// uncertainty that covers their error.
+    #[test]
+    fn buttress_wall_without_load_flank_reports_nonzero_uncertainty() {
+        use crate::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
+        let nom = ThreadNominal::from_spec(ThreadForm::Buttress.spec());
+        let t = InternalThread::new(
+            ThreadForm::Buttress,
+            PipeSize::Tubing2_7_8,
+            ThreadErrors::default(),
+        )
+        .expect("thread");
+        let (mut sq, mut n) = (0.0, 0);
+        for seed in 0..8 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let nd = Normal::new(0.0, 0.002).expect("sigma");
+            let z0 = 20.0 + 0.6 * seed as f64;
+            let r = |z: f64| t.wall_radius_mm(z, 0.0);
+            let mut with_load = Vec::new();
+            let mut without = Vec::new();
+            for i in 0..1200 {
+                let z = z0 + 11.0 * i as f64 / 1200.0;
+                let q = [-z, r(z) + nd.sample(&mut rng)];
+                with_load.push(q);
+                // The load flank is the near-radial piece (dr/dz = 19; the stab flank 5.7).
+                if ((r(z + 1e-4) - r(z - 1e-4)) / 2e-4).abs() < 10.0 {
+                    without.push(q);
+                }
+            }
+            let full = fit_wall(&with_load, &nom.form, &mut Vec::new()).expect("fit");
+            assert!(full.crest_flat_fitted, "seed {seed}: {full:?}");
+            let fit = fit_wall(&without, &nom.form, &mut Vec::new()).expect("fit");
+            assert_eq!(fit.load_flank_points, 0, "seed {seed}");
+            assert!(!fit.crest_flat_fitted, "seed {seed}");
+            for w in [&full, &fit] {
+                assert!(
+                    w.u_pitch_mm > 1e-5 && w.u_pitch_mm < 0.01 && w.u_height_mm > 1e-5,
+                    "seed {seed}: u pitch {} height {}",
+                    w.u_pitch_mm,
+                    w.u_height_mm
+                );
+            }
+            let e = fit.pitch_mm - t.pitch_mm();
+            assert!(e.abs() < 5e-4, "seed {seed}: pitch error {e}");
+            sq += (e / fit.u_pitch_mm).powi(2);
+            n += 1;
+        }
+        // The stated u covers the error (here about 5x the error: 0.6 um against 0.1 um).
+        let z = (sq / n as f64).sqrt();
+        assert!(z < 2.0, "pitch error / u RMS {z}");
     }
 
     #[test]
