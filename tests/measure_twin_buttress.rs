@@ -8,7 +8,9 @@ use measure_common::{params, reference_rig, render_and_measure};
 use threadgauge::capture::{CentrelineTruth, View};
 use threadgauge::optics::true_calibration;
 use threadgauge::sim::{SimOptions, Simulator};
-use threadgauge::thread::params::{combine_frames, ThreadNominal};
+use threadgauge::thread::params::{
+    combine_frames, combine_weighted, lead_error_per_inch, ThreadNominal, U_FLOOR,
+};
 use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
 use threadgauge::vision::line::{LinePoint, Polyline};
 use threadgauge::vision::pipeline::{Pipeline, PipelineOptions};
@@ -208,5 +210,115 @@ fn buttress_deliberate_errors_are_caught_as_fail() {
             1 => assert!(lead && height && !taper, "taper error: {v:?}"),
             _ => assert!(lead && !height && taper, "height error: {v:?}"),
         }
+    }
+}
+
+/// Frame lead (mm/in) from the sections' walls under one way of weighting them: the section
+/// pitch from its walls that determine it (`by_wall_u`: weighted by 1/u^2, else their plain
+/// mean), the sections combined as the pipeline does ([`combine_weighted`], floored at the
+/// median u).
+fn frame_lead(
+    r: &threadgauge::vision::pipeline::FrameResult,
+    nominal_pitch: f64,
+    by_wall_u: bool,
+) -> f64 {
+    let est: Vec<(f64, f64)> = r
+        .sections
+        .iter()
+        .filter_map(|s| {
+            let walls: Vec<_> = s.walls.iter().filter(|w| w.pitch_fitted).collect();
+            let (sw, swp) = walls.iter().fold((0.0, 0.0), |(a, b), w| {
+                let wt = if by_wall_u {
+                    w.u_pitch_mm.powi(-2)
+                } else {
+                    1.0
+                };
+                (a + wt, b + wt * w.pitch_mm)
+            });
+            (sw > 0.0).then(|| (swp / sw, s.u_pitch_mm))
+        })
+        .collect();
+    combine_weighted(&est, U_FLOOR.0)
+        .map_or(f64::NAN, |c| lead_error_per_inch(c.value, nominal_pitch))
+}
+
+#[test]
+fn buttress_lead_over_placements_across_one_pitch() {
+    // Ten axial placements of the probe across one pitch (30.000-34.572 mm, seeds 100-109,
+    // default noise, one frame each), nominal and with +0.10 mm/in lead error: every wall
+    // states a nonzero pitch uncertainty, and the frame leads' scatter is printed for the
+    // pipeline's section pitch (plain mean of the two walls) and for the walls weighted by
+    // their u (docs/measurement.md, Buttress).
+    let nominal = ThreadNominal::from_spec(ThreadForm::Buttress.spec());
+    let n = 10;
+    for lead in [0.0, 0.10] {
+        let (mut plain, mut weighted) = (Vec::new(), Vec::new());
+        for k in 0..n {
+            let axial = 30.0 + 5.08 * k as f64 / n as f64;
+            let mut rig = reference_rig(0.0, 0.0);
+            rig.placement.axial_position_mm = axial;
+            let errors = ThreadErrors {
+                lead_error_mm_per_in: lead,
+                ..Default::default()
+            };
+            let thread = InternalThread::new(ThreadForm::Buttress, PipeSize::Tubing2_7_8, errors)
+                .expect("thread");
+            let opts = SimOptions {
+                seed: 100 + k as u64,
+                ..SimOptions::default()
+            };
+            let sim = Simulator::new(&rig, thread, opts).expect("simulator");
+            let calib = true_calibration(&rig);
+            let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())
+                .expect("pipeline");
+            let (img, _) = sim.render_frame(0, true);
+            let r = pipe.measure_frame(&img).expect("frame");
+            let p = params(&r);
+            let true_pitch = sim.thread().pitch_mm();
+            let mut walls = String::new();
+            for s in &r.sections {
+                for w in &s.walls {
+                    assert!(
+                        w.u_pitch_mm > 0.0 && w.u_height_mm > 0.0,
+                        "axial {axial}: wall with u = 0: {w:?}"
+                    );
+                    assert_eq!(w.pitch_fitted, w.u_pitch_mm.is_finite(), "{w:?}");
+                    walls += &format!(
+                        " {:+.1}(u {:.1}, {} stab, {} load)",
+                        (w.pitch_mm - true_pitch) * 1e3,
+                        w.u_pitch_mm * 1e3,
+                        w.stab_flanks,
+                        w.load_flank_points
+                    );
+                }
+            }
+            let (lp, lw) = (
+                frame_lead(&r, nominal.form.pitch_mm, false),
+                frame_lead(&r, nominal.form.pitch_mm, true),
+            );
+            assert!(
+                (lp - p.verdict.lead.deviation).abs() < 1e-9,
+                "{lp} vs {:?}",
+                p.verdict.lead
+            );
+            eprintln!("lead {lead} axial {axial:.3}: plain {lp:+.4} wall-u {lw:+.4} mm/in; walls um{walls}");
+            plain.push(lp);
+            weighted.push(lw);
+        }
+        let stats = |v: &[f64]| {
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            let sd = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+            let (lo, hi) = v
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                    (a.min(x), b.max(x))
+                });
+            (m, sd, lo, hi)
+        };
+        eprintln!(
+            "lead {lead}: plain mean/sd/min/max {:.4?}, wall-u {:.4?}",
+            stats(&plain),
+            stats(&weighted)
+        );
     }
 }

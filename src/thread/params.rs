@@ -271,6 +271,12 @@ pub struct WallFit {
     pub u_height_mm: f64,
     /// Kept points on the buttress load flank (0 for round forms).
     pub load_flank_points: usize,
+    /// Buttress teeth with kept stab-flank points (0 for round forms).
+    pub stab_flanks: usize,
+    /// False when the wall does not determine the pitch (a buttress wall with one stab flank
+    /// and no load flank): `pitch_mm` is then the nominal pitch, held, and `u_pitch_mm` is
+    /// infinite; the section takes its pitch from the other wall.
+    pub pitch_fitted: bool,
     /// False when the buttress crest flat width was held (fewer than
     /// [`MIN_LOAD_FLANK_POINTS`] load-flank points): it is then not a measurement.
     pub crest_flat_fitted: bool,
@@ -408,6 +414,21 @@ impl Shape {
                 [0.0, cw, cw + h * tl, p - h * ts, p]
                     .iter()
                     .any(|c| (x - c).abs() < jx)
+            }
+        }
+    }
+
+    /// Index of the tooth whose buttress stab flank holds the point at `zeta` from a crest
+    /// (None off the stab flanks and for round forms).
+    fn stab_flank_tooth(&self, zeta: f64, th: &Params) -> Option<i64> {
+        match self.kind {
+            Kind::Round => None,
+            Kind::Buttress { ts, mirror, .. } => {
+                let (p, h, cw) = (th[3], th[4], th[5]);
+                let z = if mirror { -zeta } else { zeta };
+                let u = z + 0.5 * cw;
+                let k = (u / p).floor();
+                (u - k * p > p - h * ts).then_some(k as i64)
             }
         }
     }
@@ -697,6 +718,7 @@ pub fn fit_wall(
     let mut outlier_lim = f64::INFINITY;
     let mut free = ALL_FREE;
     let mut load_points = 0;
+    let mut stab_flanks = 0;
     for round in 0..2 {
         let (t, jtj) = levenberg_marquardt(&shape, scratch, &keep, th, form, &free)?;
         th = t;
@@ -737,6 +759,20 @@ pub fn fit_wall(
                     .filter(|(p, &k)| k && shape.on_load_flank(p[0] - th[2], &th))
                     .count();
                 free[5] = load_points >= MIN_LOAD_FLANK_POINTS;
+                let mut teeth: Vec<i64> = scratch
+                    .iter()
+                    .zip(&keep)
+                    .filter(|(_, &k)| k)
+                    .filter_map(|(p, _)| shape.stab_flank_tooth(p[0] - th[2], &th))
+                    .collect();
+                teeth.sort_unstable();
+                teeth.dedup();
+                stab_flanks = teeth.len();
+                // One stab flank (and no load flank) gives a tooth position, not a spacing.
+                free[3] = stab_flanks >= 2 || load_points >= MIN_LOAD_FLANK_POINTS;
+                if !free[3] {
+                    th[3] = p0;
+                }
             }
         } else {
             let ss = res.iter().map(|r| r * r).sum::<f64>();
@@ -820,11 +856,17 @@ pub fn fit_wall(
         rms_um: rms * 1e3,
         points_used: used,
         length_mm: length,
-        u_pitch_mm: cov[(3, 3)].max(0.0).sqrt(),
+        u_pitch_mm: if free[3] {
+            cov[(3, 3)].max(0.0).sqrt()
+        } else {
+            f64::INFINITY
+        },
         u_slope,
         u_height_mm: var_h.max(0.0).sqrt(),
         load_flank_points: load_points,
+        stab_flanks,
         crest_flat_fitted: free[5],
+        pitch_fitted: free[3],
     })
 }
 
@@ -1097,6 +1139,23 @@ pub struct SectionParams {
     pub u_taper_mm_per_m: f64,
 }
 
+/// Pitch of a section and its standard uncertainty from its two walls: their plain mean, a
+/// wall that does not determine the pitch left out, infinite u when neither does. (Weighting
+/// the buttress walls by 1/u^2 of their pitch was tried and not kept: over 10 placements it cut
+/// the lead scatter by a quarter, but the single-frame pitch error rose from 1.5 to 2.1 um, a
+/// wall with a wrong pitch can carry a small u; docs/measurement.md, Buttress.)
+fn section_pitch(fa: &WallFit, fb: &WallFit) -> (f64, f64) {
+    match (fa.pitch_fitted, fb.pitch_fitted) {
+        (true, true) => (
+            0.5 * (fa.pitch_mm + fb.pitch_mm),
+            0.5 * fa.u_pitch_mm.hypot(fb.u_pitch_mm),
+        ),
+        (true, false) => (fa.pitch_mm, fa.u_pitch_mm),
+        (false, true) => (fb.pitch_mm, fb.u_pitch_mm),
+        (false, false) => (0.5 * (fa.pitch_mm + fb.pitch_mm), f64::INFINITY),
+    }
+}
+
 /// Fits one section from its two walls given in the probe frame as (z, signed distance from the
 /// probe axis along the section direction): wall A at +r, wall B at -r (both passed with r > 0).
 ///
@@ -1135,9 +1194,8 @@ pub fn fit_section(
     let mut per_tooth = fa.per_tooth_pitch_mm();
     per_tooth.extend(fb.per_tooth_pitch_mm());
     let teeth = fa.tooth_z_mm.len() + fb.tooth_z_mm.len();
-    let pitch = 0.5 * (fa.pitch_mm + fb.pitch_mm);
+    let (pitch, u_pitch) = section_pitch(&fa, &fb);
     let z_c = 0.5 * (fa.z_ref_mm + fb.z_ref_mm);
-    let u_pitch = 0.5 * fa.u_pitch_mm.hypot(fb.u_pitch_mm);
     let u_height = 0.5 * fa.u_height_mm.hypot(fb.u_height_mm);
     // taper = 2000 tan((alpha_A + alpha_B) / 2): d/d(slope) = 1000 sec^2(half) cos^2(alpha).
     let sec2 = 1.0 / half.cos().powi(2);
@@ -1346,7 +1404,15 @@ pub fn combine_sections(
     let pick = |f: fn(&SectionParams) -> (f64, f64), floor: f64| {
         combine_weighted(&sections.iter().map(|s| f(s)).collect::<Vec<_>>(), floor)
     };
-    let pitch = pick(|s| (s.pitch_mm, s.u_pitch_mm), U_FLOOR.0)?;
+    // Sections whose walls did not determine the pitch (infinite u) are left out of it.
+    let pitch = combine_weighted(
+        &sections
+            .iter()
+            .map(|s| (s.pitch_mm, s.u_pitch_mm))
+            .filter(|e| e.1.is_finite())
+            .collect::<Vec<_>>(),
+        U_FLOOR.0,
+    )?;
     let height = pick(|s| (s.thread_height_mm, s.u_thread_height_mm), U_FLOOR.1)?;
     let taper = pick(|s| (s.taper_mm_per_m, s.u_taper_mm_per_m), U_FLOOR.2)?;
     let teeth = sections.iter().map(|s| s.teeth).sum();
