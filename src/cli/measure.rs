@@ -122,6 +122,8 @@ pub fn frame_json(frame: u64, res: &FrameResult, decode_us: f64) -> Value {
                     "rms_um": w.rms_um,
                     "points": w.points_used,
                     "teeth": w.tooth_z_mm.len(),
+                    "pitch_fitted": w.pitch_fitted,
+                    "crest_flat_fitted": w.crest_flat_fitted,
                 })).collect::<Vec<_>>(),
             })
         })
