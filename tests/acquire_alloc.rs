@@ -12,8 +12,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use threadgauge::acquire::measure::MeasureProcessor;
 use threadgauge::acquire::{FramePath, NoopProcessor, Processor};
+use threadgauge::capture::{Capture, FrameImage};
 use threadgauge::driver::camera::replay::Pacing;
 use threadgauge::driver::camera::Frame;
+use threadgauge::thread::params::ThreadNominal;
+use threadgauge::thread::spec::ThreadForm;
+use threadgauge::vision::pipeline::{Pipeline, PipelineOptions, StageCounts};
 
 static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 
@@ -177,4 +181,57 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
         "the frame path around the pipeline allocated: {r}"
     );
     assert_eq!(r.acquired, r.processed + r.dropped(), "{r}");
+
+    // The same pipeline called directly on the twin's frames, split by stage.
+    let split = stage_split(&twin, 5, 20);
+    println!("real pipeline by stage, per frame: {split:?}");
+}
+
+/// Allocation counter read by the pipeline at its stage boundaries.
+fn allocations() -> u64 {
+    ALLOCATIONS.load(Ordering::SeqCst)
+}
+
+/// Per-stage allocations per frame (largest over `frames` frames after `warm_up` frames) of the
+/// reference pipeline measuring the capture's frames in turn.
+fn stage_split(cap: &std::path::Path, warm_up: usize, frames: usize) -> StageCounts {
+    let capture = Capture::open(cap).expect("open the twin capture");
+    let images: Vec<FrameImage> = capture
+        .manifest
+        .frames
+        .iter()
+        .map(|rec| capture.read_frame(rec).expect("read a twin frame"))
+        .collect();
+    let mut pipeline = reference_pipeline();
+    pipeline.set_stage_counter(Some(allocations));
+    let mut worst = StageCounts::default();
+    for k in 0..warm_up + frames {
+        let res = pipeline
+            .measure_frame(&images[k % images.len()])
+            .expect("measure a twin frame");
+        assert!(
+            res.params.is_some(),
+            "frame {k} measured: {:?}",
+            res.failures
+        );
+        if k >= warm_up {
+            let c = pipeline.stage_counts();
+            worst.extract = worst.extract.max(c.extract);
+            worst.stereo = worst.stereo.max(c.stereo);
+            worst.triangulate = worst.triangulate.max(c.triangulate);
+            worst.params = worst.params.max(c.params);
+            worst.total = worst.total.max(c.total);
+        }
+    }
+    worst
+}
+
+/// The pipeline of `acquire_support::twin_capture`: reference rig, true calibration, API
+/// 10-round 2-7/8 in tubing.
+fn reference_pipeline() -> Pipeline {
+    let rig = threadgauge::optics::rig::Rig::reference().expect("the built-in reference rig");
+    let calib = threadgauge::optics::true_calibration(&rig);
+    let nominal = ThreadNominal::from_spec(ThreadForm::Api10Rd.spec());
+    Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())
+        .expect("pipeline for the reference rig")
 }

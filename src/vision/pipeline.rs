@@ -168,6 +168,22 @@ pub struct StageTimings {
     pub total: f64,
 }
 
+/// Per-stage increments of a caller-supplied event counter over the last frame (see
+/// [`Pipeline::set_stage_counter`]); a counting global allocator makes them allocations.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct StageCounts {
+    /// Laser-line extraction of all eight regions.
+    pub extract: u64,
+    /// Undistortion and epipolar matching.
+    pub stereo: u64,
+    /// Triangulation and un-reflection.
+    pub triangulate: u64,
+    /// Pairing, tooth-form fits, sections and their combination.
+    pub params: u64,
+    /// Whole call, from entry to the returned result.
+    pub total: u64,
+}
+
 /// Result of one frame.
 #[derive(Debug, Clone, Default)]
 pub struct FrameResult {
@@ -219,6 +235,8 @@ pub struct Pipeline {
     profiles: [Vec<[f64; 3]>; 4],
     walls: [Vec<[f64; 2]>; 4],
     section_scratch: SectionScratch,
+    stage_counter: Option<fn() -> u64>,
+    stage_counts: StageCounts,
 }
 
 impl Pipeline {
@@ -282,7 +300,28 @@ impl Pipeline {
             profiles: Default::default(),
             walls: Default::default(),
             section_scratch: SectionScratch::default(),
+            stage_counter: None,
+            stage_counts: StageCounts::default(),
         }
+    }
+
+    /// Sets (or with `None` clears) an event counter read at every stage boundary of
+    /// [`Pipeline::measure_view`] and [`Pipeline::measure_polylines`]; the increments per stage
+    /// of the last frame are in [`Pipeline::stage_counts`]. Meant for a counting global
+    /// allocator (tests/acquire_alloc.rs); it must not allocate itself.
+    pub fn set_stage_counter(&mut self, counter: Option<fn() -> u64>) {
+        self.stage_counter = counter;
+        self.stage_counts = StageCounts::default();
+    }
+
+    /// Per-stage increments of the stage counter over the last frame (all zero without one).
+    pub fn stage_counts(&self) -> StageCounts {
+        self.stage_counts
+    }
+
+    /// The stage counter's current value (0 without one).
+    fn count(&self) -> u64 {
+        self.stage_counter.map_or(0, |c| c())
     }
 
     /// The regions of interest per (view, face).
@@ -366,6 +405,7 @@ impl Pipeline {
     pub fn measure_view(&mut self, view: &FrameView<'_>) -> Result<FrameResult, FrameError> {
         let [w, h] = self.check_size(view)?;
         let t0 = Instant::now();
+        let c0 = self.count();
         let mut lines = std::mem::take(&mut self.lines);
         let mut failures = Vec::new();
         let (bg8, bg16) = background_views(self.background.as_ref(), w as usize, h as usize)?;
@@ -438,10 +478,13 @@ impl Pipeline {
             return Err(e);
         }
         let extract_us = t0.elapsed().as_secs_f64() * 1e6;
+        let c1 = self.count();
         let refs: [[&[Polyline]; 4]; 2] =
             [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
         let out = self.measure_polylines(&refs, extract_us, failures);
         self.lines = lines;
+        self.stage_counts.extract = c1 - c0;
+        self.stage_counts.total = self.count() - c0;
         Ok(out)
     }
 
@@ -459,6 +502,8 @@ impl Pipeline {
         failures_so_far: Vec<FaceFailure>,
     ) -> FrameResult {
         let t0 = Instant::now();
+        let c0 = self.count();
+        let (mut c_stereo, mut c_tri) = (0, 0);
         let mut res = FrameResult {
             failures: failures_so_far,
             ..Default::default()
@@ -472,6 +517,7 @@ impl Pipeline {
                 continue;
             }
             let ts = Instant::now();
+            let cs = self.count();
             self.left.clear();
             self.right.clear();
             for pl in lines[0][face as usize] {
@@ -504,10 +550,13 @@ impl Pipeline {
                         stage: Stage::Stereo,
                         reason: e.to_string(),
                     });
+                    c_stereo += self.count() - cs;
                     continue;
                 }
             }
             let tt = Instant::now();
+            let ct = self.count();
+            c_stereo += ct - cs;
             let prof = &mut self.profiles[face as usize];
             let mut behind = 0usize;
             for m in &self.matches {
@@ -541,12 +590,14 @@ impl Pipeline {
                 });
                 prof.clear();
             }
+            c_tri += self.count() - ct;
         }
         res.timing.stereo = t_stereo;
         res.timing.triangulate = t_tri;
 
         // Sections: pair opposite walls by their measured azimuths.
         let tp = Instant::now();
+        let cp = self.count();
         let mut az = [None; 4];
         for (k, prof) in self.profiles.iter().enumerate() {
             if !prof.is_empty() {
@@ -591,6 +642,14 @@ impl Pipeline {
         res.params = combine_sections(&refs, &self.nominal);
         res.timing.params = tp.elapsed().as_secs_f64() * 1e6;
         res.timing.total = extract_us + t0.elapsed().as_secs_f64() * 1e6;
+        let end = self.count();
+        self.stage_counts = StageCounts {
+            extract: 0,
+            stereo: c_stereo,
+            triangulate: c_tri,
+            params: end - cp,
+            total: end - c0,
+        };
         res
     }
 }
