@@ -608,7 +608,7 @@ impl Pipeline {
             }
         }
         let pairs = pair_opposite(&az);
-        for (a, b) in pairs {
+        for (a, b) in pairs.into_iter().flatten() {
             let (pa, pb) = (az[a as usize], az[b as usize]);
             let (Some(phi_a), Some(phi_b)) = (pa, pb) else {
                 continue;
@@ -638,8 +638,13 @@ impl Pipeline {
                 }),
             }
         }
-        let refs: Vec<&SectionParams> = res.sections.iter().collect();
-        res.params = combine_sections(&refs, &self.nominal);
+        // At most two sections (pair_opposite): their references on the stack, not in a Vec.
+        res.params = match res.sections.as_slice() {
+            [] => combine_sections(&[], &self.nominal),
+            [a] => combine_sections(&[a], &self.nominal),
+            [a, b] => combine_sections(&[a, b], &self.nominal),
+            more => combine_sections(&more.iter().collect::<Vec<_>>(), &self.nominal),
+        };
         res.timing.params = tp.elapsed().as_secs_f64() * 1e6;
         res.timing.total = extract_us + t0.elapsed().as_secs_f64() * 1e6;
         let end = self.count();
@@ -655,13 +660,14 @@ impl Pipeline {
 }
 
 /// Pairs faces whose walls lie opposite each other (azimuths about 180 deg apart); the default
-/// pairing (0, 2), (1, 3) is used where the data cannot tell.
-fn pair_opposite(az: &[Option<f64>; 4]) -> Vec<(u8, u8)> {
+/// pairing (0, 2), (1, 3) is used where the data cannot tell. At most two pairs (four faces).
+fn pair_opposite(az: &[Option<f64>; 4]) -> [Option<(u8, u8)>; 2] {
     let opp = |a: f64, b: f64| {
         let d = (a - b).rem_euclid(std::f64::consts::TAU);
         (d - std::f64::consts::PI).abs() < 0.5
     };
-    let mut pairs = Vec::new();
+    let mut pairs = [None; 2];
+    let mut n = 0;
     let mut used = [false; 4];
     for (i, j) in [(0u8, 2u8), (1, 3), (0, 1), (0, 3), (1, 2), (2, 3)] {
         if used[i as usize] || used[j as usize] {
@@ -671,7 +677,8 @@ fn pair_opposite(az: &[Option<f64>; 4]) -> Vec<(u8, u8)> {
             if opp(a, b) {
                 used[i as usize] = true;
                 used[j as usize] = true;
-                pairs.push((i, j));
+                pairs[n] = Some((i, j));
+                n += 1;
             }
         }
     }
@@ -711,9 +718,9 @@ fn extract_all<T: crate::vision::line::Sample>(
     for (vi, name) in [(0usize, "left"), (1, "right")] {
         for face in 0..4u8 {
             let slot = &mut lines[vi][face as usize];
-            slot.clear();
             let reg = &regions.regions[vi][face as usize];
             if reg.area_px == 0 {
+                slot.clear();
                 if !failures.iter().any(|f| f.face == face) {
                     failures.push(FaceFailure {
                         face,
@@ -724,13 +731,11 @@ fn extract_all<T: crate::vision::line::Sample>(
                 continue;
             }
             let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
-            match ex.extract(view, &region, background) {
-                Ok(found) => *slot = found,
-                Err(e) => {
-                    return Err(FrameError::Extract(format!(
-                        "{name} view, face {face}: {e}"
-                    )))
-                }
+            // The last frame's lines of this region are overwritten in place (buffers reused).
+            if let Err(e) = ex.extract_into(view, &region, background, slot) {
+                return Err(FrameError::Extract(format!(
+                    "{name} view, face {face}: {e}"
+                )));
             }
             if slot.is_empty() && !failures.iter().any(|f| f.face == face) {
                 failures.push(FaceFailure {

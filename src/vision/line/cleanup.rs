@@ -75,15 +75,17 @@ impl Work {
 
     /// Subtracts the grey opening with a (2r+1)^2 square (white top-hat): keeps structures
     /// narrower than the square (laser lines), removes slowly varying background and steps.
-    pub fn top_hat(&mut self, r: usize, tmp: &mut Vec<f32>) {
+    /// `tmp` and `buf` are scratch (every sample of `buf` is written before it is read).
+    pub fn top_hat(&mut self, r: usize, tmp: &mut Vec<f32>, buf: &mut Vec<f32>) {
         let (w, h) = (self.w, self.h);
         tmp.clear();
         tmp.extend_from_slice(&self.data);
-        let mut buf = vec![0.0f32; w * h];
-        filter_rows(tmp, &mut buf, w, h, r, f32::min);
-        filter_cols(&buf, tmp, w, h, r, f32::min);
-        filter_rows(tmp, &mut buf, w, h, r, f32::max);
-        filter_cols(&buf, tmp, w, h, r, f32::max);
+        buf.resize(w * h, 0.0);
+        let buf = &mut buf[..w * h];
+        filter_rows(tmp, buf, w, h, r, f32::min);
+        filter_cols(buf, tmp, w, h, r, f32::min);
+        filter_rows(tmp, buf, w, h, r, f32::max);
+        filter_cols(buf, tmp, w, h, r, f32::max);
         for (d, o) in self.data.iter_mut().zip(tmp.iter()) {
             *d -= *o;
         }
@@ -291,6 +293,7 @@ pub(crate) struct Sparse {
     area: Vec<u32>,
     keep: Vec<bool>,
     gather: Vec<(u32, u32)>,
+    merged: Vec<(u32, u32)>,
 }
 
 /// Appends the runs of `row[i] > thr` (and mask non-zero) of region row j, skipping chunks
@@ -432,7 +435,7 @@ impl Sparse {
         let (rw, rh) = (region.width as u32, region.height);
         let r32 = r as u32;
         self.filter.clear();
-        let mut merged = Vec::new();
+        let mut merged = std::mem::take(&mut self.merged);
         let mut count = 0;
         for j in 0..rh as isize {
             self.filter.next_row();
@@ -494,6 +497,7 @@ impl Sparse {
             }
         }
         self.filter.finish();
+        self.merged = merged;
         count
     }
 }

@@ -27,9 +27,36 @@ fn octant(tx: f32, ty: f32) -> usize {
     o.rem_euclid(8) as usize
 }
 
-/// Links candidates into chains of candidate indices; seeds are candidates with strength
-/// at least `high`, every candidate (already above low) may extend a chain; `max_turn_rad`
-/// bounds the normal change between neighbours.
+/// Chains of candidate indices in one flat arena, with the linker's reusable buffers.
+#[derive(Debug, Default)]
+pub(crate) struct Chains {
+    /// Candidate indices of every chain, chain after chain.
+    idx: Vec<u32>,
+    /// Each chain's range in `idx`.
+    ranges: Vec<std::ops::Range<usize>>,
+    /// Candidate states (FREE, SUPPRESSED, IN_CHAIN).
+    used: Vec<u8>,
+    /// Seed candidates, strongest first.
+    seeds: Vec<u32>,
+    /// The two halves grown from a seed (forward, backward).
+    halves: [Vec<u32>; 2],
+}
+
+impl Chains {
+    /// Number of chains.
+    pub fn len(&self) -> usize {
+        self.ranges.len()
+    }
+
+    /// Chain `k`'s candidate indices, in order along the line.
+    pub fn chain(&self, k: usize) -> &[u32] {
+        &self.idx[self.ranges[k].clone()]
+    }
+}
+
+/// Links candidates into chains of candidate indices (replacing `chains`' content); seeds are
+/// candidates with strength at least `high`, every candidate (already above low) may extend a
+/// chain; `max_turn_rad` bounds the normal change between neighbours.
 pub(crate) fn link(
     cands: &[Candidate],
     index: &[u32],
@@ -37,17 +64,27 @@ pub(crate) fn link(
     rh: usize,
     high: f32,
     max_turn_rad: f32,
-    used: &mut Vec<u8>,
-) -> Vec<Vec<u32>> {
+    chains: &mut Chains,
+) {
+    let Chains {
+        idx,
+        ranges,
+        used,
+        seeds,
+        halves,
+    } = chains;
+    idx.clear();
+    ranges.clear();
     used.clear();
     used.resize(cands.len(), FREE);
-    let mut seeds: Vec<u32> = (0..cands.len() as u32)
-        .filter(|&c| cands[c as usize].strength >= high)
-        .collect();
-    seeds.sort_by(|&a, &b| {
+    seeds.clear();
+    seeds.extend((0..cands.len() as u32).filter(|&c| cands[c as usize].strength >= high));
+    // Strongest first, ties in index order (what a stable sort gives, without its buffer).
+    seeds.sort_unstable_by(|&a, &b| {
         cands[b as usize]
             .strength
             .total_cmp(&cands[a as usize].strength)
+            .then(a.cmp(&b))
     });
     let at = |i: i32, j: i32| -> Option<u32> {
         if i < 0 || j < 0 || i as usize >= rw || j as usize >= rh {
@@ -56,15 +93,16 @@ pub(crate) fn link(
         let v = index[j as usize * rw + i as usize];
         (v != u32::MAX).then_some(v)
     };
-    let mut chains = Vec::new();
-    for &seed in &seeds {
+    for &seed in seeds.iter() {
         if used[seed as usize] != FREE {
             continue;
         }
         used[seed as usize] = IN_CHAIN;
         suppress_across(cands, seed, &at, used);
         let s = cands[seed as usize];
-        let mut halves: [Vec<u32>; 2] = [Vec::new(), Vec::new()];
+        for h in halves.iter_mut() {
+            h.clear();
+        }
         for (h, sign) in [1.0f32, -1.0].into_iter().enumerate() {
             let mut cur = seed;
             let (mut tx, mut ty) = (-s.ny * sign, s.nx * sign);
@@ -112,13 +150,13 @@ pub(crate) fn link(
                 cur = n;
             }
         }
-        let [fwd, mut bwd] = halves;
-        bwd.reverse();
-        bwd.push(seed);
-        bwd.extend(fwd);
-        chains.push(bwd);
+        // Backward half reversed, the seed, the forward half.
+        let start = idx.len();
+        idx.extend(halves[1].iter().rev());
+        idx.push(seed);
+        idx.extend_from_slice(&halves[0]);
+        ranges.push(start..idx.len());
     }
-    chains
 }
 
 /// Marks the candidates of the same cross section as `c` (within 0.5 px along the line and
@@ -164,10 +202,11 @@ fn tangent_at_end(p: &[LinePoint], start: bool) -> (f64, f64) {
 }
 
 /// Joins polylines whose ends face each other across a gap of at most `max_gap_px`
-/// (outward end tangents and the gap direction within ~30 deg).
-pub(crate) fn bridge_gaps(mut lines: Vec<Polyline>, max_gap_px: f64) -> Vec<Polyline> {
+/// (outward end tangents and the gap direction within ~30 deg); the emptied polylines go to
+/// `spare` (their buffers are reused).
+pub(crate) fn bridge_gaps(lines: &mut Vec<Polyline>, max_gap_px: f64, spare: &mut Vec<Polyline>) {
     if max_gap_px <= 0.0 {
-        return lines;
+        return;
     }
     let cos_max = 30f64.to_radians().cos();
     loop {
@@ -204,7 +243,7 @@ pub(crate) fn bridge_gaps(mut lines: Vec<Polyline>, max_gap_px: f64) -> Vec<Poly
             }
         }
         let Some((_, a, ea, b, eb)) = best else {
-            return lines;
+            return;
         };
         let mut lb = lines.swap_remove(b);
         let la = &mut lines[a];
@@ -215,12 +254,13 @@ pub(crate) fn bridge_gaps(mut lines: Vec<Polyline>, max_gap_px: f64) -> Vec<Poly
         if !eb {
             lb.points.reverse();
         }
-        la.points.extend(lb.points);
+        la.points.extend_from_slice(&lb.points);
+        spare.push(lb);
     }
 }
 
 /// Orients each polyline along its dominant direction (increasing u if it runs more
-/// horizontally, else increasing v) and sorts by first point (v, then u).
+/// horizontally, else increasing v) and sorts by first point (v, then u), stably.
 pub(crate) fn orient_and_sort(lines: &mut [Polyline]) {
     for l in lines.iter_mut() {
         let (Some(a), Some(b)) = (l.points.first(), l.points.last()) else {
@@ -231,8 +271,16 @@ pub(crate) fn orient_and_sort(lines: &mut [Polyline]) {
             l.points.reverse();
         }
     }
-    lines.sort_by(|a, b| {
+    // Insertion sort: stable like `sort_by` without its buffer (a region holds few lines).
+    let after = |a: &Polyline, b: &Polyline| {
         let (pa, pb) = (a.points[0], b.points[0]);
-        pa.v.total_cmp(&pb.v).then(pa.u.total_cmp(&pb.u))
-    });
+        pa.v.total_cmp(&pb.v).then(pa.u.total_cmp(&pb.u)) == std::cmp::Ordering::Greater
+    };
+    for i in 1..lines.len() {
+        let mut j = i;
+        while j > 0 && after(&lines[j - 1], &lines[j]) {
+            lines.swap(j - 1, j);
+            j -= 1;
+        }
+    }
 }

@@ -10,6 +10,7 @@
 //! let params = ExtractParams::for_width(line_width_px);           // FWHM of the laser, px
 //! let mut ex = LineExtractor::new(params)?;                       // reuse across frames
 //! let lines: Vec<Polyline> = ex.extract(&view, &region, None)?;   // Some(&laser_off) subtracts it
+//! ex.extract_into(&view, &region, None, &mut lines)?;             // same, reusing `lines`' buffers
 //! let stats: &ExtractStats = ex.stats();                          // per-stage timings (us)
 //! // or one-shot: extract_lines(&view, &region, None, &params)?
 //! ```
@@ -302,12 +303,16 @@ pub struct LineExtractor {
     kernels: steger::Kernels,
     work: cleanup::Work,
     tmp_f: Vec<f32>,
+    tmp_f2: Vec<f32>,
     sparse: cleanup::Sparse,
     patch: Vec<f32>,
     fs: steger::FilterScratch,
     cands: Vec<steger::Candidate>,
     index: Vec<u32>,
-    used: Vec<u8>,
+    chains: link::Chains,
+    bias: BiasScratch,
+    /// Polylines not handed out, kept with their point buffers for the next lines.
+    spare: Vec<Polyline>,
     stats: ExtractStats,
 }
 
@@ -321,12 +326,15 @@ impl LineExtractor {
             kernels,
             work: Default::default(),
             tmp_f: Vec::new(),
+            tmp_f2: Vec::new(),
             sparse: Default::default(),
             patch: Vec::new(),
             fs: Default::default(),
             cands: Vec::new(),
             index: Vec::new(),
-            used: Vec::new(),
+            chains: Default::default(),
+            bias: Default::default(),
+            spare: Vec::new(),
             stats: Default::default(),
         })
     }
@@ -349,16 +357,25 @@ impl LineExtractor {
         region: &Region,
         background: Option<&ImageView<T>>,
     ) -> Result<Vec<Polyline>, ExtractError> {
-        region.check(img.width(), img.height())?;
-        if let Some(b) = background {
-            if b.width() != img.width() || b.height() != img.height() {
-                return Err(ExtractError::BackgroundSize {
-                    bg_width: b.width(),
-                    bg_height: b.height(),
-                    width: img.width(),
-                    height: img.height(),
-                });
-            }
+        let mut lines = Vec::new();
+        self.extract_into(img, region, background, &mut lines)?;
+        Ok(lines)
+    }
+
+    /// As [`LineExtractor::extract`], but the lines replace the content of `lines`, whose
+    /// polylines and point buffers are reused (with the extractor's spares): called per frame
+    /// with the last frame's lines it allocates nothing once the buffers have grown. On error
+    /// `lines` is left empty.
+    pub fn extract_into<T: Sample>(
+        &mut self,
+        img: &ImageView<T>,
+        region: &Region,
+        background: Option<&ImageView<T>>,
+        lines: &mut Vec<Polyline>,
+    ) -> Result<(), ExtractError> {
+        if let Err(e) = Self::check_inputs(img, region, background) {
+            self.spare.append(lines);
+            return Err(e);
         }
         let p = &self.params;
         let t0 = Instant::now();
@@ -367,7 +384,7 @@ impl LineExtractor {
         let margin = r + 3;
         let dense = if let Some(th) = p.top_hat_px {
             self.work.fill(img, background, region, margin);
-            self.work.top_hat(th, &mut self.tmp_f);
+            self.work.top_hat(th, &mut self.tmp_f, &mut self.tmp_f2);
             true
         } else {
             false
@@ -403,22 +420,29 @@ impl LineExtractor {
             &mut self.index,
         );
         let t2 = Instant::now();
-        let chains = link::link(
+        link::link(
             &self.cands,
             &self.index,
             rw,
             rh,
             high,
             (p.max_turn_deg as f32).to_radians(),
-            &mut self.used,
+            &mut self.chains,
         );
         let t3 = Instant::now();
-        let mut lines = Vec::with_capacity(chains.len());
-        for chain in &chains {
+        // Refine chain after chain into lines[kept], reusing the polylines already there
+        // (last frame's) and then the spares; a rejected one is overwritten by the next chain.
+        let mut kept = 0;
+        for k in 0..self.chains.len() {
+            let chain = self.chains.chain(k);
             if chain.len() < 2 {
                 continue;
             }
-            let pts = refine_chain(
+            if kept == lines.len() {
+                lines.push(self.spare.pop().unwrap_or_default());
+            }
+            let pl = &mut lines[kept];
+            refine_chain(
                 &src,
                 &self.cands,
                 &self.kernels,
@@ -427,19 +451,29 @@ impl LineExtractor {
                 region,
                 margin,
                 &mut self.patch,
+                &mut self.bias,
+                &mut pl.points,
             );
-            let pl = Polyline { points: pts };
             if pl.points.len() >= 2 && pl.length_px() >= 0.5 * p.min_length_px.min(4.0) {
-                lines.push(pl);
+                kept += 1;
             }
         }
+        self.spare.extend(lines.drain(kept..));
         // Back to all-empty for the next call.
         for c in &self.cands {
             self.index[c.j as usize * rw + c.i as usize] = u32::MAX;
         }
-        let mut lines = link::bridge_gaps(lines, p.max_gap_px);
-        lines.retain(|l| l.length_px() >= p.min_length_px);
-        link::orient_and_sort(&mut lines);
+        link::bridge_gaps(lines, p.max_gap_px, &mut self.spare);
+        // Drop the short ones in order (as `retain`), keeping their buffers.
+        let mut i = 0;
+        while i < lines.len() {
+            if lines[i].length_px() >= p.min_length_px {
+                i += 1;
+            } else {
+                self.spare.push(lines.remove(i));
+            }
+        }
+        link::orient_and_sort(lines);
         let t4 = Instant::now();
         let us = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e6;
         self.stats = ExtractStats {
@@ -452,12 +486,41 @@ impl LineExtractor {
             candidates: self.cands.len(),
             dropped_components: dropped,
         };
-        Ok(lines)
+        Ok(())
+    }
+
+    /// The region inside the image and the background of the image's size.
+    fn check_inputs<T: Sample>(
+        img: &ImageView<T>,
+        region: &Region,
+        background: Option<&ImageView<T>>,
+    ) -> Result<(), ExtractError> {
+        region.check(img.width(), img.height())?;
+        if let Some(b) = background {
+            if b.width() != img.width() || b.height() != img.height() {
+                return Err(ExtractError::BackgroundSize {
+                    bg_width: b.width(),
+                    bg_height: b.height(),
+                    width: img.width(),
+                    height: img.height(),
+                });
+            }
+        }
+        Ok(())
     }
 }
 
+/// Reusable buffers of the curvature-bias correction.
+#[derive(Debug, Default)]
+struct BiasScratch {
+    /// The uncorrected points (u, v).
+    orig: Vec<(f64, f64)>,
+    /// Arc length at each point.
+    s: Vec<f64>,
+}
+
 /// Exact Newton refinement of each chain point, width, strength, curvature-bias correction;
-/// returns image-coordinate points.
+/// replaces `out`'s content with the image-coordinate points.
 #[allow(clippy::too_many_arguments)]
 fn refine_chain<T: Sample>(
     src: &cleanup::Src<'_, '_, T>,
@@ -468,7 +531,9 @@ fn refine_chain<T: Sample>(
     region: &Region,
     margin: usize,
     patch: &mut Vec<f32>,
-) -> Vec<LinePoint> {
+    bias: &mut BiasScratch,
+    out: &mut Vec<LinePoint>,
+) {
     let sigma = kernels.sigma;
     let r = kernels.r;
     let (rw, rh) = (region.width, region.height);
@@ -483,7 +548,7 @@ fn refine_chain<T: Sample>(
         src.fill(j, i, patch);
         Some(patch[0] as f64)
     };
-    let mut out: Vec<LinePoint> = Vec::with_capacity(chain.len());
+    out.clear();
     for &ci in chain {
         let c = cands[ci as usize];
         let (mut px, mut py) = (c.x as f64, c.y as f64);
@@ -536,9 +601,8 @@ fn refine_chain<T: Sample>(
         });
     }
     if bias_correction {
-        correct_curvature_bias(&mut out, sigma);
+        correct_curvature_bias(out, sigma, bias);
     }
-    out
 }
 
 /// Curvature-bias correction. Smoothing a line of curvature kappa with a Gaussian of sigma
@@ -546,15 +610,18 @@ fn refine_chain<T: Sample>(
 /// (first order in kappa; the 2D smoothing exp(sigma^2/2 Laplacian) in polar coordinates
 /// adds (sigma^2 / 2R) d/dr to the 1D-smoothed profile). The ridge is moved back by that,
 /// with kappa from a local quadratic fit over +-max(2 sigma, 3) px of arc.
-fn correct_curvature_bias(pts: &mut [LinePoint], sigma: f64) {
+fn correct_curvature_bias(pts: &mut [LinePoint], sigma: f64, scratch: &mut BiasScratch) {
     let n = pts.len();
     if n < 5 {
         return;
     }
     let half = (2.0 * sigma).max(3.0);
-    let orig: Vec<(f64, f64)> = pts.iter().map(|p| (p.u, p.v)).collect();
+    let BiasScratch { orig, s } = scratch;
+    orig.clear();
+    orig.extend(pts.iter().map(|p| (p.u, p.v)));
     // Arc length.
-    let mut s = vec![0.0; n];
+    s.clear();
+    s.resize(n, 0.0);
     for i in 1..n {
         s[i] = s[i - 1]
             + ((orig[i].0 - orig[i - 1].0).powi(2) + (orig[i].1 - orig[i - 1].1).powi(2)).sqrt();
