@@ -1,7 +1,9 @@
 //! Allocations per frame in steady state on the frame path (pool → channel → processing
 //! thread → results channel), counted by a global allocator that counts every allocation of
 //! this test binary: with a do-nothing processor and with the real measurement pipeline
-//! measuring each pooled frame in place (`MeasureProcessor`, `Pipeline::measure_view`).
+//! measuring each pooled frame in place (`MeasureProcessor`, `Pipeline::measure_view`), then
+//! that pipeline called directly with its allocations split by stage
+//! (`Pipeline::set_stage_counter`).
 //! One test only, so no other test's allocations fall into the counted window.
 
 mod acquire_support;
@@ -17,7 +19,7 @@ use threadgauge::driver::camera::replay::Pacing;
 use threadgauge::driver::camera::Frame;
 use threadgauge::thread::params::ThreadNominal;
 use threadgauge::thread::spec::ThreadForm;
-use threadgauge::vision::pipeline::{Pipeline, PipelineOptions, StageCounts};
+use threadgauge::vision::pipeline::{FrameView, Pipeline, PipelineOptions, StageCounts};
 
 static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 
@@ -182,19 +184,62 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
     );
     assert_eq!(r.acquired, r.processed + r.dropped(), "{r}");
 
-    // The same pipeline called directly on the twin's frames, split by stage.
+    assert!(
+        inside <= PIPELINE_BOUND * frames,
+        "the real pipeline allocated {inside} times over {frames} frames in steady state, more \
+         than {PIPELINE_BOUND} per frame"
+    );
+
+    // The same pipeline called directly on the twin's frames, split by stage, without and
+    // with a laser-off background (a uniform 3 DN frame, replaced twice).
     let split = stage_split(&twin, 5, 20);
-    println!("real pipeline by stage, per frame: {split:?}");
+    println!(
+        "real pipeline by stage, most per frame: without background {:?}; with background {:?}; \
+         replacing the background: {} allocations",
+        split.plain, split.background, split.background_reset
+    );
+    for (what, c) in [("without", split.plain), ("with", split.background)] {
+        assert_eq!(
+            (c.extract, c.stereo, c.triangulate),
+            (0, 0, 0),
+            "extraction, stereo and triangulation allocate nothing per frame in steady state \
+             ({what} background): {c:?}"
+        );
+        assert!(
+            c.total <= PIPELINE_BOUND,
+            "pipeline allocations per frame ({what} background) above {PIPELINE_BOUND}: {c:?}"
+        );
+    }
+    assert_eq!(
+        split.background_reset, 0,
+        "a new laser-off background of the same size reuses the pipeline's copy"
+    );
 }
+
+/// Allocations per frame the real pipeline may make in steady state: none in extraction,
+/// stereo and triangulation; in the parameter stage those of the thread fits
+/// (src/thread/params.rs: 53 per section in `fit_section`, 6 in `combine_sections` when this
+/// bound was set) and the `sections` Vec of the result handed out with each frame: 113.
+const PIPELINE_BOUND: u64 = 120;
 
 /// Allocation counter read by the pipeline at its stage boundaries.
 fn allocations() -> u64 {
     ALLOCATIONS.load(Ordering::SeqCst)
 }
 
+/// What [`stage_split`] counted.
+struct Split {
+    /// Most allocations per frame by stage, no background.
+    plain: StageCounts,
+    /// The same with a laser-off background subtracted.
+    background: StageCounts,
+    /// Allocations of the second `set_background` (same size and depth as the first).
+    background_reset: u64,
+}
+
 /// Per-stage allocations per frame (largest over `frames` frames after `warm_up` frames) of the
-/// reference pipeline measuring the capture's frames in turn.
-fn stage_split(cap: &std::path::Path, warm_up: usize, frames: usize) -> StageCounts {
+/// reference pipeline measuring the capture's frames in turn, without and with a background.
+fn stage_split(cap: &std::path::Path, warm_up: usize, frames: usize) -> Split {
     let capture = Capture::open(cap).expect("open the twin capture");
     let images: Vec<FrameImage> = capture
         .manifest
@@ -204,6 +249,35 @@ fn stage_split(cap: &std::path::Path, warm_up: usize, frames: usize) -> StageCou
         .collect();
     let mut pipeline = reference_pipeline();
     pipeline.set_stage_counter(Some(allocations));
+    let plain = worst_counts(&mut pipeline, &images, warm_up, frames);
+
+    let (w, h) = (images[0].width(), images[0].height());
+    let dark = FrameImage::Mono8(image::GrayImage::from_pixel(w, h, image::Luma([3])));
+    let dark_view = FrameView::of(&dark).expect("view of the dark frame");
+    pipeline
+        .set_background(Some(&dark_view))
+        .expect("set the background");
+    let before = allocations();
+    pipeline
+        .set_background(Some(&dark_view))
+        .expect("replace the background");
+    let background_reset = allocations() - before;
+    let background = worst_counts(&mut pipeline, &images, warm_up, frames);
+    Split {
+        plain,
+        background,
+        background_reset,
+    }
+}
+
+/// Measures `images` in turn, `warm_up + frames` times; the most allocations per frame by stage
+/// over the last `frames`.
+fn worst_counts(
+    pipeline: &mut Pipeline,
+    images: &[FrameImage],
+    warm_up: usize,
+    frames: usize,
+) -> StageCounts {
     let mut worst = StageCounts::default();
     for k in 0..warm_up + frames {
         let res = pipeline

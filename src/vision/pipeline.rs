@@ -368,10 +368,13 @@ impl Pipeline {
             return Ok(());
         };
         self.check_size(bg)?;
-        self.background = Some(match bg {
-            FrameView::Mono8(v) => Background::Mono8(v.to_vec()),
-            FrameView::Mono16(v) => Background::Mono16(v.to_vec()),
-        });
+        // A new background of the same depth overwrites the last one's buffer.
+        match (bg, &mut self.background) {
+            (FrameView::Mono8(v), Some(Background::Mono8(d))) => v.copy_into(d),
+            (FrameView::Mono16(v), Some(Background::Mono16(d))) => v.copy_into(d),
+            (FrameView::Mono8(v), _) => self.background = Some(Background::Mono8(v.to_vec())),
+            (FrameView::Mono16(v), _) => self.background = Some(Background::Mono16(v.to_vec())),
+        }
         Ok(())
     }
 

@@ -129,6 +129,13 @@ impl<'a, T: Sample> ImageView<'a, T> {
     /// The pixels as a compact row-major copy (row stride = width, pixel stride 1).
     pub fn to_vec(&self) -> Vec<T> {
         let mut out = Vec::with_capacity(self.width * self.height);
+        self.copy_into(&mut out);
+        out
+    }
+
+    /// As [`ImageView::to_vec`], into `out` (its content replaced, its buffer reused).
+    pub fn copy_into(&self, out: &mut Vec<T>) {
+        out.clear();
         for y in 0..self.height {
             let start = y * self.row_stride;
             out.extend(
@@ -139,7 +146,6 @@ impl<'a, T: Sample> ImageView<'a, T> {
                     .copied(),
             );
         }
-        out
     }
 
     /// Row `y`, columns x0..x0 + n as a slice, if the pixel stride is 1.
