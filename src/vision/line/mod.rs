@@ -697,3 +697,61 @@ pub fn extract_lines<T: Sample>(
 ) -> Result<Vec<Polyline>, ExtractError> {
     LineExtractor::new(params.clone())?.extract(img, region, background)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 200x80 frame: a sloped line with a 6 px gap (its two pieces) and a short flat line
+    /// below, Gaussian cross profiles of FWHM 4 px on a 10 DN background.
+    fn frame() -> Vec<u8> {
+        let (w, h) = (200usize, 80usize);
+        let s = 4.0 / 2.354_820_045;
+        let mut px = vec![10u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let xf = x as f64;
+                let mut v = 10.0;
+                if !(95.0..101.0).contains(&xf) && (10.0..190.0).contains(&xf) {
+                    let d = y as f64 - (20.0 + 0.1 * xf);
+                    v += 150.0 * (-0.5 * d * d / (s * s)).exp();
+                }
+                if (40.0..120.0).contains(&xf) {
+                    let d = y as f64 - 60.0;
+                    v += 120.0 * (-0.5 * d * d / (s * s)).exp();
+                }
+                px[y * w + x] = v.min(255.0) as u8;
+            }
+        }
+        px
+    }
+
+    #[test]
+    fn extract_into_reused_buffers_gives_what_a_fresh_extraction_gives() {
+        let px = frame();
+        let view = ImageView::new(&px, 200, 80, 200).expect("view");
+        let region = Region::full(200, 80);
+        let mut p = ExtractParams::for_width(4.0);
+        p.max_gap_px = 10.0;
+        p.top_hat_px = Some(5);
+        let fresh = extract_lines(&view, &region, None, &p).expect("fresh extraction");
+        assert!(fresh.len() >= 2, "{} lines found", fresh.len());
+        let mut ex = LineExtractor::new(p).expect("params");
+        // Stale content: more polylines than lines, with points of their own.
+        let stale = Polyline {
+            points: vec![fresh[0].points[0]; 500],
+        };
+        let mut lines = vec![stale.clone(), stale.clone(), stale];
+        for _ in 0..3 {
+            ex.extract_into(&view, &region, None, &mut lines)
+                .expect("extraction into reused buffers");
+            assert!(lines == fresh, "reused buffers changed the lines");
+        }
+        let outside = Region::rect(190, 0, 20, 10);
+        assert!(ex.extract_into(&view, &outside, None, &mut lines).is_err());
+        assert!(lines.is_empty(), "left empty on error");
+        ex.extract_into(&view, &region, None, &mut lines)
+            .expect("extraction after an error");
+        assert!(lines == fresh, "lines after an error differ");
+    }
+}
