@@ -168,6 +168,22 @@ pub struct StageTimings {
     pub total: f64,
 }
 
+/// Per-stage increments of a caller-supplied event counter over the last frame (see
+/// [`Pipeline::set_stage_counter`]); a counting global allocator makes them allocations.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct StageCounts {
+    /// Laser-line extraction of all eight regions.
+    pub extract: u64,
+    /// Undistortion and epipolar matching.
+    pub stereo: u64,
+    /// Triangulation and un-reflection.
+    pub triangulate: u64,
+    /// Pairing, tooth-form fits, sections and their combination.
+    pub params: u64,
+    /// Whole call, from entry to the returned result.
+    pub total: u64,
+}
+
 /// Result of one frame.
 #[derive(Debug, Clone, Default)]
 pub struct FrameResult {
@@ -219,6 +235,8 @@ pub struct Pipeline {
     profiles: [Vec<[f64; 3]>; 4],
     walls: [Vec<[f64; 2]>; 4],
     section_scratch: SectionScratch,
+    stage_counter: Option<fn() -> u64>,
+    stage_counts: StageCounts,
 }
 
 impl Pipeline {
@@ -282,7 +300,28 @@ impl Pipeline {
             profiles: Default::default(),
             walls: Default::default(),
             section_scratch: SectionScratch::default(),
+            stage_counter: None,
+            stage_counts: StageCounts::default(),
         }
+    }
+
+    /// Sets (or with `None` clears) an event counter read at every stage boundary of
+    /// [`Pipeline::measure_view`] and [`Pipeline::measure_polylines`]; the increments per stage
+    /// of the last frame are in [`Pipeline::stage_counts`]. Meant for a counting global
+    /// allocator (tests/acquire_alloc.rs); it must not allocate itself.
+    pub fn set_stage_counter(&mut self, counter: Option<fn() -> u64>) {
+        self.stage_counter = counter;
+        self.stage_counts = StageCounts::default();
+    }
+
+    /// Per-stage increments of the stage counter over the last frame (all zero without one).
+    pub fn stage_counts(&self) -> StageCounts {
+        self.stage_counts
+    }
+
+    /// The stage counter's current value (0 without one).
+    fn count(&self) -> u64 {
+        self.stage_counter.map_or(0, |c| c())
     }
 
     /// The regions of interest per (view, face).
@@ -329,10 +368,13 @@ impl Pipeline {
             return Ok(());
         };
         self.check_size(bg)?;
-        self.background = Some(match bg {
-            FrameView::Mono8(v) => Background::Mono8(v.to_vec()),
-            FrameView::Mono16(v) => Background::Mono16(v.to_vec()),
-        });
+        // A new background of the same depth overwrites the last one's buffer.
+        match (bg, &mut self.background) {
+            (FrameView::Mono8(v), Some(Background::Mono8(d))) => v.copy_into(d),
+            (FrameView::Mono16(v), Some(Background::Mono16(d))) => v.copy_into(d),
+            (FrameView::Mono8(v), _) => self.background = Some(Background::Mono8(v.to_vec())),
+            (FrameView::Mono16(v), _) => self.background = Some(Background::Mono16(v.to_vec())),
+        }
         Ok(())
     }
 
@@ -366,6 +408,7 @@ impl Pipeline {
     pub fn measure_view(&mut self, view: &FrameView<'_>) -> Result<FrameResult, FrameError> {
         let [w, h] = self.check_size(view)?;
         let t0 = Instant::now();
+        let c0 = self.count();
         let mut lines = std::mem::take(&mut self.lines);
         let mut failures = Vec::new();
         let (bg8, bg16) = background_views(self.background.as_ref(), w as usize, h as usize)?;
@@ -438,10 +481,13 @@ impl Pipeline {
             return Err(e);
         }
         let extract_us = t0.elapsed().as_secs_f64() * 1e6;
+        let c1 = self.count();
         let refs: [[&[Polyline]; 4]; 2] =
             [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
         let out = self.measure_polylines(&refs, extract_us, failures);
         self.lines = lines;
+        self.stage_counts.extract = c1 - c0;
+        self.stage_counts.total = self.count() - c0;
         Ok(out)
     }
 
@@ -459,6 +505,8 @@ impl Pipeline {
         failures_so_far: Vec<FaceFailure>,
     ) -> FrameResult {
         let t0 = Instant::now();
+        let c0 = self.count();
+        let (mut c_stereo, mut c_tri) = (0, 0);
         let mut res = FrameResult {
             failures: failures_so_far,
             ..Default::default()
@@ -472,6 +520,7 @@ impl Pipeline {
                 continue;
             }
             let ts = Instant::now();
+            let cs = self.count();
             self.left.clear();
             self.right.clear();
             for pl in lines[0][face as usize] {
@@ -504,10 +553,13 @@ impl Pipeline {
                         stage: Stage::Stereo,
                         reason: e.to_string(),
                     });
+                    c_stereo += self.count() - cs;
                     continue;
                 }
             }
             let tt = Instant::now();
+            let ct = self.count();
+            c_stereo += ct - cs;
             let prof = &mut self.profiles[face as usize];
             let mut behind = 0usize;
             for m in &self.matches {
@@ -541,12 +593,14 @@ impl Pipeline {
                 });
                 prof.clear();
             }
+            c_tri += self.count() - ct;
         }
         res.timing.stereo = t_stereo;
         res.timing.triangulate = t_tri;
 
         // Sections: pair opposite walls by their measured azimuths.
         let tp = Instant::now();
+        let cp = self.count();
         let mut az = [None; 4];
         for (k, prof) in self.profiles.iter().enumerate() {
             if !prof.is_empty() {
@@ -557,7 +611,7 @@ impl Pipeline {
             }
         }
         let pairs = pair_opposite(&az);
-        for (a, b) in pairs {
+        for (a, b) in pairs.into_iter().flatten() {
             let (pa, pb) = (az[a as usize], az[b as usize]);
             let (Some(phi_a), Some(phi_b)) = (pa, pb) else {
                 continue;
@@ -587,22 +641,36 @@ impl Pipeline {
                 }),
             }
         }
-        let refs: Vec<&SectionParams> = res.sections.iter().collect();
-        res.params = combine_sections(&refs, &self.nominal);
+        // At most two sections (pair_opposite): their references on the stack, not in a Vec.
+        res.params = match res.sections.as_slice() {
+            [] => combine_sections(&[], &self.nominal),
+            [a] => combine_sections(&[a], &self.nominal),
+            [a, b] => combine_sections(&[a, b], &self.nominal),
+            more => combine_sections(&more.iter().collect::<Vec<_>>(), &self.nominal),
+        };
         res.timing.params = tp.elapsed().as_secs_f64() * 1e6;
         res.timing.total = extract_us + t0.elapsed().as_secs_f64() * 1e6;
+        let end = self.count();
+        self.stage_counts = StageCounts {
+            extract: 0,
+            stereo: c_stereo,
+            triangulate: c_tri,
+            params: end - cp,
+            total: end - c0,
+        };
         res
     }
 }
 
 /// Pairs faces whose walls lie opposite each other (azimuths about 180 deg apart); the default
-/// pairing (0, 2), (1, 3) is used where the data cannot tell.
-fn pair_opposite(az: &[Option<f64>; 4]) -> Vec<(u8, u8)> {
+/// pairing (0, 2), (1, 3) is used where the data cannot tell. At most two pairs (four faces).
+fn pair_opposite(az: &[Option<f64>; 4]) -> [Option<(u8, u8)>; 2] {
     let opp = |a: f64, b: f64| {
         let d = (a - b).rem_euclid(std::f64::consts::TAU);
         (d - std::f64::consts::PI).abs() < 0.5
     };
-    let mut pairs = Vec::new();
+    let mut pairs = [None; 2];
+    let mut n = 0;
     let mut used = [false; 4];
     for (i, j) in [(0u8, 2u8), (1, 3), (0, 1), (0, 3), (1, 2), (2, 3)] {
         if used[i as usize] || used[j as usize] {
@@ -612,7 +680,8 @@ fn pair_opposite(az: &[Option<f64>; 4]) -> Vec<(u8, u8)> {
             if opp(a, b) {
                 used[i as usize] = true;
                 used[j as usize] = true;
-                pairs.push((i, j));
+                pairs[n] = Some((i, j));
+                n += 1;
             }
         }
     }
@@ -652,9 +721,9 @@ fn extract_all<T: crate::vision::line::Sample>(
     for (vi, name) in [(0usize, "left"), (1, "right")] {
         for face in 0..4u8 {
             let slot = &mut lines[vi][face as usize];
-            slot.clear();
             let reg = &regions.regions[vi][face as usize];
             if reg.area_px == 0 {
+                slot.clear();
                 if !failures.iter().any(|f| f.face == face) {
                     failures.push(FaceFailure {
                         face,
@@ -665,13 +734,11 @@ fn extract_all<T: crate::vision::line::Sample>(
                 continue;
             }
             let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
-            match ex.extract(view, &region, background) {
-                Ok(found) => *slot = found,
-                Err(e) => {
-                    return Err(FrameError::Extract(format!(
-                        "{name} view, face {face}: {e}"
-                    )))
-                }
+            // The last frame's lines of this region are overwritten in place (buffers reused).
+            if let Err(e) = ex.extract_into(view, &region, background, slot) {
+                return Err(FrameError::Extract(format!(
+                    "{name} view, face {face}: {e}"
+                )));
             }
             if slot.is_empty() && !failures.iter().any(|f| f.face == face) {
                 failures.push(FaceFailure {
