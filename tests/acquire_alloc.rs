@@ -199,11 +199,10 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
         split.plain, split.background, split.background_reset
     );
     for (what, c) in [("without", split.plain), ("with", split.background)] {
-        assert_eq!(
-            (c.extract, c.stereo, c.triangulate),
-            (0, 0, 0),
-            "extraction, stereo and triangulation allocate nothing per frame in steady state \
-             ({what} background): {c:?}"
+        assert!(
+            c.extract <= SPAWN_ALLOCS && (c.stereo, c.triangulate) == (0, 0),
+            "extraction allocates only its second thread's spawn ({SPAWN_ALLOCS}), stereo and \
+             triangulation nothing, per frame in steady state ({what} background): {c:?}"
         );
         assert!(
             c.total <= PIPELINE_BOUND,
@@ -216,11 +215,18 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
     );
 }
 
-/// Allocations per frame the real pipeline may make in steady state: none in extraction,
-/// stereo and triangulation; in the parameter stage those of the thread fits
+/// Allocations of `std::thread::scope` spawning a second thread per frame (the right half's
+/// extraction; likewise the second section's fit in the parameter stage)
+/// (the thread handle, its result packet and the like: 4-6 measured); the extraction itself
+/// allocates nothing.
+const SPAWN_ALLOCS: u64 = 8;
+
+/// Allocations per frame the real pipeline may make in steady state: the extraction thread's
+/// spawn ([`SPAWN_ALLOCS`]), none in stereo and triangulation; in the parameter stage those of the thread fits
 /// (src/thread/params.rs: 53 per section in `fit_section`, 6 in `combine_sections` when this
-/// bound was set) and the `sections` Vec of the result handed out with each frame: 113.
-const PIPELINE_BOUND: u64 = 120;
+/// bound was set), the second section's fit thread and the `sections` Vec of the result handed
+/// out with each frame: 121-123.
+const PIPELINE_BOUND: u64 = 128;
 
 /// Allocation counter read by the pipeline at its stage boundaries.
 fn allocations() -> u64 {

@@ -8,7 +8,8 @@ use crate::capture::FrameImage;
 use crate::capture::View;
 use crate::optics::rig::Rig;
 use crate::thread::params::{
-    combine_sections, fit_section, SectionParams, SectionScratch, ThreadNominal, ThreadParams,
+    combine_sections, fit_section, ParamError, SectionParams, SectionScratch, ThreadNominal,
+    ThreadParams,
 };
 use crate::vision::line::{ExtractParams, ImageView, LineExtractor, Polyline, Region};
 use crate::vision::roi::FaceRegions;
@@ -210,6 +211,9 @@ pub struct PipelineOptions {
     pub radius_band_mm: Option<(f64, f64)>,
     /// Expected laser line width (FWHM) in the image, pixels (None = from the rig).
     pub line_width_px: Option<f64>,
+    /// Extract both sensor halves on the calling thread (default: the right half on a second,
+    /// scoped thread while the calling thread does the left).
+    pub single_thread: bool,
 }
 
 /// The per-probe measurement pipeline (regions, matcher, triangulator, buffers).
@@ -223,8 +227,8 @@ pub struct Pipeline {
     tri: Triangulator,
     line_width_px: f64,
     bit_depth: u8,
-    extractor8: Option<LineExtractor>,
-    extractor16: Option<LineExtractor>,
+    extractor8: Option<[LineExtractor; 2]>,
+    extractor16: Option<[LineExtractor; 2]>,
     background: Option<Background>,
     lines: [[Vec<Polyline>; 4]; 2],
     // Reused buffers.
@@ -234,7 +238,7 @@ pub struct Pipeline {
     stereo_scratch: StereoScratch,
     profiles: [Vec<[f64; 3]>; 4],
     walls: [Vec<[f64; 2]>; 4],
-    section_scratch: SectionScratch,
+    section_scratch: [SectionScratch; 2],
     stage_counter: Option<fn() -> u64>,
     stage_counts: StageCounts,
 }
@@ -299,7 +303,7 @@ impl Pipeline {
             stereo_scratch: StereoScratch::default(),
             profiles: Default::default(),
             walls: Default::default(),
-            section_scratch: SectionScratch::default(),
+            section_scratch: Default::default(),
             stage_counter: None,
             stage_counts: StageCounts::default(),
         }
@@ -421,9 +425,11 @@ impl Pipeline {
                     });
                 }
                 if self.extractor8.is_none() {
-                    let ex = LineExtractor::new(self.extract_params(8))
-                        .map_err(|e| FrameError::Extract(e.to_string()))?;
-                    self.extractor8 = Some(ex);
+                    let new = || {
+                        LineExtractor::new(self.extract_params(8))
+                            .map_err(|e| FrameError::Extract(e.to_string()))
+                    };
+                    self.extractor8 = Some([new()?, new()?]);
                 }
                 let ex = self
                     .extractor8
@@ -442,6 +448,7 @@ impl Pipeline {
                     &self.regions,
                     &mut lines,
                     &mut failures,
+                    self.opts.single_thread,
                 )
             }
             FrameView::Mono16(img) => {
@@ -452,9 +459,11 @@ impl Pipeline {
                     });
                 }
                 if self.extractor16.is_none() {
-                    let ex = LineExtractor::new(self.extract_params(self.bit_depth))
-                        .map_err(|e| FrameError::Extract(e.to_string()))?;
-                    self.extractor16 = Some(ex);
+                    let new = || {
+                        LineExtractor::new(self.extract_params(self.bit_depth))
+                            .map_err(|e| FrameError::Extract(e.to_string()))
+                    };
+                    self.extractor16 = Some([new()?, new()?]);
                 }
                 let ex = self
                     .extractor16
@@ -473,6 +482,7 @@ impl Pipeline {
                     &self.regions,
                     &mut lines,
                     &mut failures,
+                    self.opts.single_thread,
                 )
             }
         };
@@ -611,6 +621,7 @@ impl Pipeline {
             }
         }
         let pairs = pair_opposite(&az);
+        let mut jobs: [Option<(u8, u8)>; 2] = [None; 2];
         for (a, b) in pairs.into_iter().flatten() {
             let (pa, pb) = (az[a as usize], az[b as usize]);
             let (Some(phi_a), Some(phi_b)) = (pa, pb) else {
@@ -626,13 +637,45 @@ impl Pipeline {
                         .map(|p| [p[2], p[0] * c + p[1] * s]),
                 );
             }
-            match fit_section(
-                [a, b],
-                &self.walls[a as usize],
-                &self.walls[b as usize],
-                &self.nominal,
-                &mut self.section_scratch,
-            ) {
+            if let Some(slot) = jobs.iter_mut().find(|j| j.is_none()) {
+                *slot = Some((a, b));
+            }
+        }
+        // The two sections are independent: the second is fitted on a scoped thread.
+        let (walls, nominal) = (&self.walls, &self.nominal);
+        let [scratch0, scratch1] = &mut self.section_scratch;
+        let fit = |job: Option<(u8, u8)>, scratch: &mut SectionScratch| {
+            job.map(|(a, b)| {
+                fit_section(
+                    [a, b],
+                    &walls[a as usize],
+                    &walls[b as usize],
+                    nominal,
+                    scratch,
+                )
+            })
+        };
+        let (r0, r1) = if jobs[1].is_some() && !self.opts.single_thread {
+            std::thread::scope(|s| {
+                let second = s.spawn(|| fit(jobs[1], scratch1));
+                let first = fit(jobs[0], scratch0);
+                let second = second.join().unwrap_or_else(|_| {
+                    jobs[1].map(|(a, _)| {
+                        Err((
+                            a,
+                            ParamError::FitFailed {
+                                reason: "the section fit thread panicked".into(),
+                            },
+                        ))
+                    })
+                });
+                (first, second)
+            })
+        } else {
+            (fit(jobs[0], scratch0), fit(jobs[1], scratch1))
+        };
+        for r in [r0, r1].into_iter().flatten() {
+            match r {
                 Ok(s) => res.sections.push(s),
                 Err((face, e)) => res.failures.push(FaceFailure {
                     face,
@@ -711,42 +754,84 @@ pub fn view_slot(view: View) -> usize {
 
 /// Runs the extractor over the eight regions; a region without a line is a face failure.
 fn extract_all<T: crate::vision::line::Sample>(
-    ex: &mut LineExtractor,
+    exs: &mut [LineExtractor; 2],
     view: &ImageView<T>,
     background: Option<&ImageView<T>>,
     regions: &FaceRegions,
     lines: &mut [[Vec<Polyline>; 4]; 2],
     failures: &mut Vec<FaceFailure>,
+    single_thread: bool,
 ) -> Result<(), FrameError> {
-    for (vi, name) in [(0usize, "left"), (1, "right")] {
-        for face in 0..4u8 {
-            let slot = &mut lines[vi][face as usize];
-            let reg = &regions.regions[vi][face as usize];
-            if reg.area_px == 0 {
-                slot.clear();
-                if !failures.iter().any(|f| f.face == face) {
-                    failures.push(FaceFailure {
-                        face,
-                        stage: Stage::Extract,
-                        reason: format!("the {name} view sees no part of this face"),
-                    });
-                }
-                continue;
-            }
-            let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
-            // The last frame's lines of this region are overwritten in place (buffers reused).
-            if let Err(e) = ex.extract_into(view, &region, background, slot) {
-                return Err(FrameError::Extract(format!(
-                    "{name} view, face {face}: {e}"
-                )));
-            }
-            if slot.is_empty() && !failures.iter().any(|f| f.face == face) {
+    let [ex_l, ex_r] = exs;
+    let [lines_l, lines_r] = lines;
+    let mut failures_r = Vec::new();
+    let (left, right) = if single_thread {
+        let left = extract_half(ex_l, view, background, regions, 0, lines_l, failures);
+        let right = extract_half(ex_r, view, background, regions, 1, lines_r, &mut failures_r);
+        (left, right)
+    } else {
+        std::thread::scope(|s| {
+            let right = s.spawn(|| {
+                extract_half(ex_r, view, background, regions, 1, lines_r, &mut failures_r)
+            });
+            let left = extract_half(ex_l, view, background, regions, 0, lines_l, failures);
+            let right = right.join().unwrap_or_else(|_| {
+                Err(FrameError::Extract(
+                    "right view: the extraction thread panicked".into(),
+                ))
+            });
+            (left, right)
+        })
+    };
+    left?;
+    right?;
+    // A face is reported once, the left view's reason first (as one thread would).
+    for f in failures_r {
+        if !failures.iter().any(|g| g.face == f.face) {
+            failures.push(f);
+        }
+    }
+    Ok(())
+}
+
+/// Extracts the four regions of one sensor half (`vi` 0 left, 1 right) into `lines`.
+fn extract_half<T: crate::vision::line::Sample>(
+    ex: &mut LineExtractor,
+    view: &ImageView<T>,
+    background: Option<&ImageView<T>>,
+    regions: &FaceRegions,
+    vi: usize,
+    lines: &mut [Vec<Polyline>; 4],
+    failures: &mut Vec<FaceFailure>,
+) -> Result<(), FrameError> {
+    let name = if vi == 0 { "left" } else { "right" };
+    for face in 0..4u8 {
+        let slot = &mut lines[face as usize];
+        let reg = &regions.regions[vi][face as usize];
+        if reg.area_px == 0 {
+            slot.clear();
+            if !failures.iter().any(|f| f.face == face) {
                 failures.push(FaceFailure {
                     face,
                     stage: Stage::Extract,
-                    reason: format!("no laser line found in the {name} view"),
+                    reason: format!("the {name} view sees no part of this face"),
                 });
             }
+            continue;
+        }
+        let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
+        // The last frame's lines of this region are overwritten in place (buffers reused).
+        if let Err(e) = ex.extract_into(view, &region, background, slot) {
+            return Err(FrameError::Extract(format!(
+                "{name} view, face {face}: {e}"
+            )));
+        }
+        if slot.is_empty() && !failures.iter().any(|f| f.face == face) {
+            failures.push(FaceFailure {
+                face,
+                stage: Stage::Extract,
+                reason: format!("no laser line found in the {name} view"),
+            });
         }
     }
     Ok(())
