@@ -2,30 +2,15 @@
 //! replayed rendered capture, each followed by `calib solve` on the result; and a real
 //! libaravis camera (the in-process Fake, which shows no checkerboard) ending cleanly.
 
+mod calib_common;
+
 use std::path::Path;
-use std::process::{Command, Output};
 use threadgauge::capture::{Capture, LaserState};
 
-const BIN: &str = env!("CARGO_BIN_EXE_threadgauge");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+use calib_common::{run, ROOT};
 
 fn target() -> String {
     format!("{ROOT}/calib/targets/twin-checker-9x13-1.8mm.toml")
-}
-
-fn run(args: &[&str]) -> Output {
-    let out = Command::new(BIN)
-        .args(args)
-        .current_dir(ROOT)
-        .output()
-        .expect("run threadgauge");
-    eprintln!(
-        "$ threadgauge {}\n{}{}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
 }
 
 /// `calib solve --split-halves` on a capture; returns its JSON report.

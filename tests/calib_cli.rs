@@ -3,29 +3,15 @@
 //! calibration kept unless --force; `verify --json` with its keys and the histogram PNG.
 //! Real photographs from ../shared/reference-data/opencv-samples; dots rendered by the twin.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod calib_common;
 
-const BIN: &str = env!("CARGO_BIN_EXE_threadgauge");
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use calib_common::{run, ROOT};
 
 fn samples() -> PathBuf {
     Path::new(ROOT).join("../shared/reference-data/opencv-samples")
-}
-
-fn run(args: &[&str]) -> Output {
-    let out = Command::new(BIN)
-        .args(args)
-        .current_dir(ROOT)
-        .output()
-        .expect("run threadgauge");
-    eprintln!(
-        "$ threadgauge {}\n{}{}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
 }
 
 fn stderr(o: &Output) -> String {
@@ -145,25 +131,10 @@ fn solve_errors_name_what_was_found_and_keep_existing_files() {
 
 #[test]
 fn verify_json_reports_the_distances_and_writes_the_histogram() {
-    use threadgauge::calib::target::Target;
     use threadgauge::optics::rig::Rig;
-    use threadgauge::optics::Probe;
-    use threadgauge::sim::target::{poses_with_tilt, render_target_capture, TargetRenderOptions};
     let tmp = tempfile::tempdir().expect("tempdir");
     let rig = Rig::load(&Path::new(ROOT).join("hw/rigs/reference.toml")).expect("rig");
-    let target = Target::load(&Path::new(ROOT).join("calib/targets/twin-dots-7x9-2mm.toml"))
-        .expect("dot target");
-    let poses = poses_with_tilt(&Probe::new(&rig), &target, 3, 31, [10.0, 25.0]);
-    let cap = tmp.path().join("dots");
-    render_target_capture(
-        &rig,
-        &target,
-        &poses,
-        &TargetRenderOptions::default(),
-        7,
-        &cap,
-    )
-    .expect("render dots");
+    let cap = calib_common::render_dots(&rig, 3, 31, 7, tmp.path());
     let plot = tmp.path().join("hist.png");
     // The capture records its target: no --target. The committed reference calibration.
     let o = run(&[

@@ -2,6 +2,8 @@
 //! (20 poses, 1 DN noise) solved with --split-halves (both virtual cameras share the real
 //! lens's intrinsics), against the twin's true calibration and the true corner positions.
 
+mod calib_common;
+
 use std::sync::OnceLock;
 use std::time::Instant;
 use threadgauge::calib::camera::SolveOptions;
@@ -229,30 +231,11 @@ fn residuals_are_consistent_with_the_corner_errors() {
 fn dot_check_with_the_solved_calibration_meets_the_paper() {
     // The check: the calibration solved from the rendered checkerboards above, then the
     // dot target (paper Fig. 15): at least 400 distances, mean <= 2.5 um, max <= 5 um.
-    use threadgauge::calib::target::DotGrid;
     use threadgauge::calib::verify;
-    use threadgauge::sim::target::poses_with_tilt;
     let rig = rig();
-    let dots = DotGrid {
-        cols: 7,
-        rows: 9,
-        pitch_mm: 2.0,
-        dot_diameter_mm: 0.8,
-        accuracy_um: Some(1.5),
-    };
-    let target = Target::Dots(dots.clone());
-    let poses = poses_with_tilt(&Probe::new(&rig), &target, 8, 21, [10.0, 25.0]);
+    let dots = calib_common::dot_grid();
     let dir = tempfile::tempdir().expect("tempdir");
-    let cap = dir.path().join("dots");
-    render_target_capture(
-        &rig,
-        &target,
-        &poses,
-        &TargetRenderOptions::default(),
-        500,
-        &cap,
-    )
-    .expect("render dots");
+    let cap = calib_common::render_dots(&rig, 8, 21, 500, dir.path());
     let set = workflow::load_image_set(&cap).expect("load dots");
     let rep = verify::verify_dots(&set, &dots, &solved().cal).expect("verify");
     eprintln!(

@@ -3,38 +3,21 @@
 //! (With a calibration solved from rendered checkerboards: tests/calib_twin.rs and
 //! calib/reference/README.md.)
 
-use threadgauge::calib::target::{DotGrid, Target};
+mod calib_common;
+
 use threadgauge::calib::{verify, workflow};
 use threadgauge::optics::rig::Rig;
-use threadgauge::optics::{true_calibration, Probe};
-use threadgauge::sim::target::{poses_with_tilt, render_target_capture, TargetRenderOptions};
+use threadgauge::optics::true_calibration;
 
 const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
 
 #[test]
 fn dot_distances_match_nominal_with_the_true_calibration() {
     let rig = Rig::load(std::path::Path::new(RIG)).expect("hw/rigs/reference.toml");
-    let dots = DotGrid {
-        cols: 7,
-        rows: 9,
-        pitch_mm: 2.0,
-        dot_diameter_mm: 0.8,
-        accuracy_um: Some(1.5),
-    };
-    let target = Target::Dots(dots.clone());
-    // Verification views: tilted 10-25 deg (the calibration views go to 45).
-    let poses = poses_with_tilt(&Probe::new(&rig), &target, 8, 21, [10.0, 25.0]);
+    let dots = calib_common::dot_grid();
     let dir = tempfile::tempdir().expect("tempdir");
-    let cap = dir.path().join("dots");
-    render_target_capture(
-        &rig,
-        &target,
-        &poses,
-        &TargetRenderOptions::default(),
-        500,
-        &cap,
-    )
-    .expect("render");
+    // Verification views: tilted 10-25 deg (the calibration views go to 45).
+    let cap = calib_common::render_dots(&rig, 8, 21, 500, dir.path());
     let set = workflow::load_image_set(&cap).expect("load");
     let cal = true_calibration(&rig);
     let rep = verify::verify_dots(&set, &dots, &cal).expect("verify");
@@ -62,13 +45,7 @@ fn dot_distances_match_nominal_with_the_true_calibration() {
 #[test]
 fn a_checkerboard_capture_is_refused_by_verify() {
     let rig = Rig::load(std::path::Path::new(RIG)).expect("rig");
-    let dots = DotGrid {
-        cols: 7,
-        rows: 9,
-        pitch_mm: 2.0,
-        dot_diameter_mm: 0.8,
-        accuracy_um: None,
-    };
+    let dots = calib_common::dot_grid();
     let set = workflow::ImageSet {
         dir: "blank".into(),
         names: vec!["blank.png".into()],
