@@ -231,27 +231,8 @@ fn residuals_are_consistent_with_the_corner_errors() {
 fn dot_check_with_the_solved_calibration_meets_the_paper() {
     // The check: the calibration solved from the rendered checkerboards above, then the
     // dot target (paper Fig. 15): at least 400 distances, mean <= 2.5 um, max <= 5 um.
-    use threadgauge::calib::verify;
     let rig = rig();
-    let dots = calib_common::dot_grid();
     let dir = tempfile::tempdir().expect("tempdir");
     let cap = calib_common::render_dots(&rig, 8, 21, 500, dir.path());
-    let set = workflow::load_image_set(&cap).expect("load dots");
-    let rep = verify::verify_dots(&set, &dots, &solved().cal).expect("verify");
-    eprintln!(
-        "solved calibration: {} distances from {} images (rejected {:?}): max {:.2} um, mean {:.2} um, rms {:.2} um",
-        rep.errors_um.len(),
-        rep.images_used.len(),
-        rep.rejected,
-        rep.max_error_um,
-        rep.mean_error_um,
-        rep.rms_error_um
-    );
-    assert!(
-        rep.errors_um.len() >= 400,
-        "{} distances",
-        rep.errors_um.len()
-    );
-    assert!(rep.mean_error_um <= 2.5, "mean {} um", rep.mean_error_um);
-    assert!(rep.max_error_um <= 5.0, "max {} um", rep.max_error_um);
+    calib_common::check_dots(&cap, &solved().cal, "solved calibration");
 }

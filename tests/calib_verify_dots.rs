@@ -14,29 +14,10 @@ const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml")
 #[test]
 fn dot_distances_match_nominal_with_the_true_calibration() {
     let rig = Rig::load(std::path::Path::new(RIG)).expect("hw/rigs/reference.toml");
-    let dots = calib_common::dot_grid();
     let dir = tempfile::tempdir().expect("tempdir");
     // Verification views: tilted 10-25 deg (the calibration views go to 45).
     let cap = calib_common::render_dots(&rig, 8, 21, 500, dir.path());
-    let set = workflow::load_image_set(&cap).expect("load");
-    let cal = true_calibration(&rig);
-    let rep = verify::verify_dots(&set, &dots, &cal).expect("verify");
-    eprintln!(
-        "{} distances from {} images (rejected {:?}): max {:.2} um, mean {:.2} um, rms {:.2} um",
-        rep.errors_um.len(),
-        rep.images_used.len(),
-        rep.rejected,
-        rep.max_error_um,
-        rep.mean_error_um,
-        rep.rms_error_um
-    );
-    assert!(
-        rep.errors_um.len() >= 400,
-        "only {} distances",
-        rep.errors_um.len()
-    );
-    assert!(rep.mean_error_um <= 2.5, "mean {} um", rep.mean_error_um);
-    assert!(rep.max_error_um <= 5.0, "max {} um", rep.max_error_um);
+    let rep = calib_common::check_dots(&cap, &true_calibration(&rig), "true calibration");
     let png = dir.path().join("hist.png");
     verify::histogram_png(&rep.errors_um, &png).expect("histogram");
     assert!(image::open(&png).is_ok());

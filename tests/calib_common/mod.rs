@@ -63,3 +63,31 @@ pub fn render_dots(
     .expect("render dots");
     cap
 }
+
+/// Reconstructs the dots of `cap` with `cal`, prints the report under `label` and checks the
+/// paper's figures (Fig. 15): at least 400 distances, mean <= 2.5 um, max <= 5 um.
+pub fn check_dots(
+    cap: &Path,
+    cal: &threadgauge::calib::model::Calibration,
+    label: &str,
+) -> threadgauge::calib::verify::VerifyReport {
+    let set = threadgauge::calib::workflow::load_image_set(cap).expect("load dots");
+    let rep = threadgauge::calib::verify::verify_dots(&set, &dot_grid(), cal).expect("verify");
+    eprintln!(
+        "{label}: {} distances from {} images (rejected {:?}): max {:.2} um, mean {:.2} um, rms {:.2} um",
+        rep.errors_um.len(),
+        rep.images_used.len(),
+        rep.rejected,
+        rep.max_error_um,
+        rep.mean_error_um,
+        rep.rms_error_um
+    );
+    assert!(
+        rep.errors_um.len() >= 400,
+        "only {} distances",
+        rep.errors_um.len()
+    );
+    assert!(rep.mean_error_um <= 2.5, "mean {} um", rep.mean_error_um);
+    assert!(rep.max_error_um <= 5.0, "max {} um", rep.max_error_um);
+    rep
+}
