@@ -6,6 +6,7 @@
 mod measure_common;
 use measure_common::{params, reference_rig, render_and_measure};
 use threadgauge::capture::{CentrelineTruth, View};
+use threadgauge::optics::rig::Rig;
 use threadgauge::optics::true_calibration;
 use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::params::{
@@ -54,15 +55,7 @@ fn buttress_lead_is_recovered_exactly_from_the_true_centrelines() {
     let nominal = ThreadNominal::from_spec(ThreadForm::Buttress.spec());
     for lead in [0.0, 0.10] {
         for (axial, off, tilt) in [(30.0, 0.0, 0.0), (31.524, 0.2, 0.1), (33.556, -0.3, -0.2)] {
-            let mut rig = reference_rig(off, tilt);
-            rig.placement.axial_position_mm = axial;
-            let errors = ThreadErrors {
-                lead_error_mm_per_in: lead,
-                ..Default::default()
-            };
-            let thread = InternalThread::new(ThreadForm::Buttress, PipeSize::Tubing2_7_8, errors)
-                .expect("thread");
-            let sim = Simulator::new(&rig, thread, SimOptions::noise_free(7)).expect("simulator");
+            let (rig, sim) = buttress_at(axial, off, tilt, lead, SimOptions::noise_free(7));
             let calib = true_calibration(&rig);
             let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())
                 .expect("pipeline");
@@ -255,19 +248,11 @@ fn buttress_lead_over_placements_across_one_pitch() {
         let (mut plain, mut weighted) = (Vec::new(), Vec::new());
         for k in 0..n {
             let axial = 30.0 + 5.08 * k as f64 / n as f64;
-            let mut rig = reference_rig(0.0, 0.0);
-            rig.placement.axial_position_mm = axial;
-            let errors = ThreadErrors {
-                lead_error_mm_per_in: lead,
-                ..Default::default()
-            };
-            let thread = InternalThread::new(ThreadForm::Buttress, PipeSize::Tubing2_7_8, errors)
-                .expect("thread");
             let opts = SimOptions {
                 seed: 100 + k as u64,
                 ..SimOptions::default()
             };
-            let sim = Simulator::new(&rig, thread, opts).expect("simulator");
+            let (rig, sim) = buttress_at(axial, 0.0, 0.0, lead, opts);
             let calib = true_calibration(&rig);
             let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())
                 .expect("pipeline");
@@ -321,4 +306,19 @@ fn buttress_lead_over_placements_across_one_pitch() {
             stats(&weighted)
         );
     }
+}
+
+/// The reference rig at `axial` mm in a buttress box with a lead error, offset and tilted, and
+/// its twin.
+fn buttress_at(axial: f64, off: f64, tilt: f64, lead: f64, opts: SimOptions) -> (Rig, Simulator) {
+    let mut rig = reference_rig(off, tilt);
+    rig.placement.axial_position_mm = axial;
+    let errors = ThreadErrors {
+        lead_error_mm_per_in: lead,
+        ..Default::default()
+    };
+    let thread =
+        InternalThread::new(ThreadForm::Buttress, PipeSize::Tubing2_7_8, errors).expect("thread");
+    let sim = Simulator::new(&rig, thread, opts).expect("simulator");
+    (rig, sim)
 }
