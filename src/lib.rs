@@ -6,6 +6,8 @@
 //! on-disk format shared by recording, replay and simulation; [`cli`] is the command-line edge.
 
 pub mod acquire;
+pub mod app;
+pub mod base;
 pub mod calib;
 pub mod capture;
 pub mod cli;
