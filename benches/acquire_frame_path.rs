@@ -14,7 +14,7 @@ use acquire_support::replay;
 use std::time::Duration;
 use threadgauge::acquire::measure::MeasureProcessor;
 use threadgauge::acquire::{AcquireConfig, FramePath, NoopProcessor};
-use threadgauge::capture::LaserState;
+use threadgauge::base::LaserState;
 use threadgauge::driver::camera::replay::Pacing;
 
 const W: u32 = 1440;

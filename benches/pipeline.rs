@@ -110,8 +110,8 @@ fn main() {
 /// Runs the extractor alone over the pipeline's own regions: sub-stage split per region, and
 /// writes the frame and the regions' bounding rectangles to target/extract-bench/ for the
 /// OpenCV peer (benches/peer/extract_opencv.py), so both process exactly the same pixels.
-fn extract_detail(pipe: &Pipeline, img: &threadgauge::capture::FrameImage) {
-    use threadgauge::capture::FrameImage;
+fn extract_detail(pipe: &Pipeline, img: &threadgauge::base::FrameImage) {
+    use threadgauge::base::FrameImage;
     use threadgauge::vision::line::{ImageView, LineExtractor, Region};
     let FrameImage::Mono8(gray) = img else {
         eprintln!("reference frame is not 8-bit; no extractor detail");

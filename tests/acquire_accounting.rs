@@ -5,7 +5,7 @@ mod acquire_support;
 use acquire_support::{indexed_capture as write_capture, quiet, replay};
 use std::time::{Duration, Instant};
 use threadgauge::acquire::{AcquireConfig, BusyWaitProcessor, FramePath, NoopProcessor};
-use threadgauge::capture::LaserState;
+use threadgauge::base::LaserState;
 use threadgauge::driver::camera::replay::{Pacing, ReplayCamera, ReplayOptions};
 use threadgauge::driver::camera::Camera;
 

@@ -14,7 +14,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use threadgauge::acquire::measure::MeasureProcessor;
 use threadgauge::acquire::{FramePath, NoopProcessor, Processor};
-use threadgauge::capture::{Capture, FrameImage};
+use threadgauge::base::FrameImage;
+use threadgauge::capture::Capture;
 use threadgauge::driver::camera::replay::Pacing;
 use threadgauge::driver::camera::Frame;
 use threadgauge::thread::params::ThreadNominal;
@@ -309,7 +310,7 @@ fn worst_counts(
 /// The pipeline of `acquire_support::twin_capture`: reference rig, true calibration, API
 /// 10-round 2-7/8 in tubing.
 fn reference_pipeline() -> Pipeline {
-    let rig = threadgauge::optics::rig::Rig::reference().expect("the built-in reference rig");
+    let rig = threadgauge::optics::reference_rig().expect("the built-in reference rig");
     let calib = threadgauge::optics::true_calibration(&rig);
     let nominal = ThreadNominal::from_spec(ThreadForm::Api10Rd.spec());
     Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())

@@ -5,7 +5,8 @@
 mod calib_common;
 
 use std::path::Path;
-use threadgauge::capture::{Capture, LaserState};
+use threadgauge::base::LaserState;
+use threadgauge::capture::Capture;
 
 use calib_common::{run, ROOT};
 
@@ -68,7 +69,7 @@ fn sim_session_keeps_covering_views_and_solves() {
     let rms = rep["rms_px"].as_f64().expect("rms");
     assert!(rms < 0.1, "rms {rms} px");
     let truth = threadgauge::optics::true_calibration(
-        &threadgauge::optics::rig::Rig::load(Path::new(&format!("{ROOT}/hw/rigs/reference.toml")))
+        &threadgauge::optics::load_rig(Path::new(&format!("{ROOT}/hw/rigs/reference.toml")))
             .expect("rig"),
     );
     let b = rep["baseline"].as_f64().expect("baseline");
@@ -82,11 +83,11 @@ fn sim_session_keeps_covering_views_and_solves() {
 #[test]
 fn replayed_capture_is_a_camera_too() {
     use threadgauge::calib::target::Target;
-    use threadgauge::optics::rig::Rig;
     use threadgauge::optics::Probe;
     use threadgauge::sim::target::{poses_with_tilt, render_target_capture, TargetRenderOptions};
     let tmp = tempfile::tempdir().expect("tempdir");
-    let rig = Rig::load(Path::new(&format!("{ROOT}/hw/rigs/reference.toml"))).expect("rig");
+    let rig = threadgauge::optics::load_rig(Path::new(&format!("{ROOT}/hw/rigs/reference.toml")))
+        .expect("rig");
     let t = Target::load(Path::new(&target())).expect("target");
     let poses = poses_with_tilt(&Probe::new(&rig), &t, 5, 11, [20.0, 40.0]);
     let src = tmp.path().join("rendered");

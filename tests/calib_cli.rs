@@ -131,9 +131,9 @@ fn solve_errors_name_what_was_found_and_keep_existing_files() {
 
 #[test]
 fn verify_json_reports_the_distances_and_writes_the_histogram() {
-    use threadgauge::optics::rig::Rig;
     let tmp = tempfile::tempdir().expect("tempdir");
-    let rig = Rig::load(&Path::new(ROOT).join("hw/rigs/reference.toml")).expect("rig");
+    let rig = threadgauge::optics::load_rig(&Path::new(ROOT).join("hw/rigs/reference.toml"))
+        .expect("rig");
     let cap = calib_common::render_dots(&rig, 3, 31, 7, tmp.path());
     let plot = tmp.path().join("hist.png");
     // The capture records its target: no --target. The committed reference calibration.

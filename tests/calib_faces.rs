@@ -6,13 +6,14 @@
 use nalgebra::{Point3, Vector3};
 use std::path::Path;
 use std::sync::OnceLock;
+use threadgauge::base::rig::{FaceErrorSpec, Rig};
+use threadgauge::base::FrameImage;
+use threadgauge::base::{Calibration, Plane};
 use threadgauge::calib::faces::{
     apply_solution, observe_frame, ring_pipeline, solve_faces, FaceSolution, FaceSolveOptions,
     RingObservation,
 };
-use threadgauge::calib::model::{Calibration, Plane};
-use threadgauge::capture::{FrameImage, FrameTruth};
-use threadgauge::optics::rig::{FaceErrorSpec, Rig};
+use threadgauge::capture::FrameTruth;
 use threadgauge::optics::true_calibration;
 use threadgauge::sim::{SettingRing, SimOptions, Simulator};
 use threadgauge::thread::params::ThreadNominal;
@@ -25,7 +26,7 @@ const RING_FRAMES: u64 = 3;
 /// The reference rig as built: face errors, probe offset 0.4 mm and tilted 0.3 deg.
 fn as_built_rig() -> Rig {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    let mut rig = Rig::load(Path::new(path))
+    let mut rig = threadgauge::optics::load_rig(Path::new(path))
         .unwrap_or_else(|e| panic!("reference rig missing or invalid ({path}): {e}"));
     let e = |g: f64, a: f64, o: f64| FaceErrorSpec {
         gamma_error_deg: g,

@@ -6,20 +6,20 @@ mod calib_common;
 
 use std::sync::OnceLock;
 use std::time::Instant;
+use threadgauge::base::rig::Rig;
+use threadgauge::base::Calibration;
+use threadgauge::base::View;
 use threadgauge::calib::camera::SolveOptions;
-use threadgauge::calib::model::Calibration;
 use threadgauge::calib::stereo::StereoView;
 use threadgauge::calib::target::{Checkerboard, Target};
 use threadgauge::calib::workflow;
-use threadgauge::capture::View;
-use threadgauge::optics::rig::Rig;
 use threadgauge::optics::{true_calibration, Probe};
 use threadgauge::sim::target::{calibration_poses, render_target_capture, TargetRenderOptions};
 
 const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
 
 fn rig() -> Rig {
-    Rig::load(std::path::Path::new(RIG)).expect("hw/rigs/reference.toml")
+    threadgauge::optics::load_rig(std::path::Path::new(RIG)).expect("hw/rigs/reference.toml")
 }
 
 fn board() -> Target {
@@ -46,7 +46,7 @@ struct Solved {
 fn corner_error(
     probe: &Probe,
     target: &Target,
-    poses: &[threadgauge::calib::model::RigidTransform],
+    poses: &[threadgauge::base::RigidTransform],
     names: &[String],
     pairs: &[StereoView],
 ) -> (f64, f64) {

@@ -6,14 +6,14 @@
 mod calib_common;
 
 use threadgauge::calib::{verify, workflow};
-use threadgauge::optics::rig::Rig;
 use threadgauge::optics::true_calibration;
 
 const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
 
 #[test]
 fn dot_distances_match_nominal_with_the_true_calibration() {
-    let rig = Rig::load(std::path::Path::new(RIG)).expect("hw/rigs/reference.toml");
+    let rig =
+        threadgauge::optics::load_rig(std::path::Path::new(RIG)).expect("hw/rigs/reference.toml");
     let dir = tempfile::tempdir().expect("tempdir");
     // Verification views: tilted 10-25 deg (the calibration views go to 45).
     let cap = calib_common::render_dots(&rig, 8, 21, 500, dir.path());
@@ -25,7 +25,7 @@ fn dot_distances_match_nominal_with_the_true_calibration() {
 
 #[test]
 fn a_checkerboard_capture_is_refused_by_verify() {
-    let rig = Rig::load(std::path::Path::new(RIG)).expect("rig");
+    let rig = threadgauge::optics::load_rig(std::path::Path::new(RIG)).expect("rig");
     let dots = calib_common::dot_grid();
     let set = workflow::ImageSet {
         dir: "blank".into(),

@@ -6,7 +6,8 @@ mod acquire_support;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-use threadgauge::capture::{Capture, FrameImage, LaserState};
+use threadgauge::base::{FrameImage, LaserState};
+use threadgauge::capture::Capture;
 use threadgauge::driver::laser::emulator::{Emulator, EmulatorConfig, EmulatorEvent};
 use threadgauge::driver::laser::protocol::Reason;
 

@@ -1,7 +1,7 @@
 //! The `sim` camera serves the digital twin's reference scene and honours the laser state.
 
 use std::time::Duration;
-use threadgauge::capture::LaserState;
+use threadgauge::base::LaserState;
 use threadgauge::driver::camera::{open, LaserLine};
 
 #[test]

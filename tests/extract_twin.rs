@@ -6,8 +6,9 @@
 
 use std::path::Path;
 use std::sync::OnceLock;
-use threadgauge::capture::{CentrelineTruth, FrameImage, View};
-use threadgauge::optics::rig::Rig;
+use threadgauge::base::rig::Rig;
+use threadgauge::base::{FrameImage, View};
+use threadgauge::capture::CentrelineTruth;
 use threadgauge::optics::true_calibration;
 use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::params::ThreadNominal;
@@ -34,7 +35,7 @@ struct Rendered {
 
 fn reference_rig() -> Rig {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    Rig::load(Path::new(path))
+    threadgauge::optics::load_rig(Path::new(path))
         .unwrap_or_else(|e| panic!("reference rig missing or invalid ({path}): {e}"))
 }
 

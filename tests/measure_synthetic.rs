@@ -7,7 +7,7 @@ use nalgebra::{Matrix3, Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use threadgauge::calib::model::{
+use threadgauge::base::{
     Calibration, Intrinsics, Plane, Provenance, RigidTransform, VirtualCameraCalib,
 };
 use threadgauge::thread::params::ThreadNominal;
@@ -56,7 +56,7 @@ fn calibration_theta(theta_deg: f64) -> Calibration {
         let n = left_from_probe.r() * n_probe;
         let apex = left_from_probe.apply(&Point3::origin());
         Plane {
-            normal: [n.x, n.y, n.z],
+            normal: n,
             d: n.dot(&apex.coords),
         }
     });
@@ -297,11 +297,11 @@ fn centreline_noise_and_deliberate_errors() {
 /// visible centreline point of their face, and the parameters must come out right.
 #[test]
 fn reference_rig_true_calibration_chain() {
-    use threadgauge::capture::View;
-    use threadgauge::optics::rig::Rig;
+    use threadgauge::base::View;
     use threadgauge::optics::{true_calibration, Probe};
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    let rig = Rig::load(std::path::Path::new(path)).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let rig = threadgauge::optics::load_rig(std::path::Path::new(path))
+        .unwrap_or_else(|e| panic!("{path}: {e}"));
     let calib = true_calibration(&rig);
     let probe = Probe::new(&rig);
     let th = Thread {

@@ -5,8 +5,9 @@
 
 mod measure_common;
 use measure_common::{params, reference_rig, render_and_measure};
-use threadgauge::capture::{CentrelineTruth, View};
-use threadgauge::optics::rig::Rig;
+use threadgauge::base::rig::Rig;
+use threadgauge::base::View;
+use threadgauge::capture::CentrelineTruth;
 use threadgauge::optics::true_calibration;
 use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::params::{

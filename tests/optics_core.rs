@@ -4,12 +4,13 @@
 
 use nalgebra::{Matrix4, Point3, Vector3};
 use std::path::{Path, PathBuf};
-use threadgauge::calib::model::Calibration;
-use threadgauge::capture::View;
+use threadgauge::base::rig::{Rig, RigError};
+use threadgauge::base::Calibration;
+use threadgauge::base::Plane;
+use threadgauge::base::View;
 use threadgauge::optics::prism::{paper_m_f1, Prism};
-use threadgauge::optics::rig::{Rig, RigError};
 use threadgauge::optics::stereo::{paper_m, paper_o_r, VirtualCamera};
-use threadgauge::optics::{true_calibration, Mirror, Probe};
+use threadgauge::optics::{true_calibration, Probe};
 
 fn rig_path(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -19,7 +20,8 @@ fn rig_path(name: &str) -> PathBuf {
 
 fn load(name: &str) -> Rig {
     let p = rig_path(name);
-    Rig::load(&p).unwrap_or_else(|e| panic!("rig {} must load: {e}", p.display()))
+    threadgauge::optics::load_rig(&p)
+        .unwrap_or_else(|e| panic!("rig {} must load: {e}", p.display()))
 }
 
 /// (alpha, beta, d, L) of Sec. 3, Fig. 4 (a)(b)(c), design C and design A.
@@ -67,9 +69,9 @@ fn composed_m_and_o_r_match_the_printed_expressions() {
 #[test]
 fn reflections_are_involutions_with_det_minus_one() {
     let mirrors = [
-        Mirror::new(Vector3::new(0.3, -0.2, 0.9), 4.0),
-        Mirror::new(Vector3::new(-1.0, 0.0, 0.0), -7.5),
-        Mirror::new(Vector3::new(0.1, 0.7, -0.2), 0.0),
+        Plane::new(Vector3::new(0.3, -0.2, 0.9), 4.0),
+        Plane::new(Vector3::new(-1.0, 0.0, 0.0), -7.5),
+        Plane::new(Vector3::new(0.1, 0.7, -0.2), 0.0),
     ];
     let prism = Prism::new(44.5, 82.3, 45f64.to_radians(), 45f64.to_radians());
     for m in mirrors.iter().chain(prism.faces.iter().map(|f| &f.mirror)) {
@@ -296,7 +298,7 @@ fn reference_text() -> String {
 fn malformed_rig_files_name_file_key_and_range() {
     let path = Path::new("bad.toml");
     let text = reference_text().replace("alpha_deg = 38.5", "alpha_deg = 95.0");
-    match Rig::parse(&text, path) {
+    match threadgauge::optics::parse_rig(&text, path) {
         Err(e @ RigError::Range { .. }) => {
             let msg = e.to_string();
             assert!(
@@ -308,12 +310,12 @@ fn malformed_rig_files_name_file_key_and_range() {
         other => panic!("expected a range error, got {other:?}"),
     }
     let text = reference_text().replace("d_mm = 36.9", "d_mm = \"far\"");
-    let msg = Rig::parse(&text, path)
+    let msg = threadgauge::optics::parse_rig(&text, path)
         .expect_err("a string is no number")
         .to_string();
     assert!(msg.contains("bad.toml") && msg.contains("d_mm"), "{msg}");
     let text = reference_text().replace("l_mm = 18.6\n", "");
-    let msg = Rig::parse(&text, path)
+    let msg = threadgauge::optics::parse_rig(&text, path)
         .expect_err("missing key")
         .to_string();
     assert!(msg.contains("bad.toml") && msg.contains("l_mm"), "{msg}");
@@ -324,7 +326,7 @@ fn impossible_rigs_fail_with_the_reason() {
     let path = Path::new("impossible.toml");
     // Edge rays of the half field cannot reach an inner mirror with so short a lens.
     let text = reference_text().replace("focal_length_mm = 12.0", "focal_length_mm = 1.5");
-    let msg = Rig::parse(&text, path)
+    let msg = threadgauge::optics::parse_rig(&text, path)
         .expect_err("too wide a field")
         .to_string();
     assert!(
@@ -335,7 +337,7 @@ fn impossible_rigs_fail_with_the_reason() {
     let text = reference_text()
         .replace("base_mm = 44.5", "base_mm = 1.0")
         .replace("height_mm = 82.3", "height_mm = 400.0");
-    let msg = Rig::parse(&text, path)
+    let msg = threadgauge::optics::parse_rig(&text, path)
         .expect_err("prism not seen")
         .to_string();
     assert!(msg.contains("sees no prism face"), "{msg}");
@@ -344,7 +346,7 @@ fn impossible_rigs_fail_with_the_reason() {
         "fan_azimuths_deg = [45.0, 135.0, 225.0, 315.0]",
         "fan_azimuths_deg = [0.0, 90.0, 180.0, 270.0]",
     );
-    let msg = Rig::parse(&text, path)
+    let msg = threadgauge::optics::parse_rig(&text, path)
         .expect_err("fans on edges")
         .to_string();
     assert!(msg.contains("laser fans"), "{msg}");

@@ -261,7 +261,7 @@ fn optimize_writes_a_valid_rig_and_never_overwrites() {
         "{}",
         String::from_utf8_lossy(&first.stderr)
     );
-    let rig = threadgauge::optics::rig::Rig::load(&out_path).expect("optimised rig loads");
+    let rig = threadgauge::optics::load_rig(&out_path).expect("optimised rig loads");
     // The constraints the optimiser enforces hold for what it wrote.
     assert!(rig.prism.base_mm / 2.0 * 2f64.sqrt() + 2.5 <= 35.0 + 0.05);
     let second = run(false);

@@ -3,9 +3,9 @@
 
 use std::path::Path;
 use std::process::Command;
-use threadgauge::calib::model::Calibration;
-use threadgauge::capture::{read_json, Capture, LaserState, Truth};
-use threadgauge::optics::rig::Rig;
+use threadgauge::base::Calibration;
+use threadgauge::base::LaserState;
+use threadgauge::capture::{read_json, Capture, Truth};
 use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
 
@@ -100,7 +100,9 @@ fn simulate_writes_a_complete_capture_with_truth_and_calibration() {
     );
     // The calibration is the rig's exact one: offset and tilt are placement, not calibration.
     let cal: Calibration = read_json(&cap.calib_path().expect("calib.json")).expect("calib parses");
-    let exact = threadgauge::optics::true_calibration(&Rig::load(Path::new(RIG)).expect("rig"));
+    let exact = threadgauge::optics::true_calibration(
+        &threadgauge::optics::load_rig(Path::new(RIG)).expect("rig"),
+    );
     for (a, b) in cal.prism_faces.iter().zip(&exact.prism_faces) {
         let dn: f64 = (0..3).map(|i| (a.normal[i] - b.normal[i]).abs()).sum();
         assert!(dn < 1e-12 && (a.d - b.d).abs() < 1e-9, "{a:?} vs {b:?}");
@@ -160,7 +162,7 @@ fn bad_flags_give_clear_errors() {
 /// Pitch, height and taper measured directly on the true 3D profiles (coaxial probe, so the
 /// radius about the probe axis is the radius about the pipe axis).
 fn profile_parameters(errors: ThreadErrors) -> (f64, f64, f64, InternalThread) {
-    let rig = Rig::load(Path::new(RIG)).expect("rig");
+    let rig = threadgauge::optics::load_rig(Path::new(RIG)).expect("rig");
     let thread =
         InternalThread::new(ThreadForm::Api10Rd, PipeSize::Tubing2_7_8, errors).expect("thread");
     let sim = Simulator::new(&rig, thread.clone(), SimOptions::noise_free(0)).expect("sim");

@@ -3,8 +3,9 @@
 
 use std::collections::HashMap;
 use std::sync::OnceLock;
-use threadgauge::capture::{FrameTruth, View};
-use threadgauge::optics::rig::Rig;
+use threadgauge::base::rig::Rig;
+use threadgauge::base::View;
+use threadgauge::capture::FrameTruth;
 use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
 
@@ -13,7 +14,7 @@ const H: usize = 1080;
 
 fn reference_rig() -> Rig {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    Rig::load(std::path::Path::new(path))
+    threadgauge::optics::load_rig(std::path::Path::new(path))
         .unwrap_or_else(|e| panic!("reference rig hw/rigs/reference.toml missing or bad: {e}"))
 }
 

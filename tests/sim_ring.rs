@@ -7,10 +7,9 @@ use nalgebra::{Point3, Vector3};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
+use threadgauge::base::Calibration;
 use threadgauge::calib::faces::SettingRingSpec;
-use threadgauge::calib::model::Calibration;
 use threadgauge::capture::{Capture, Truth};
-use threadgauge::optics::rig::Rig;
 use threadgauge::sim::RingTruth;
 
 const BIN: &str = env!("CARGO_BIN_EXE_threadgauge");
@@ -122,7 +121,7 @@ fn ring_capture_truth_lies_on_the_cylinder_and_the_manifest_records_the_ring() {
 fn as_built_faces_differ_from_the_design_by_the_rig_errors() {
     let r = rendered();
     let truth = Calibration::load(&r.capture.join("calib.json")).expect("calib.json");
-    let rig = Rig::load(Path::new(RIG)).expect("rig");
+    let rig = threadgauge::optics::load_rig(Path::new(RIG)).expect("rig");
     let design = threadgauge::optics::true_calibration(&rig.nominal());
     let errs = rig.prism.face_errors.expect("rig has face errors");
     let g = rig.prism.gamma_deg.to_radians();
@@ -144,7 +143,7 @@ fn as_built_faces_differ_from_the_design_by_the_rig_errors() {
 fn calib_faces_solves_the_capture_and_refuses_to_overwrite() {
     let r = rendered();
     let dir = tempfile::tempdir().expect("tempdir");
-    let rig = Rig::load(Path::new(RIG)).expect("rig");
+    let rig = threadgauge::optics::load_rig(Path::new(RIG)).expect("rig");
     let start = dir.path().join("design.json");
     threadgauge::optics::true_calibration(&rig.nominal())
         .save(&start, false)

@@ -4,7 +4,7 @@
 #![allow(dead_code)]
 
 use std::path::Path;
-use threadgauge::optics::rig::Rig;
+use threadgauge::base::rig::Rig;
 use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
 
@@ -22,7 +22,10 @@ pub fn or_exit<T, E: std::fmt::Display>(r: Result<T, E>, what: &str) -> T {
 /// The reference rig, hw/rigs/reference.toml.
 pub fn reference_rig() -> Rig {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    or_exit(Rig::load(Path::new(path)), "cannot load the reference rig")
+    or_exit(
+        threadgauge::optics::load_rig(Path::new(path)),
+        "cannot load the reference rig",
+    )
 }
 
 /// A twin of `rig` in a 2-7/8 in tubing box of `form` with `errors`.

@@ -3,7 +3,7 @@
 //! frames become the pipeline's background.
 
 use super::Processor;
-use crate::capture::LaserState;
+use crate::base::LaserState;
 use crate::driver::camera::pool::Pixels;
 use crate::driver::camera::Frame;
 use crate::vision::line::ImageView;

@@ -3,8 +3,8 @@
 //! and every target pose (Z. Zhang, MSR-TR-98-71, Sec. 3; OpenCV's calibrateCamera model).
 
 use super::lm::{self, LeastSquares, LmOptions};
-use super::model::{Intrinsics, RigidTransform};
 use super::CalibError;
+use crate::base::{Intrinsics, RigidTransform};
 use nalgebra::{DMatrix, Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
 

@@ -18,10 +18,11 @@
 //! how many directions the data do not determine; standard deviations come from the Jacobian.
 //! The probe frame (`probe_from_left`) and the stereo pair are kept as given.
 
+use crate::base::rig::Rig;
+use crate::base::{Calibration, Plane, RigidTransform};
+use crate::base::{FrameImage, LaserState};
 use crate::calib::lm::{self, LeastSquares, LmOptions};
-use crate::calib::model::{Calibration, Plane, RigidTransform};
-use crate::capture::{Capture, CaptureError, FrameImage, LaserState};
-use crate::optics::rig::Rig;
+use crate::capture::{Capture, CaptureError};
 use crate::optics::truth::transform_plane;
 use crate::thread::params::ThreadNominal;
 use crate::vision::pipeline::{Pipeline, PipelineError, PipelineOptions};
@@ -241,10 +242,7 @@ impl FaceBasis {
     fn plane(&self, p: &[f64]) -> Plane {
         let n = (self.n0 + self.e1 * p[0] + self.e2 * p[1]).normalize();
         let d = n.dot(&self.pivot.coords) + p[2];
-        Plane {
-            normal: [n.x, n.y, n.z],
-            d,
-        }
+        Plane { normal: n, d }
     }
 }
 
@@ -703,7 +701,7 @@ pub fn apply_solution(start: &Calibration, sol: &FaceSolution, command: &str) ->
         sol.options.tilt_sigma_deg,
         sol.options.offset_sigma_mm
     ));
-    p.date = crate::capture::now_iso8601();
+    p.date = crate::base::now_iso8601();
     if !p.command.is_empty() {
         p.command = format!("{}; {command}", p.command);
     } else {

@@ -6,7 +6,6 @@ pub mod camera;
 pub mod detect;
 pub mod faces;
 pub mod lm;
-pub mod model;
 pub mod session;
 pub mod stereo;
 pub mod target;
@@ -53,5 +52,5 @@ pub enum CalibError {
     Target(#[from] target::TargetError),
     /// A calibration file could not be read or written.
     #[error(transparent)]
-    File(#[from] model::CalibFileError),
+    File(#[from] crate::base::CalibFileError),
 }

@@ -3,7 +3,7 @@
 //! in `cli::calib`; this is the decision part, independent of where frames come from.
 
 use super::camera::{homography_dlt, pose_from_homography};
-use super::model::Intrinsics;
+use crate::base::Intrinsics;
 use nalgebra::{Matrix3, Point2, Point3};
 
 /// Image regions per axis (a 3 x 3 grid over the detection area).

@@ -8,8 +8,8 @@ use super::camera::{
     MonoCalibration, Pose, SolveOptions, View,
 };
 use super::lm::{self, LeastSquares, LmOptions};
-use super::model::{Intrinsics, RigidTransform};
 use super::CalibError;
+use crate::base::{Intrinsics, RigidTransform};
 use nalgebra::{DMatrix, Matrix3, Point2, Point3, Rotation3, Vector3};
 
 /// One target placement seen by both cameras (same features, same order).

@@ -8,10 +8,10 @@
 
 use super::camera::Pose;
 use super::detect::dots::perspective_bias;
-use super::model::{Calibration, Intrinsics};
 use super::target::{DotGrid, Target};
 use super::workflow::{detect_target, ImageSet};
 use super::CalibError;
+use crate::base::{Calibration, Intrinsics};
 use nalgebra::{Matrix3, Point2, Point3, Vector3};
 use std::path::Path;
 
@@ -32,21 +32,16 @@ pub struct VerifyReport {
     pub rejected: Vec<(String, String)>,
 }
 
-/// Midpoint triangulation in the left camera frame.
-pub fn triangulate(cal: &Calibration, pl: &Point2<f64>, pr: &Point2<f64>) -> Point3<f64> {
+/// Midpoint triangulation in the left camera frame; `None` for parallel rays or a point behind
+/// either camera.
+pub fn triangulate(cal: &Calibration, pl: &Point2<f64>, pr: &Point2<f64>) -> Option<Point3<f64>> {
     let r = cal.right_from_left.r();
     let t = cal.right_from_left.t();
     let dl = cal.left.intrinsics.pixel_ray(pl.x, pl.y);
     let dr = r.transpose() * cal.right.intrinsics.pixel_ray(pr.x, pr.y);
     let cr = -(r.transpose() * t);
-    // Closest points of the rays s*dl and cr + u*dr.
-    let w0 = -cr;
-    let (a, b, c) = (dl.dot(&dl), dl.dot(&dr), dr.dot(&dr));
-    let (d, e) = (dl.dot(&w0), dr.dot(&w0));
-    let den = a * c - b * b;
-    let s = (b * e - c * d) / den;
-    let u = (a * e - b * d) / den;
-    Point3::from((dl * s + (cr + dr * u)) * 0.5)
+    crate::base::triangulate_midpoint(&Point3::origin(), &dl, &Point3::from(cr), &dr)
+        .map(|m| m.point)
 }
 
 /// Rigid fit P ~ R X + t (Kabsch).
@@ -135,11 +130,19 @@ pub fn verify_dots(
         }
         // Two passes: triangulate, fit the target pose, remove each centre's perspective bias.
         let (raw_l, raw_r) = (pl.clone(), pr.clone());
-        let mut pts3: Vec<Point3<f64>> = pl
-            .iter()
-            .zip(&pr)
-            .map(|(a, b)| triangulate(cal, a, b))
-            .collect();
+        let tri = |pl: &[Point2<f64>], pr: &[Point2<f64>]| -> Option<Vec<Point3<f64>>> {
+            pl.iter()
+                .zip(pr)
+                .map(|(a, b)| triangulate(cal, a, b))
+                .collect()
+        };
+        let degenerate = "a dot's rays are parallel or meet behind a camera: the calibration \
+            does not fit this view";
+        let Some(mut pts3) = tri(&pl, &pr) else {
+            rejected.push((name.clone(), degenerate.into()));
+            continue;
+        };
+        let mut ok = true;
         for _ in 0..2 {
             let Some(pose_l) = kabsch(&obj, &pts3) else {
                 break;
@@ -151,11 +154,17 @@ pub fn verify_dots(
             );
             pl = correct(&cal.left.intrinsics, &pose_l, &obj, &raw_l, radius);
             pr = correct(&cal.right.intrinsics, &pose_r, &obj, &raw_r, radius);
-            pts3 = pl
-                .iter()
-                .zip(&pr)
-                .map(|(a, b)| triangulate(cal, a, b))
-                .collect();
+            match tri(&pl, &pr) {
+                Some(p) => pts3 = p,
+                None => {
+                    ok = false;
+                    break;
+                }
+            }
+        }
+        if !ok {
+            rejected.push((name.clone(), degenerate.into()));
+            continue;
         }
         for rr in 0..rows {
             for cc in 0..cols {

@@ -6,15 +6,15 @@ use super::camera::{calibrate_camera, MonoCalibration, SolveOptions, View};
 use super::detect::checkerboard::{detect_checkerboard, CheckerboardOptions};
 use super::detect::dots::{detect_dots, DotOptions};
 use super::detect::{DetectError, GreyImage};
-use super::model::{
-    Calibration, Intrinsics, Plane, Provenance, RigidTransform, VirtualCameraCalib,
-    CALIBRATION_FORMAT_VERSION,
-};
 use super::stereo::{calibrate_stereo, StereoCalibration, StereoView};
 use super::target::Target;
 use super::CalibError;
+use crate::base::rig::Rig;
+use crate::base::{
+    Calibration, Intrinsics, Plane, Provenance, RigidTransform, VirtualCameraCalib,
+    CALIBRATION_FORMAT_VERSION,
+};
 use crate::capture::Capture;
-use crate::optics::rig::Rig;
 use nalgebra::Point2;
 use std::path::{Path, PathBuf};
 
@@ -270,7 +270,7 @@ pub fn design_prism(rig: Option<&Rig>) -> ([Plane; 4], RigidTransform, String) {
             (t.prism_faces, t.probe_from_left, format!("prism faces and probe frame: design values of rig `{}` (no setting-ring capture)", r.name))
         }
         None => (
-            [Plane { normal: [0.0, 0.0, 1.0], d: 0.0 }; 4],
+            [Plane::new(nalgebra::Vector3::z(), 0.0); 4],
             RigidTransform::identity(),
             "prism faces and probe frame: none (no rig given; placeholders, not usable for measurement)".into(),
         ),

@@ -1,5 +1,6 @@
 //! `truth.json`: what the digital twin rendered, for checking the measurement.
 
+use crate::base::View;
 use serde::{Deserialize, Serialize};
 
 /// Ground truth of a simulated capture.
@@ -37,16 +38,6 @@ pub struct SectionTruth {
     pub azimuth_deg: f64,
     /// Polyline of wall points [x, y, z] in the probe frame, mm, ordered along the axis.
     pub points_mm: Vec<[f64; 3]>,
-}
-
-/// Which virtual camera.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum View {
-    /// The paper's left virtual camera O_l.
-    Left,
-    /// The paper's right virtual camera O_r.
-    Right,
 }
 
 /// True centreline of one laser profile in the image.

@@ -5,11 +5,11 @@ use clap::{Args, Subcommand};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
+use crate::base::rig::Rig;
+use crate::base::Provenance;
 use crate::calib::camera::SolveOptions;
-use crate::calib::model::Provenance;
 use crate::calib::target::{parse_pattern_size, Checkerboard, Target};
 use crate::calib::workflow;
-use crate::optics::rig::Rig;
 
 /// Calibration subcommands.
 #[derive(Debug, Subcommand)]
@@ -220,7 +220,7 @@ fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
             a.out.display()
         );
     }
-    let date = crate::capture::now_iso8601();
+    let date = crate::base::now_iso8601();
     // One set (a camera, or the rig's two halves), or a left and a right set.
     let (set, right) = match (&a.left, &a.right, &a.images) {
         (Some(l), Some(r), _) => (
@@ -305,7 +305,7 @@ fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
         "outlier_images": outliers,
         "provenance": prov,
     });
-    crate::capture::write_atomic(&a.out, serde_json::to_string_pretty(&file)?.as_bytes())
+    crate::base::write_atomic(&a.out, serde_json::to_string_pretty(&file)?.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     let report = json!({
         "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "skew": k.skew, "dist": k.dist,
@@ -340,7 +340,7 @@ fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
 
 fn load_rig(file: Option<&Path>, recorded: Option<&Rig>) -> anyhow::Result<Option<Rig>> {
     match file {
-        Some(f) => Ok(Some(Rig::load(f)?)),
+        Some(f) => Ok(Some(crate::optics::load_rig(f)?)),
         None => Ok(recorded.cloned()),
     }
 }
@@ -423,7 +423,7 @@ fn run_verify(a: VerifyArgs) -> anyhow::Result<()> {
             target.describe()
         );
     };
-    let cal = crate::calib::model::Calibration::load(&a.calib)?;
+    let cal = crate::base::Calibration::load(&a.calib)?;
     let rep = crate::calib::verify::verify_dots(&set, dots, &cal)?;
     let plot = a
         .plot
@@ -459,7 +459,7 @@ enum FrameSource {
     Camera(Box<dyn crate::driver::camera::Camera>),
     Twin {
         field: crate::sim::target::RayField,
-        poses: Vec<crate::calib::model::RigidTransform>,
+        poses: Vec<crate::base::RigidTransform>,
         target: Target,
         seed: u64,
         next: usize,
@@ -468,7 +468,7 @@ enum FrameSource {
 
 impl FrameSource {
     /// The next frame, `None` at the end of the stream.
-    fn next(&mut self) -> anyhow::Result<Option<crate::capture::FrameImage>> {
+    fn next(&mut self) -> anyhow::Result<Option<crate::base::FrameImage>> {
         use crate::driver::camera::CameraError;
         match self {
             FrameSource::Camera(cam) => {
@@ -540,8 +540,9 @@ impl Summary {
 }
 
 fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
+    use crate::base::LaserState;
     use crate::calib::session::{view_bins, Coverage, CoverageRules};
-    use crate::capture::{CameraInfo, CaptureWriter, FrameRecord, LaserState, Manifest};
+    use crate::capture::{CameraInfo, CaptureWriter, FrameRecord, Manifest};
     use crate::driver::camera::{CameraConfig, LaserLine};
     use std::io::IsTerminal;
     if a.out.join("manifest.json").exists() || a.out.join("frames").exists() {
@@ -680,7 +681,7 @@ fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
         let [c0, c1] = areas[0].unwrap_or([0, w]);
         let guess = match &rig {
             Some(r) => crate::optics::Probe::new(r).intrinsics,
-            None => crate::calib::model::Intrinsics {
+            None => crate::base::Intrinsics {
                 fx: f64::from(w),
                 fy: f64::from(w),
                 cx: (f64::from(w) - 1.0) / 2.0,
@@ -702,7 +703,7 @@ fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
             let manifest = Manifest {
                 format_version: crate::capture::CAPTURE_FORMAT_VERSION,
                 source: "calib-capture".into(),
-                created: crate::capture::now_iso8601(),
+                created: crate::base::now_iso8601(),
                 rig: rig.clone(),
                 camera: info.clone(),
                 thread: None,

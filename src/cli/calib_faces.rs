@@ -5,9 +5,8 @@ use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
 
+use crate::base::Calibration;
 use crate::calib::faces::{solve_capture, FaceSolveOptions};
-use crate::calib::model::Calibration;
-use crate::optics::rig::Rig;
 
 /// Arguments of `calib faces`.
 #[derive(Debug, Args)]
@@ -51,7 +50,7 @@ pub fn run(a: FacesArgs) -> anyhow::Result<()> {
     }
     let start = Calibration::load(&a.calib)?;
     let rig = match &a.rig {
-        Some(p) => Some(Rig::load(p)?),
+        Some(p) => Some(crate::optics::load_rig(p)?),
         None => None,
     };
     let opts = FaceSolveOptions {

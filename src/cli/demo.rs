@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 
-use crate::optics::rig::REFERENCE_RIG_TOML as REFERENCE_RIG;
+use crate::base::rig::REFERENCE_RIG_TOML as REFERENCE_RIG;
 
 /// Arguments of `demo`.
 #[derive(Debug, Args)]
@@ -34,7 +34,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let rig_path = out.join("reference-rig.toml");
-    crate::capture::write_atomic(&rig_path, REFERENCE_RIG.as_bytes())
+    crate::base::write_atomic(&rig_path, REFERENCE_RIG.as_bytes())
         .with_context(|| format!("writing {}", rig_path.display()))?;
     let capture = out.join("capture");
     let sim_args = SimulateArgs {
@@ -91,7 +91,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     );
     // Measure the frame with the pipeline, as `threadgauge replay` would.
     let cap = crate::capture::Capture::open(&capture)?;
-    let calib = crate::calib::model::Calibration::load(&capture.join("calib.json"))?;
+    let calib = crate::base::Calibration::load(&capture.join("calib.json"))?;
     let nominal = crate::thread::params::ThreadNominal::from_spec(t.spec.form.spec());
     let mut pipe = crate::vision::pipeline::Pipeline::new(
         &calib,

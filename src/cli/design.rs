@@ -12,7 +12,6 @@ mod threadgauge_design {
         PRINTED_SLIPS,
     };
     pub use crate::optics::optimize::{optimize, OptimizeGoal, Pipe};
-    pub use crate::optics::rig::Rig;
 }
 
 /// Relative tolerance under which the printed formula and the ray trace "agree".
@@ -99,7 +98,7 @@ fn design_input(common: &CommonArgs, set: &[String]) -> anyhow::Result<(String, 
     let delta = common.delta_deg.unwrap_or_else(api_taper_delta_deg);
     let (name, mut inp) = match &common.rig {
         Some(p) => {
-            let rig = Rig::load(p)?;
+            let rig = crate::optics::load_rig(p)?;
             (
                 rig.name.clone(),
                 DesignInput::from_rig(&rig, common.thread_radius_mm, delta),
@@ -204,7 +203,7 @@ fn print_design(args: &DesignArgs) -> anyhow::Result<()> {
         );
     }
     if let Some(p) = &args.common.rig {
-        let rig = Rig::load(p)?;
+        let rig = crate::optics::load_rig(p)?;
         let probe = crate::optics::Probe::new(&rig);
         for k in 0..4u8 {
             match probe.visible_axial_range(k, inp.r_mm, 0.02) {
@@ -294,7 +293,7 @@ fn run_optimize(args: &DesignArgs, o: &OptimizeArgs) -> anyhow::Result<()> {
         .rig
         .clone()
         .context("design optimize needs --rig FILE (the starting design)")?;
-    let rig = Rig::load(&rig_path)?;
+    let rig = crate::optics::load_rig(&rig_path)?;
     if o.out.exists() && !o.force {
         bail!(
             "{} exists: refusing to overwrite it (pass --force to replace it)",
@@ -326,7 +325,7 @@ fn run_optimize(args: &DesignArgs, o: &OptimizeArgs) -> anyhow::Result<()> {
         free.join(","),
         result.summary
     );
-    crate::capture::write_atomic(&o.out, format!("{header}{text}").as_bytes())
+    crate::base::write_atomic(&o.out, format!("{header}{text}").as_bytes())
         .with_context(|| format!("writing {}", o.out.display()))?;
     println!("{}", result.summary);
     println!("wrote {}", o.out.display());

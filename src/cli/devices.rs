@@ -2,7 +2,8 @@
 
 use crate::acquire::measure::{MeasureProcessor, Measured};
 use crate::acquire::{AcqEvent, AcquireConfig, FramePath, Processed};
-use crate::capture::{now_iso8601, CameraInfo, CaptureWriter, FrameRecord, LaserState, Manifest};
+use crate::base::{now_iso8601, LaserState};
+use crate::capture::{CameraInfo, CaptureWriter, FrameRecord, Manifest};
 use crate::driver::camera::{
     self, CameraConfig, Frame, LaserLine, PixelFormat, TriggerEdge, TriggerInput, TriggerMode,
 };

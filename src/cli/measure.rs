@@ -1,8 +1,8 @@
 //! `threadgauge measure` and `threadgauge replay`: the measurement pipeline on frames.
 
-use crate::calib::model::Calibration;
-use crate::capture::{read_frame, Capture, LaserState, Truth};
-use crate::optics::rig::Rig;
+use crate::base::Calibration;
+use crate::base::LaserState;
+use crate::capture::{read_frame, Capture, Truth};
 use crate::thread::params::{combine_frames, ThreadNominal, Verdict};
 use crate::vision::pipeline::{FrameResult, FrameView, Pipeline, PipelineOptions};
 use anyhow::{bail, Context};
@@ -48,7 +48,7 @@ pub struct MeasureSetup {
 impl MeasureSetup {
     /// The measurement pipeline for this rig, calibration and thread.
     pub fn pipeline(&self) -> anyhow::Result<Pipeline> {
-        let rig = Rig::load(&self.rig)?;
+        let rig = crate::optics::load_rig(&self.rig)?;
         let calib = Calibration::load(&self.calib)?;
         let nominal = thread_nominal(&self.thread)?;
         Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default()).with_context(|| {
@@ -272,7 +272,7 @@ fn print_verdict(v: &Verdict) {
 pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     let cap = Capture::open(&args.dir)?;
     let rig = match (&args.rig, &cap.manifest.rig) {
-        (Some(p), _) => Rig::load(p)?,
+        (Some(p), _) => crate::optics::load_rig(p)?,
         (None, Some(r)) => r.clone(),
         (None, None) => bail!(
             "capture {}: the manifest holds no rig: pass --rig FILE",

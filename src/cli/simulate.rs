@@ -1,6 +1,5 @@
 //! `threadgauge simulate`: render captures with the digital twin.
 
-use crate::optics::rig::Rig;
 use crate::sim::{write_capture, LaserMode, SimOptions, Simulator};
 use crate::thread::spec::{Dent, InternalThread, PipeSize, ThreadErrors, ThreadForm};
 use anyhow::{bail, Context};
@@ -97,7 +96,7 @@ pub struct SimulateArgs {
 
 /// Builds the simulator an argument set describes (shared with `demo`).
 pub fn build_simulator(args: &SimulateArgs) -> anyhow::Result<Simulator> {
-    let mut rig = Rig::load(&args.rig)?;
+    let mut rig = crate::optics::load_rig(&args.rig)?;
     if let Some(r) = args.offset_mm {
         if !(r.is_finite() && r.abs() <= 5.0) {
             bail!("--offset-mm {r}: expected a radial offset between -5 and 5 mm");
@@ -217,7 +216,7 @@ fn run_target(args: &SimulateArgs, kind: TargetArg) -> anyhow::Result<()> {
     use crate::sim::target::{
         calibration_poses, poses_with_tilt, render_target_capture, TargetRenderOptions,
     };
-    let rig = Rig::load(&args.rig)?;
+    let rig = crate::optics::load_rig(&args.rig)?;
     if !(args.noise.is_finite() && args.noise >= 0.0 && args.noise <= 100.0) {
         bail!(
             "--noise {}: expected a read noise between 0 and 100 DN",

@@ -1,16 +1,16 @@
 //! The paper's optical design parameters (Sec. 3-4, Eq. 8-12), each twice: by the printed closed
-//! form and by numerical ray tracing through the same geometry (`Mirror`, `VirtualCamera`).
+//! form and by numerical ray tracing through the same geometry (`Plane`, `VirtualCamera`).
 //! Where the printed formula slips, a corrected closed form is given too (docs/optics.md).
 //!
 //! Sensor corners: the printed r3, r4 (and l3, l4) carry the wrong sign of x; the corrected
 //! corners used here are r1 = (0, -Sy/2), r2 = (0, Sy/2), r3 = (Sx/2, Sy/2), r4 = (Sx/2, -Sy/2)
 //! on the sensor plane z = -d - f (the printed O_r r'3 = M Oc r3 already uses them).
 
-use super::mirror::{Mirror, Ray};
 use super::prism::{apex_z, base_corners};
-use super::rig::Rig;
 use super::stereo::VirtualCamera;
-use crate::capture::View;
+use crate::base::rig::Rig;
+use crate::base::View;
+use crate::base::{Plane, Ray};
 use nalgebra::{Point3, Vector3};
 
 /// Structural parameters of one design (mm, degrees).
@@ -328,9 +328,9 @@ fn cone_hit_closed(
 }
 
 fn plane_line(p0: &Point3<f64>, normal: &Vector3<f64>, line: &Ray) -> Option<Point3<f64>> {
-    let m = Mirror::through(p0, *normal);
+    let m = Plane::through(p0, *normal);
     let den = m.normal.dot(&line.dir);
-    (den.abs() > 1e-15).then(|| line.at((m.dd - m.normal.dot(&line.origin.coords)) / den))
+    (den.abs() > 1e-15).then(|| line.at((m.d - m.normal.dot(&line.origin.coords)) / den))
 }
 
 /// Evaluates every imaging parameter of `inp`.
@@ -400,7 +400,7 @@ pub fn evaluate(inp: &DesignInput) -> Vec<Quantity> {
             .to_degrees()
     });
 
-    // ---- Mirror effective sizes (Sec. 3.2, Eq. 9, 10).
+    // ---- Plane effective sizes (Sec. 3.2, Eq. 9, 10).
     let ins_printed = 4.0 * f * d / sy;
     let ins = sy * d / f;
     let inl = -2.0 * sy * d * a.cos() / (sx * a.sin() - 2.0 * f * a.cos());

@@ -4,15 +4,14 @@
 //! images (calib/). Conventions: docs/optics.md.
 
 pub mod design;
-pub mod mirror;
+pub mod feasible;
 pub mod optimize;
 pub mod prism;
 pub mod probe;
-pub mod rig;
 pub mod stereo;
 pub mod truth;
 
-pub use mirror::{Mirror, Ray};
+pub use feasible::{check_imaging, load_rig, parse_rig, reference_rig};
 pub use prism::{Prism, PrismFace};
 pub use probe::{LaserPlane, PixelRay, Probe};
 pub use stereo::VirtualCamera;

@@ -5,7 +5,7 @@
 //! baseline is preferred.
 
 use super::design::{evaluate, outer_mirror_max_radius_mm, DesignInput};
-use super::rig::Rig;
+use crate::base::rig::Rig;
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
 use std::path::Path;

@@ -2,8 +2,8 @@
 //! S = (0, 0, g), g = h - w tan(gamma), towards the camera and its square base (half side w) in
 //! the plane Z = h, rotated by theta about the optical axis.
 
-use super::mirror::{Mirror, Ray};
-use super::rig::FaceErrorSpec;
+use crate::base::rig::FaceErrorSpec;
+use crate::base::{Plane, Ray};
 use nalgebra::{Matrix4, Point3, Vector3};
 
 /// One reflecting face S-P-Q of the prism.
@@ -12,7 +12,7 @@ pub struct PrismFace {
     /// Face index 0..3: S-A-B, S-B-C, S-C-D, S-D-A (the paper's faces 1..4, clockwise).
     pub index: u8,
     /// The face's mirror plane; its normal (sin g cos t_k, sin g sin t_k, cos g) points to +Z.
-    pub mirror: Mirror,
+    pub mirror: Plane,
     /// Triangle vertices [S, first base corner, second base corner], mm.
     pub vertices: [Point3<f64>; 3],
     /// Azimuth of the face's centre about the optical axis, radians (theta + pi - k pi/2).
@@ -66,7 +66,7 @@ impl Prism {
             );
             PrismFace {
                 index: k as u8,
-                mirror: Mirror::new(n, g * gamma_rad.cos()),
+                mirror: Plane::new(n, g * gamma_rad.cos()),
                 vertices: [s, corners[k], corners[(k + 1) % 4]],
                 azimuth_rad: wrap_rad(az + std::f64::consts::PI),
             }
@@ -92,7 +92,7 @@ impl Prism {
             let [s, a, b] = f.vertices;
             let centre = Point3::from((s.coords + a.coords + b.coords) / 3.0);
             let dd = n.dot(&centre.coords) + e.offset_mm;
-            f.mirror = Mirror::new(n, dd);
+            f.mirror = Plane::new(n, dd);
             f.vertices = [s, a, b].map(|v| v - n * (n.dot(&v.coords) - dd));
         }
         self

@@ -1,18 +1,18 @@
 //! The whole probe as an optical system: real camera (pinhole + Brown-Conrady lens), the two
 //! mirror channels, the prism and the laser. Pixel ray casting and point projection.
 //!
-//! Mirror extents: the adapter mirrors are unbounded planes, clipped by the sensor-half split:
+//! Plane extents: the adapter mirrors are unbounded planes, clipped by the sensor-half split:
 //! a pixel of columns [0, W/2) belongs to O_r and must meet the O_r inner mirror on its side
 //! (x < 0) and then the O_r outer mirror in front of it; columns [W/2, W) likewise for O_l with
 //! x > 0. The prism faces are bounded by their triangles. Nothing else (mounts, the laser
 //! module) occludes rays here.
 
-use super::mirror::{Mirror, Ray};
 use super::prism::{wrap_rad, Prism};
-use super::rig::Rig;
 use super::stereo::VirtualCamera;
-use crate::calib::model::{Intrinsics, Plane};
-use crate::capture::View;
+use crate::base::rig::Rig;
+use crate::base::Intrinsics;
+use crate::base::View;
+use crate::base::{Plane, Ray};
 use nalgebra::{Point2, Point3, Vector3};
 
 /// Where the laser's fan lines start: on the probe axis, at the inner mirrors' apex, mm.
@@ -312,12 +312,12 @@ impl Probe {
 }
 
 /// The fan half-plane at `azimuth` (containing the probe axis) reflected through `face`.
-fn lit_plane(face: &Mirror, azimuth: f64) -> Plane {
+fn lit_plane(face: &Plane, azimuth: f64) -> Plane {
     let m = Vector3::new(-azimuth.sin(), azimuth.cos(), 0.0);
     let m2 = face.reflect_dir(&m);
     let o2 = face.reflect_point(&Point3::origin());
     Plane {
-        normal: [m2.x, m2.y, m2.z],
+        normal: m2,
         d: m2.dot(&o2.coords),
     }
 }

@@ -5,8 +5,8 @@
 //! (x < 0): inner mirror n1 = (sin a, 0, cos a), dd1 = 0; outer mirror n2 = (sin b, 0, cos b)
 //! through (-L, 0, 0), dd2 = -L sin b. The left channel is its mirror image x -> -x.
 
-use super::mirror::{apply_h, Mirror};
-use crate::capture::View;
+use crate::base::View;
+use crate::base::{apply_h, Plane};
 use nalgebra::{Matrix3, Matrix4, Point3, Vector3};
 
 /// One virtual camera: the real camera seen through the inner and outer mirror of one channel.
@@ -15,9 +15,9 @@ pub struct VirtualCamera {
     /// Which of the paper's virtual cameras (O_r sees through the x < 0 mirrors).
     pub view: View,
     /// Inner mirror (M_1 / M_2 in Fig. 1), met first by a camera ray.
-    pub inner: Mirror,
+    pub inner: Plane,
     /// Outer mirror (P_1 / P_2 in Fig. 1), met second.
-    pub outer: Mirror,
+    pub outer: Plane,
     /// The real pinhole Oc = (0, 0, -d), mm.
     pub pinhole: Point3<f64>,
 }
@@ -29,8 +29,8 @@ impl VirtualCamera {
             View::Right => 1.0,
             View::Left => -1.0,
         };
-        let inner = Mirror::new(Vector3::new(s * alpha_rad.sin(), 0.0, alpha_rad.cos()), 0.0);
-        let outer = Mirror::new(
+        let inner = Plane::new(Vector3::new(s * alpha_rad.sin(), 0.0, alpha_rad.cos()), 0.0);
+        let outer = Plane::new(
             Vector3::new(s * beta_rad.sin(), 0.0, beta_rad.cos()),
             -l_mm * beta_rad.sin(),
         );

@@ -5,11 +5,10 @@
 //! rigid motion: a paper-frame point p has camera coordinates R_inner(R_outer(p)) - Oc. The
 //! stereo frame is O_l's frame.
 
-use super::mirror::Mirror;
 use super::probe::Probe;
-use super::rig::Rig;
 use super::stereo::VirtualCamera;
-use crate::calib::model::{
+use crate::base::rig::Rig;
+use crate::base::{
     Calibration, Plane, Provenance, RigidTransform, VirtualCameraCalib, CALIBRATION_FORMAT_VERSION,
 };
 use nalgebra::{Matrix3, Point3, Vector3};
@@ -29,7 +28,7 @@ pub fn camera_from_probe(cam: &VirtualCamera) -> RigidTransform {
 pub fn transform_plane(plane: &Plane, tr: &RigidTransform) -> Plane {
     let n = tr.r() * Vector3::from(plane.normal);
     Plane {
-        normal: [n.x, n.y, n.z],
+        normal: n,
         d: plane.d + n.dot(&tr.t()),
     }
 }
@@ -45,18 +44,17 @@ pub fn true_calibration(rig: &Rig) -> Calibration {
     let rl = right_from_probe.r() * probe_from_left.r();
     let tl = right_from_probe.r() * probe_from_left.t() + right_from_probe.t();
     let right_from_left = RigidTransform::from_parts(&rl, &tl);
-    let prism_faces: [Plane; 4] = std::array::from_fn(|k| {
-        transform_plane(&probe.prism.faces[k].mirror.to_plane(), &left_from_probe)
-    });
+    let prism_faces: [Plane; 4] =
+        std::array::from_fn(|k| transform_plane(&probe.prism.faces[k].mirror, &left_from_probe));
     Calibration {
         format_version: CALIBRATION_FORMAT_VERSION,
         image_size: [probe.width_px, probe.height_px],
         left: VirtualCameraCalib {
-            columns: probe.columns(crate::capture::View::Left),
+            columns: probe.columns(crate::base::View::Left),
             intrinsics: probe.intrinsics,
         },
         right: VirtualCameraCalib {
-            columns: probe.columns(crate::capture::View::Right),
+            columns: probe.columns(crate::base::View::Right),
             intrinsics: probe.intrinsics,
         },
         right_from_left,
@@ -68,7 +66,7 @@ pub fn true_calibration(rig: &Rig) -> Calibration {
             images: vec![],
             rms_px: Some(0.0),
             per_image_rms_px: vec![],
-            date: crate::capture::now_iso8601(),
+            date: crate::base::now_iso8601(),
             command: "optics::true_calibration".into(),
             notes: vec![format!("exact optics of rig `{}`", rig.name)],
         },
@@ -76,6 +74,6 @@ pub fn true_calibration(rig: &Rig) -> Calibration {
 }
 
 /// The prism face planes of a calibration, as mirrors in the left-camera frame.
-pub fn face_mirrors(cal: &Calibration) -> [Mirror; 4] {
-    std::array::from_fn(|k| Mirror::from_plane(&cal.prism_faces[k]))
+pub fn face_mirrors(cal: &Calibration) -> [Plane; 4] {
+    std::array::from_fn(|k| cal.prism_faces[k])
 }

@@ -3,7 +3,8 @@
 //! setting ring also ring.json (the ring and its axis in the probe frame per frame).
 
 use super::render::Simulator;
-use crate::capture::{CameraInfo, CaptureError, CaptureWriter, FrameRecord, LaserState, Manifest};
+use crate::base::LaserState;
+use crate::capture::{CameraInfo, CaptureError, CaptureWriter, FrameRecord, Manifest};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -67,7 +68,7 @@ pub fn write_capture(
     let manifest = Manifest {
         format_version: crate::capture::CAPTURE_FORMAT_VERSION,
         source: "simulate".into(),
-        created: crate::capture::now_iso8601(),
+        created: crate::base::now_iso8601(),
         rig: Some(rig.clone()),
         camera: CameraInfo {
             id: "sim".into(),

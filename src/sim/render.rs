@@ -8,10 +8,11 @@
 
 use super::sensor::{gaussian_blur, hash_words, SensorModel, Speckle};
 use super::surface::{ProbePose, SettingRing, WallMarcher};
-use crate::capture::{CentrelineTruth, FrameImage, FrameTruth, SectionTruth, Truth, View};
-use crate::optics::mirror::Ray;
+use crate::base::rig::Rig;
+use crate::base::Ray;
+use crate::base::{FrameImage, View};
+use crate::capture::{CentrelineTruth, FrameTruth, SectionTruth, Truth};
 use crate::optics::probe::LASER_ORIGIN_Z_MM;
-use crate::optics::rig::Rig;
 use crate::optics::Probe;
 use crate::thread::spec::InternalThread;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};

@@ -1,7 +1,7 @@
 //! Image formation after the optics: laser speckle, lens blur, shot and read noise,
 //! quantisation and saturation, 8/16-bit output. Deterministic for a seed.
 
-use crate::capture::FrameImage;
+use crate::base::FrameImage;
 use image::{GrayImage, ImageBuffer, Luma};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -4,12 +4,11 @@
 //! supersampling (local affine footprint of each pixel on the target), Gaussian blur and
 //! sensor noise, deterministic per seed; and whole calibration captures on disk.
 
-use crate::calib::model::RigidTransform;
+use crate::base::rig::Rig;
+use crate::base::RigidTransform;
+use crate::base::{FrameImage, LaserState};
 use crate::calib::target::Target;
-use crate::capture::{
-    CameraInfo, CaptureError, CaptureWriter, FrameImage, FrameRecord, LaserState, Manifest,
-};
-use crate::optics::rig::Rig;
+use crate::capture::{CameraInfo, CaptureError, CaptureWriter, FrameRecord, Manifest};
 use crate::optics::Probe;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::SeedableRng;
@@ -334,7 +333,7 @@ pub fn render_target_capture(
     let manifest = Manifest {
         format_version: crate::capture::CAPTURE_FORMAT_VERSION,
         source: "simulate".into(),
-        created: crate::capture::now_iso8601(),
+        created: crate::base::now_iso8601(),
         rig: Some(rig.clone()),
         camera: sim_camera_info(&probe),
         thread: None,

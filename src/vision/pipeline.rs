@@ -3,10 +3,10 @@
 //! thread parameters per section and combined. Built once per probe (`Pipeline::new`), then
 //! called per frame with its buffers reused.
 
-use crate::calib::model::Calibration;
-use crate::capture::FrameImage;
-use crate::capture::View;
-use crate::optics::rig::Rig;
+use crate::base::rig::Rig;
+use crate::base::Calibration;
+use crate::base::FrameImage;
+use crate::base::View;
 use crate::thread::params::{
     combine_sections, fit_section, ParamError, SectionParams, SectionScratch, ThreadNominal,
     ThreadParams,

@@ -4,8 +4,8 @@
 //! ray enters through; optionally the region is narrowed to the band where the face's laser
 //! plane meets the wall at a plausible radius.
 
-use crate::calib::model::{Calibration, Intrinsics};
-use crate::capture::View;
+use crate::base::View;
+use crate::base::{Calibration, Intrinsics};
 use nalgebra::{Matrix3, Vector3};
 
 /// One region: a rectangle in full-sensor pixels and a mask over it (non-zero = search here).

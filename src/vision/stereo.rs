@@ -4,7 +4,7 @@
 //! straight), resolving multiple crossings by continuity and rejecting what cannot be matched.
 //! The degenerate case (epipolar lines running along the profile) is detected and reported.
 
-use crate::calib::model::{Intrinsics, RigidTransform};
+use crate::base::{Intrinsics, RigidTransform};
 use nalgebra::{Matrix3, Vector3};
 
 /// Errors of the stereo stage for one face.
@@ -112,8 +112,10 @@ impl NormProfile {
     /// Appends one polyline given as pixels, undistorting each point.
     pub fn push_piece(&mut self, intr: &Intrinsics, pixels: impl Iterator<Item = [f64; 2]>) {
         let start = self.points.len();
-        self.points
-            .extend(pixels.map(|[u, v]| undistort_fast(intr, u, v)));
+        self.points.extend(pixels.map(|[u, v]| {
+            let (x, y) = intr.undistort_pixel(u, v);
+            [x, y]
+        }));
         if self.points.len() > start {
             self.starts.push(start);
         }
@@ -125,40 +127,6 @@ impl NormProfile {
             .copied()
             .unwrap_or(self.points.len())
     }
-}
-
-/// Undistorts a pixel to normalised ideal coordinates by Newton's method with the analytic
-/// Jacobian of the Brown-Conrady model (the same model as [`Intrinsics::distort_normalized`]);
-/// converges to 1e-12 in a few steps where the fixed-point iteration needs twenty.
-pub fn undistort_fast(intr: &Intrinsics, u: f64, v: f64) -> [f64; 2] {
-    let yd = (v - intr.cy) / intr.fy;
-    let xd = (u - intr.cx - intr.skew * yd) / intr.fx;
-    let [k1, k2, p1, p2, k3] = intr.dist;
-    let (mut x, mut y) = (xd, yd);
-    for _ in 0..8 {
-        let r2 = x * x + y * y;
-        let rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-        let dr = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2);
-        let fx = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd;
-        let fy = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd;
-        let a = rad + dr * x * x + 2.0 * p1 * y + 6.0 * p2 * x;
-        let b = dr * x * y + 2.0 * p1 * x + 2.0 * p2 * y;
-        let c = b;
-        let d = rad + dr * y * y + 6.0 * p1 * y + 2.0 * p2 * x;
-        let det = a * d - b * c;
-        if det.abs() < 1e-12 {
-            let (x2, y2) = intr.undistort_pixel(u, v);
-            return [x2, y2];
-        }
-        let dx = (d * fx - b * fy) / det;
-        let dy = (-c * fx + a * fy) / det;
-        x -= dx;
-        y -= dy;
-        if dx.abs() + dy.abs() < 1e-13 {
-            break;
-        }
-    }
-    [x, y]
 }
 
 /// Counters of one face's matching.
@@ -538,27 +506,6 @@ pub fn match_face(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn fast_undistortion_inverts_the_distortion() {
-        let intr = Intrinsics {
-            fx: 3478.0,
-            fy: 3478.0,
-            cx: 719.5,
-            cy: 539.5,
-            skew: 0.0,
-            dist: [-0.05, 0.02, 0.0004, -0.0003, 0.001],
-        };
-        for (x, y) in [(0.0, 0.0), (0.1, -0.15), (-0.2, 0.16), (0.21, 0.155)] {
-            let (xd, yd) = intr.distort_normalized(x, y);
-            let px = intr.normalized_to_pixel(xd, yd);
-            let [xu, yu] = undistort_fast(&intr, px.x, px.y);
-            assert!(
-                (xu - x).abs() < 1e-12 && (yu - y).abs() < 1e-12,
-                "{x} {y}: {xu} {yu}"
-            );
-        }
-    }
 
     #[test]
     fn crossing_on_straight_segment_is_exact() {

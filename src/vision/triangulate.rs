@@ -2,7 +2,7 @@
 //! camera's frame), un-reflection through the prism face into the real wall point, and the move
 //! into the probe frame; PLY export of the 3D profiles.
 
-use crate::calib::model::{Calibration, Plane};
+use crate::base::{triangulate_midpoint, Calibration, Plane};
 use crate::vision::stereo::StereoMatch;
 use nalgebra::{Matrix3, Point3, Vector3};
 use std::io::Write;
@@ -45,24 +45,8 @@ impl Triangulator {
     pub fn triangulate(&self, m: &StereoMatch) -> Option<Point3<f64>> {
         let dl = Vector3::new(m.left[0], m.left[1], 1.0);
         let dr = self.rt * Vector3::new(m.right[0], m.right[1], 1.0);
-        let w0 = -self.c_right; // o_l - o_r with o_l = 0
-        let a = dl.dot(&dl);
-        let b = dl.dot(&dr);
-        let c = dr.dot(&dr);
-        let d = dl.dot(&w0);
-        let e = dr.dot(&w0);
-        let den = a * c - b * b;
-        if den.abs() < 1e-15 * a * c {
-            return None;
-        }
-        let sl = (b * e - c * d) / den;
-        let sr = (a * e - b * d) / den;
-        if sl <= 0.0 || sr <= 0.0 {
-            return None;
-        }
-        let pl = dl * sl;
-        let pr = self.c_right + dr * sr;
-        Some(Point3::from((pl + pr) * 0.5))
+        triangulate_midpoint(&Point3::origin(), &dl, &Point3::from(self.c_right), &dr)
+            .map(|m| m.point)
     }
 
     /// The real wall point in the probe frame: un-reflects the virtual point through the prism
@@ -87,5 +71,5 @@ pub fn write_ply(path: &Path, profiles: &[(u8, &[[f64; 3]])]) -> std::io::Result
             writeln!(text, "{:.6} {:.6} {:.6} {}", p[0], p[1], p[2], face)?;
         }
     }
-    crate::capture::write_atomic(path, &text)
+    crate::base::write_atomic(path, &text)
 }

@@ -5,9 +5,8 @@
 use std::path::Path;
 use std::time::Duration;
 use threadgauge::acquire::AcquireConfig;
-use threadgauge::capture::{
-    now_iso8601, CameraInfo, CaptureWriter, FrameImage, FrameRecord, LaserState, Manifest,
-};
+use threadgauge::base::{now_iso8601, FrameImage, LaserState};
+use threadgauge::capture::{CameraInfo, CaptureWriter, FrameRecord, Manifest};
 use threadgauge::driver::camera::replay::{Pacing, ReplayCamera, ReplayOptions};
 use threadgauge::driver::camera::{Camera, CameraConfig};
 
@@ -141,7 +140,7 @@ pub fn quiet(max: u64) -> AcquireConfig {
 /// with the twin's true calibration.
 pub fn twin_capture(out: &Path, n: u64) -> threadgauge::vision::pipeline::Pipeline {
     use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
-    let rig = threadgauge::optics::rig::Rig::reference().expect("the built-in reference rig");
+    let rig = threadgauge::optics::reference_rig().expect("the built-in reference rig");
     let form = ThreadForm::Api10Rd;
     let thread = InternalThread::new(form, PipeSize::Tubing2_7_8, ThreadErrors::default())
         .expect("reference thread");

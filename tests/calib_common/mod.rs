@@ -5,8 +5,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use threadgauge::base::rig::Rig;
 use threadgauge::calib::target::{DotGrid, Target};
-use threadgauge::optics::rig::Rig;
 use threadgauge::optics::Probe;
 use threadgauge::sim::target::{poses_with_tilt, render_target_capture, TargetRenderOptions};
 
@@ -68,7 +68,7 @@ pub fn render_dots(
 /// paper's figures (Fig. 15): at least 400 distances, mean <= 2.5 um, max <= 5 um.
 pub fn check_dots(
     cap: &Path,
-    cal: &threadgauge::calib::model::Calibration,
+    cal: &threadgauge::base::Calibration,
     label: &str,
 ) -> threadgauge::calib::verify::VerifyReport {
     let set = threadgauge::calib::workflow::load_image_set(cap).expect("load dots");

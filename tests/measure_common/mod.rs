@@ -3,8 +3,8 @@
 #![allow(dead_code)]
 
 use std::path::Path;
+use threadgauge::base::rig::Rig;
 use threadgauge::capture::Truth;
-use threadgauge::optics::rig::Rig;
 use threadgauge::optics::true_calibration;
 use threadgauge::sim::{SimOptions, Simulator};
 use threadgauge::thread::params::{ThreadNominal, ThreadParams};
@@ -14,7 +14,7 @@ use threadgauge::vision::pipeline::{FrameResult, Pipeline, PipelineOptions};
 /// The reference rig, placed with the given radial offset and tilt.
 pub fn reference_rig(offset_mm: f64, tilt_deg: f64) -> Rig {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
-    let mut rig = Rig::load(Path::new(path))
+    let mut rig = threadgauge::optics::load_rig(Path::new(path))
         .unwrap_or_else(|e| panic!("reference rig missing or invalid ({path}): {e}"));
     rig.placement.radial_offset_mm = offset_mm;
     rig.placement.tilt_deg = tilt_deg;

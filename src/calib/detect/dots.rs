@@ -6,8 +6,8 @@
 
 use super::grid;
 use super::{DetectError, Detection, GreyImage};
+use crate::base::Intrinsics;
 use crate::calib::camera::Pose;
-use crate::calib::model::Intrinsics;
 use crate::calib::target::DotGrid;
 use nalgebra::{Point2, Point3};
 

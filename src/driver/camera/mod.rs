@@ -2,7 +2,7 @@
 //! module, plus the frame pool and pixel mapping they share. Owns camera I/O only: it does not
 //! touch the frame path (`acquire`), the laser driver or any measurement code.
 
-use crate::capture::LaserState;
+use crate::base::LaserState;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::Duration;

@@ -2,7 +2,7 @@
 //! into the frame buffer layout: row-major, no padding, u8 or little-endian u16 words.
 
 use super::PixelFormat;
-use crate::capture::FrameImage;
+use crate::base::FrameImage;
 
 /// Source layouts the drivers hand us.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

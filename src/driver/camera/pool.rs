@@ -2,7 +2,7 @@
 //! pool (or to the driver's queue) only when the last holder drops the frame.
 
 use super::PixelFormat;
-use crate::capture::{FrameImage, LaserState};
+use crate::base::{FrameImage, LaserState};
 use crossbeam_channel::{Receiver, Sender};
 use std::time::Instant;
 

@@ -6,7 +6,8 @@ use super::{
     ActiveSettings, Camera, CameraConfig, CameraCounters, CameraDescriptor, CameraError, Frame,
     FrameMeta, FramePool, LaserLine, PixelFormat, TriggerMode,
 };
-use crate::capture::{Capture, FrameImage};
+use crate::base::FrameImage;
+use crate::capture::Capture;
 use std::path::Path;
 use std::time::{Duration, Instant};
 

@@ -5,7 +5,7 @@ use super::{
     ActiveSettings, Camera, CameraConfig, CameraCounters, CameraDescriptor, CameraError, Frame,
     FrameMeta, FramePool, LaserLine, PixelFormat, TriggerInput, TriggerMode,
 };
-use crate::capture::LaserState;
+use crate::base::LaserState;
 use std::time::{Duration, Instant};
 
 /// Renders one simulated exposure into a frame buffer.
@@ -129,7 +129,7 @@ fn default_renderer() -> Result<Box<dyn SimRenderer>, CameraError> {
         what: "the digital-twin reference scene".into(),
         detail,
     };
-    let rig = crate::optics::rig::Rig::reference().map_err(|e| unsupported(e.to_string()))?;
+    let rig = crate::optics::reference_rig().map_err(|e| unsupported(e.to_string()))?;
     let thread = crate::thread::spec::InternalThread::new(
         crate::thread::spec::ThreadForm::Api10Rd,
         crate::thread::spec::PipeSize::Tubing2_7_8,

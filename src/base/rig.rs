@@ -160,7 +160,7 @@ pub struct Rig {
 }
 
 impl Rig {
-    /// Reads and parses a rig file (range and geometry checks are in [`Rig::validate`]).
+    /// Reads and parses a rig file with its range and closed-form checks ([`Rig::validate`]).
     pub fn load(path: &Path) -> Result<Rig, RigError> {
         let text = std::fs::read_to_string(path).map_err(|source| RigError::Io {
             path: path.to_path_buf(),
@@ -184,7 +184,7 @@ impl Rig {
         Ok(rig)
     }
 
-    /// Checks every value's range and the rig's geometric feasibility.
+    /// Checks every value's range and the design's closed-form conditions.
     pub fn validate(&self, path: &Path) -> Result<(), RigError> {
         let range = |key: &str, value: f64, lo: f64, hi: f64| -> Result<(), RigError> {
             if value.is_finite() && value >= lo && value <= hi {
@@ -254,8 +254,9 @@ impl Rig {
         })
     }
 
-    /// Checks that the rig can image: the half-field edge ray reaches each inner mirror, every
-    /// virtual camera sees a prism face, and each laser fan hits its own prism face.
+    /// Checks the closed-form conditions of the design: the half-field edge ray reaches each
+    /// inner mirror and the virtual cameras converge (what needs ray tracing, every virtual
+    /// camera seeing a prism face and each laser fan hitting its own, is `optics::check_imaging`).
     pub fn check_geometry(&self) -> Result<(), String> {
         let a = self.stereo.alpha_deg.to_radians();
         let f = self.camera.focal_length_mm;
@@ -285,23 +286,6 @@ impl Rig {
                  towards the axis",
                 self.stereo.beta_deg, self.stereo.alpha_deg
             ));
-        }
-        let probe = super::probe::Probe::new(self);
-        if probe.laser_planes.len() != 4 || (0..4u8).any(|k| probe.laser_plane(k).is_none()) {
-            return Err(format!(
-                "laser fans at {:?} deg do not hit the four prism faces one each (theta = {} deg: \
-                 use theta + k * 90 deg)",
-                self.laser.fan_azimuths_deg, self.prism.theta_deg
-            ));
-        }
-        let faces = probe.faces_seen(24, 18);
-        for (view, seen) in [("O_r (right)", faces[0]), ("O_l (left)", faces[1])] {
-            if seen.iter().all(|&n| n == 0) {
-                return Err(format!(
-                    "the virtual camera {view} sees no prism face (prism base {} mm, height {} mm)",
-                    self.prism.base_mm, self.prism.height_mm
-                ));
-            }
         }
         Ok(())
     }
