@@ -12,8 +12,8 @@ mod acquire_support;
 
 use acquire_support::replay;
 use std::time::Duration;
-use threadgauge::acquire::measure::MeasureProcessor;
 use threadgauge::acquire::{AcquireConfig, FramePath, NoopProcessor};
+use threadgauge::app::processor::MeasureProcessor;
 use threadgauge::base::LaserState;
 use threadgauge::driver::camera::replay::Pacing;
 

@@ -1,9 +1,11 @@
 //! threadgauge: host application for a single-lens multi-mirror laser stereo-vision probe
 //! that measures pitch, thread height and taper of internal (box) oilfield pipe threads.
 //!
-//! Data flows one way: [`driver`] → [`acquire`] → [`vision`] → [`thread`] → output.
-//! [`optics`] and [`calib`] describe the probe; [`sim`] is its digital twin; [`capture`] is the
-//! on-disk format shared by recording, replay and simulation; [`cli`] is the command-line edge.
+//! Data flows one way: [`driver`] → [`acquire`] → [`vision`] → [`thread`] → [`app`] → [`cli`].
+//! [`base`] is the bottom layer of plain data and geometry that every room uses; [`optics`]
+//! and [`calib`] describe the probe; [`capture`] is the on-disk format shared by recording,
+//! replay and simulation; [`sim`] is the digital twin. Each room uses only the rooms below it
+//! (docs/architecture.md, checked by tests/layering.rs).
 
 pub mod acquire;
 pub mod app;

@@ -123,7 +123,9 @@ fn replayed_capture_is_a_camera_too() {
 #[test]
 fn genicam_fake_camera_without_a_board_ends_cleanly() {
     threadgauge::driver::camera::genicam::enable_fake_interface();
-    let list = threadgauge::driver::camera::enumerate().expect("enumerate");
+    let list = threadgauge::app::cameras::registry()
+        .enumerate()
+        .expect("enumerate");
     let fake = list
         .iter()
         .find(|d| d.id.starts_with("genicam:") && d.id.contains("Fake") && !d.id.contains("GV"))

@@ -6,12 +6,12 @@
 use nalgebra::{Point3, Vector3};
 use std::path::Path;
 use std::sync::OnceLock;
+use threadgauge::app::ring::{observe_frame, ring_pipeline};
 use threadgauge::base::rig::{FaceErrorSpec, Rig};
 use threadgauge::base::FrameImage;
 use threadgauge::base::{Calibration, Plane};
 use threadgauge::calib::faces::{
-    apply_solution, observe_frame, ring_pipeline, solve_faces, FaceSolution, FaceSolveOptions,
-    RingObservation,
+    apply_solution, solve_faces, FaceSolution, FaceSolveOptions, RingObservation,
 };
 use threadgauge::capture::FrameTruth;
 use threadgauge::optics::true_calibration;

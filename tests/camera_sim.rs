@@ -2,7 +2,14 @@
 
 use std::time::Duration;
 use threadgauge::base::LaserState;
-use threadgauge::driver::camera::{open, LaserLine};
+use threadgauge::driver::camera::LaserLine;
+
+fn open(
+    id: &str,
+) -> Result<Box<dyn threadgauge::driver::camera::Camera>, threadgauge::driver::camera::CameraError>
+{
+    threadgauge::app::cameras::registry().open(id)
+}
 
 #[test]
 fn sim_camera_renders_laser_profiles_and_dark_frames() {

@@ -17,47 +17,22 @@
 //! regularised towards the design with the design tolerance as prior sigma. The result says
 //! how many directions the data do not determine; standard deviations come from the Jacobian.
 //! The probe frame (`probe_from_left`) and the stereo pair are kept as given.
+//!
+//! A pure function of observations: measuring a ring capture into [`RingObservation`]s is the
+//! app layer's (`app::ring`).
 
-use crate::base::rig::Rig;
-use crate::base::{Calibration, Plane, RigidTransform};
-use crate::base::{FrameImage, LaserState};
+use crate::base::{Calibration, Plane};
 use crate::calib::lm::{self, LeastSquares, LmOptions};
-use crate::capture::{Capture, CaptureError};
 use crate::optics::truth::transform_plane;
-use crate::thread::params::ThreadNominal;
-use crate::vision::pipeline::{Pipeline, PipelineError, PipelineOptions};
 use nalgebra::{DMatrix, Point3, Vector3};
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
 
 /// Errors of the setting-ring face solve.
 #[derive(Debug, thiserror::Error)]
 pub enum FacesError {
-    /// The capture could not be read.
-    #[error(transparent)]
-    Capture(#[from] CaptureError),
-    /// The pipeline could not be built for this calibration and rig.
-    #[error("{0}")]
-    Pipeline(#[from] PipelineError),
-    /// A frame could not be measured.
-    #[error("capture {dir}, frame {seq}: {message}")]
-    Frame {
-        /// The capture directory.
-        dir: PathBuf,
-        /// Frame sequence number.
-        seq: u64,
-        /// What went wrong.
-        message: String,
-    },
     /// The ring diameter is missing or invalid.
     #[error("setting ring diameter: {0}")]
     Diameter(String),
-    /// The capture names no rig and none was given.
-    #[error("capture {dir}: the manifest records no rig; pass --rig")]
-    NoRig {
-        /// The capture directory.
-        dir: PathBuf,
-    },
     /// Too little data to solve.
     #[error("too few ring points: {0}")]
     TooFewPoints(String),
@@ -708,113 +683,4 @@ pub fn apply_solution(start: &Calibration, sol: &FaceSolution, command: &str) ->
         p.command = command.to_string();
     }
     cal
-}
-
-/// The ring profiles of one frame: measured with `pipeline` (built on the calibration whose
-/// faces are being solved), then the probe-frame profiles mapped back to the virtual points
-/// (inverse of probe_from_left, then the same face reflection: Eq. 1 is an involution).
-pub fn observe_frame(
-    pipeline: &mut Pipeline,
-    image: &FrameImage,
-    seq: u64,
-) -> Result<RingObservation, String> {
-    pipeline.measure_frame(image).map_err(|e| e.to_string())?;
-    let cal = pipeline.calibration();
-    let left_from_probe: RigidTransform = cal.probe_from_left.inverse();
-    let points = std::array::from_fn(|k| {
-        pipeline
-            .profile(k as u8)
-            .iter()
-            .map(|p| {
-                let real_left = left_from_probe.apply(&Point3::from(*p));
-                cal.prism_faces[k].reflect_point(&real_left)
-            })
-            .collect()
-    });
-    Ok(RingObservation { seq, points })
-}
-
-/// A pipeline for ring frames: the calibration's regions within a band of +-3 mm about the
-/// ring radius.
-pub fn ring_pipeline(
-    calib: &Calibration,
-    rig: &Rig,
-    diameter_mm: f64,
-) -> Result<Pipeline, FacesError> {
-    let r = 0.5 * diameter_mm;
-    let nominal = ThreadNominal::from_spec(crate::thread::spec::ThreadForm::Api10Rd.spec());
-    let opts = PipelineOptions {
-        radius_band_mm: Some((r - 3.0, r + 3.0)),
-        ..PipelineOptions::default()
-    };
-    Ok(Pipeline::new(calib, rig, &nominal, opts)?)
-}
-
-/// What [`solve_capture`] read and found.
-#[derive(Debug, Clone)]
-pub struct CaptureSolve {
-    /// The solution.
-    pub solution: FaceSolution,
-    /// The calibration with the solved faces.
-    pub calibration: Calibration,
-    /// Frames of the capture used (laser on).
-    pub frames_read: usize,
-}
-
-/// Solves the faces from a setting-ring capture: diameter from `diameter_mm` or the manifest,
-/// rig from `rig` or the manifest, every laser-on frame observed.
-pub fn solve_capture(
-    dir: &Path,
-    start: &Calibration,
-    diameter_mm: Option<f64>,
-    rig: Option<&Rig>,
-    opts: &FaceSolveOptions,
-    command: &str,
-) -> Result<CaptureSolve, FacesError> {
-    let cap = Capture::open(dir)?;
-    let recorded = cap
-        .manifest
-        .target
-        .as_deref()
-        .and_then(SettingRingSpec::from_target_toml);
-    let diameter = match (diameter_mm, recorded) {
-        (Some(d), _) => d,
-        (None, Some(r)) => r.diameter_mm,
-        (None, None) => {
-            return Err(FacesError::Diameter(format!(
-                "capture {} records no setting ring in its manifest; pass --diameter",
-                dir.display()
-            )))
-        }
-    };
-    let rig = match (rig, cap.manifest.rig.as_ref()) {
-        (Some(r), _) => r.clone(),
-        (None, Some(r)) => r.nominal(),
-        (None, None) => {
-            return Err(FacesError::NoRig {
-                dir: dir.to_path_buf(),
-            })
-        }
-    };
-    let mut pipe = ring_pipeline(start, &rig, diameter)?;
-    let mut obs = Vec::new();
-    for rec in &cap.manifest.frames {
-        if rec.laser == LaserState::Off {
-            continue;
-        }
-        let img = cap.read_frame(rec)?;
-        let o = observe_frame(&mut pipe, &img, rec.seq).map_err(|message| FacesError::Frame {
-            dir: dir.to_path_buf(),
-            seq: rec.seq,
-            message,
-        })?;
-        obs.push(o);
-    }
-    let solution = solve_faces(start, &obs, diameter, opts)?;
-    let calibration = apply_solution(start, &solution, command);
-    Ok(CaptureSolve {
-        solution,
-        calibration,
-        frames_read: obs.len(),
-    })
 }

@@ -601,7 +601,7 @@ fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
         (src, info)
     } else {
         super::devices::enable_fake(a.fake);
-        let mut cam = crate::driver::camera::open(&a.camera)?;
+        let mut cam = crate::app::cameras::registry().open(&a.camera)?;
         let st = cam.configure(&CameraConfig::default())?;
         cam.attach_laser(LaserLine::new(if laser.is_some() {
             LaserState::Off

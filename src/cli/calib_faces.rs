@@ -5,8 +5,9 @@ use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
 
+use crate::app::ring::solve_capture;
 use crate::base::Calibration;
-use crate::calib::faces::{solve_capture, FaceSolveOptions};
+use crate::calib::faces::FaceSolveOptions;
 
 /// Arguments of `calib faces`.
 #[derive(Debug, Args)]

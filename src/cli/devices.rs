@@ -1,7 +1,7 @@
 //! `threadgauge cameras`, `record` and `run`: the rig's devices and the live loop.
 
-use crate::acquire::measure::{MeasureProcessor, Measured};
 use crate::acquire::{AcqEvent, AcquireConfig, FramePath, Processed};
+use crate::app::processor::{MeasureProcessor, Measured};
 use crate::base::{now_iso8601, LaserState};
 use crate::capture::{CameraInfo, CaptureWriter, FrameRecord, Manifest};
 use crate::driver::camera::{
@@ -146,7 +146,9 @@ pub(super) fn enable_fake(fake: bool) {
 /// Runs `cameras`.
 pub fn run_cameras(args: CamerasArgs) -> anyhow::Result<()> {
     enable_fake(args.fake);
-    let list = camera::enumerate().context("enumerating cameras")?;
+    let list = crate::app::cameras::registry()
+        .enumerate()
+        .context("enumerating cameras")?;
     for d in &list {
         if args.json {
             println!("{}", serde_json::to_string(d)?);
@@ -286,7 +288,7 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
                 .with_context(|| format!("--bit-depth {b}: expected 8, 12 or 16"))?,
         ),
     };
-    let mut cam = camera::open(&args.camera)?;
+    let mut cam = crate::app::cameras::registry().open(&args.camera)?;
     let settings = cam.configure(&CameraConfig {
         exposure_us: args.exposure_us,
         gain_db: args.gain_db,
@@ -445,7 +447,7 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
         looping: args.replay_loop,
         ..camera::replay::ReplayOptions::default()
     };
-    let mut cam = camera::open_with(&args.camera, replay_options)?;
+    let mut cam = crate::app::cameras::registry().open_with(&args.camera, replay_options)?;
     let settings = cam
         .configure(&CameraConfig {
             frame_rate_hz: args.fps,

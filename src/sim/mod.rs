@@ -3,6 +3,7 @@
 //! Owns the wall intersection, laser sheets, speckle and sensor model; uses `optics` for every
 //! ray through lens, mirrors and prism (never its own optics) and `capture` for the files.
 
+pub mod camera;
 pub mod capture;
 pub mod render;
 pub mod sensor;

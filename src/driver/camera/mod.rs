@@ -12,7 +12,6 @@ pub mod genicam;
 pub mod pixel;
 pub mod pool;
 pub mod replay;
-pub mod sim;
 #[cfg(feature = "v4l2")]
 pub mod v4l2;
 
@@ -22,7 +21,7 @@ pub use pool::{Frame, FrameMeta, FramePool};
 #[derive(Debug, thiserror::Error)]
 pub enum CameraError {
     /// The id is not of a known form.
-    #[error("camera id {id:?} is not understood: expected genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim")]
+    #[error("camera id {id:?} is not understood: expected genicam:<aravis id>, v4l2:<path>, replay:<dir> or a registered camera such as sim")]
     BadId {
         /// The id as given.
         id: String,
@@ -435,16 +434,20 @@ pub enum CameraId {
     V4l2(String),
     /// A capture directory replayed.
     Replay(String),
-    /// The digital twin.
-    Sim,
+    /// A camera registered from above the drivers by a bare name (the twin's `sim`).
+    Registered(String),
 }
 
 impl CameraId {
-    /// Parses `genicam:<id>`, `v4l2:<path>`, `replay:<dir>` or `sim`.
+    /// Parses `genicam:<id>`, `v4l2:<path>`, `replay:<dir>` or a bare registered name (`sim`).
     pub fn parse(id: &str) -> Result<CameraId, CameraError> {
         let bad = || CameraError::BadId { id: id.to_string() };
-        if id == "sim" {
-            return Ok(CameraId::Sim);
+        if !id.is_empty()
+            && id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Ok(CameraId::Registered(id.to_string()));
         }
         let (kind, rest) = id.split_once(':').ok_or_else(bad)?;
         if rest.is_empty() {
@@ -459,49 +462,95 @@ impl CameraId {
     }
 }
 
-/// Every camera the enabled backends can see (`sim` is always there; replay needs a directory).
-pub fn enumerate() -> Result<Vec<CameraDescriptor>, CameraError> {
-    #[allow(unused_mut)]
-    let mut out = Vec::new();
-    #[cfg(feature = "genicam")]
-    out.extend(genicam::enumerate()?);
-    #[cfg(feature = "v4l2")]
-    out.extend(v4l2::enumerate());
-    out.push(sim::SimCamera::descriptor_static());
-    Ok(out)
+/// A camera backend registered by a layer above the drivers (the digital twin's `sim`
+/// camera lives in `sim`, which the drivers do not know).
+#[derive(Debug, Clone, Copy)]
+pub struct Backend {
+    /// The bare id that opens it (`sim`).
+    pub id: &'static str,
+    /// What `cameras` lists for it.
+    pub descriptor: fn() -> CameraDescriptor,
+    /// Opens it.
+    pub open: fn() -> Result<Box<dyn Camera>, CameraError>,
 }
 
-/// Opens a camera by id (see [`CameraId`]); replay uses [`replay::Pacing::Recorded`].
-pub fn open(id: &str) -> Result<Box<dyn Camera>, CameraError> {
-    open_with(id, replay::ReplayOptions::default())
+/// The camera backends: the drivers' own (GenICam, V4L2, replay) and those registered from
+/// above.
+#[derive(Debug, Clone, Default)]
+pub struct Registry {
+    extra: Vec<Backend>,
 }
 
-/// Opens a camera by id, a replay camera with the given pacing and looping.
-pub fn open_with(
-    id: &str,
-    replay_options: replay::ReplayOptions,
-) -> Result<Box<dyn Camera>, CameraError> {
-    match CameraId::parse(id)? {
-        CameraId::Sim => Ok(Box::new(sim::SimCamera::new(sim::SimOptions::default())?)),
-        CameraId::Replay(dir) => Ok(Box::new(replay::ReplayCamera::open(
-            std::path::Path::new(&dir),
-            replay_options,
-        )?)),
-        #[cfg(feature = "genicam")]
-        CameraId::Genicam(dev) => Ok(Box::new(genicam::GenicamCamera::open(&dev)?)),
-        #[cfg(not(feature = "genicam"))]
-        CameraId::Genicam(_) => Err(CameraError::BackendDisabled {
-            id: id.to_string(),
-            backend: "genicam",
-        }),
-        #[cfg(feature = "v4l2")]
-        CameraId::V4l2(path) => Ok(Box::new(v4l2::V4l2Camera::open(&path)?)),
-        #[cfg(not(feature = "v4l2"))]
-        CameraId::V4l2(_) => Err(CameraError::BackendDisabled {
-            id: id.to_string(),
-            backend: "v4l2",
-        }),
+impl Registry {
+    /// The drivers' own backends only.
+    pub fn new() -> Registry {
+        Registry::default()
     }
+
+    /// Adds a backend opened by its bare id; a later registration of the same id replaces it.
+    pub fn register(&mut self, backend: Backend) {
+        self.extra.retain(|b| b.id != backend.id);
+        self.extra.push(backend);
+    }
+
+    /// Every camera the enabled and registered backends can see (replay needs a directory).
+    pub fn enumerate(&self) -> Result<Vec<CameraDescriptor>, CameraError> {
+        #[allow(unused_mut)]
+        let mut out = Vec::new();
+        #[cfg(feature = "genicam")]
+        out.extend(genicam::enumerate()?);
+        #[cfg(feature = "v4l2")]
+        out.extend(v4l2::enumerate());
+        out.extend(self.extra.iter().map(|b| (b.descriptor)()));
+        Ok(out)
+    }
+
+    /// Opens a camera by id (see [`CameraId`]); replay uses [`replay::Pacing::Recorded`].
+    pub fn open(&self, id: &str) -> Result<Box<dyn Camera>, CameraError> {
+        self.open_with(id, replay::ReplayOptions::default())
+    }
+
+    /// Opens a camera by id, a replay camera with the given pacing and looping.
+    pub fn open_with(
+        &self,
+        id: &str,
+        replay_options: replay::ReplayOptions,
+    ) -> Result<Box<dyn Camera>, CameraError> {
+        match CameraId::parse(id)? {
+            CameraId::Registered(name) => match self.extra.iter().find(|b| b.id == name) {
+                Some(b) => (b.open)(),
+                None => Err(CameraError::BadId { id: id.to_string() }),
+            },
+            CameraId::Replay(dir) => Ok(Box::new(replay::ReplayCamera::open(
+                std::path::Path::new(&dir),
+                replay_options,
+            )?)),
+            #[cfg(feature = "genicam")]
+            CameraId::Genicam(dev) => Ok(Box::new(genicam::GenicamCamera::open(&dev)?)),
+            #[cfg(not(feature = "genicam"))]
+            CameraId::Genicam(_) => Err(CameraError::BackendDisabled {
+                id: id.to_string(),
+                backend: "genicam",
+            }),
+            #[cfg(feature = "v4l2")]
+            CameraId::V4l2(path) => Ok(Box::new(v4l2::V4l2Camera::open(&path)?)),
+            #[cfg(not(feature = "v4l2"))]
+            CameraId::V4l2(_) => Err(CameraError::BackendDisabled {
+                id: id.to_string(),
+                backend: "v4l2",
+            }),
+        }
+    }
+}
+
+/// Every camera the drivers' own backends can see.
+pub fn enumerate() -> Result<Vec<CameraDescriptor>, CameraError> {
+    Registry::new().enumerate()
+}
+
+/// Opens a camera of the drivers' own backends by id.
+pub fn open(id: &str) -> Result<Box<dyn Camera>, CameraError> {
+    Registry::new().open(id)
 }
 
 #[cfg(test)]
@@ -510,7 +559,12 @@ mod tests {
 
     #[test]
     fn ids_parse() {
-        assert_eq!(CameraId::parse("sim").unwrap(), CameraId::Sim);
+        assert_eq!(
+            CameraId::parse("sim").unwrap(),
+            CameraId::Registered("sim".into())
+        );
+        let reg = Registry::new();
+        assert!(matches!(reg.open("sim"), Err(CameraError::BadId { .. })));
         assert_eq!(
             CameraId::parse("genicam:Aravis-Fake-GV01").unwrap(),
             CameraId::Genicam("Aravis-Fake-GV01".into())

@@ -2,7 +2,7 @@
 //! place through a borrowed [`FrameView`], without copying its pixels; optionally laser-off
 //! frames become the pipeline's background.
 
-use super::Processor;
+use crate::acquire::Processor;
 use crate::base::LaserState;
 use crate::driver::camera::pool::Pixels;
 use crate::driver::camera::Frame;

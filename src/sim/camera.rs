@@ -1,11 +1,12 @@
-//! Simulated camera: frames rendered on demand by a [`SimRenderer`] (the digital twin in
-//! `crate::sim`), honouring the laser state: a laser-off exposure gives a dark frame.
+//! The digital twin as a camera: frames rendered on demand by a [`SimRenderer`], honouring the
+//! laser state (a laser-off exposure gives a dark frame); registered with the camera registry
+//! as `sim` ([`backend`]).
 
-use super::{
+use crate::base::LaserState;
+use crate::driver::camera::{
     ActiveSettings, Camera, CameraConfig, CameraCounters, CameraDescriptor, CameraError, Frame,
     FrameMeta, FramePool, LaserLine, PixelFormat, TriggerInput, TriggerMode,
 };
-use crate::base::LaserState;
 use std::time::{Duration, Instant};
 
 /// Renders one simulated exposure into a frame buffer.
@@ -136,19 +137,19 @@ fn default_renderer() -> Result<Box<dyn SimRenderer>, CameraError> {
         crate::thread::spec::ThreadErrors::default(),
     )
     .map_err(|e| unsupported(e.to_string()))?;
-    let sim = crate::sim::Simulator::new(&rig, thread, crate::sim::SimOptions::default())
+    let sim = super::Simulator::new(&rig, thread, super::SimOptions::default())
         .map_err(|e| unsupported(e.to_string()))?;
     Ok(Box::new(TwinRenderer { sim }))
 }
 
-/// [`SimRenderer`] over the digital twin's [`crate::sim::Simulator`].
+/// [`SimRenderer`] over the digital twin's [`super::Simulator`].
 pub struct TwinRenderer {
-    sim: crate::sim::Simulator,
+    sim: super::Simulator,
 }
 
 impl TwinRenderer {
     /// Serves frames of an already configured simulator.
-    pub fn new(sim: crate::sim::Simulator) -> TwinRenderer {
+    pub fn new(sim: super::Simulator) -> TwinRenderer {
         TwinRenderer { sim }
     }
 }
@@ -162,7 +163,7 @@ impl SimRenderer for TwinRenderer {
     fn render_lit(&mut self, seq: u64, format: PixelFormat, dst: &mut [u8]) {
         let (image, _truth) = self.sim.render_frame(seq, true);
         // The pool sizes `dst` for the sensor, so this cannot be short.
-        let _ = super::pixel::image_to_frame(&image, format, dst);
+        let _ = crate::driver::camera::pixel::image_to_frame(&image, format, dst);
     }
 
     fn probe_rotation_deg(&self, seq: u64) -> Option<f64> {
@@ -339,5 +340,14 @@ impl SimCamera {
             std::thread::sleep(due - now);
         }
         Ok(())
+    }
+}
+
+/// The `sim` camera backend for the camera registry (the twin's reference scene).
+pub fn backend() -> crate::driver::camera::Backend {
+    crate::driver::camera::Backend {
+        id: "sim",
+        descriptor: SimCamera::descriptor_static,
+        open: || Ok(Box::new(SimCamera::new(SimOptions::default())?)),
     }
 }
