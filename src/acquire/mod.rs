@@ -457,7 +457,7 @@ impl<O: Send + 'static> FramePath<O> {
                             if Instant::now() >= next {
                                 let mut r = stats.report();
                                 r.elapsed_s = started.elapsed().as_secs_f64();
-                                eprintln!("{r}\n");
+                                tracing::info!("{r}");
                                 next += every;
                             }
                         }

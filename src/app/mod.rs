@@ -2,5 +2,6 @@
 //! calibration and setting-ring workflows) and the typed results every command prints.
 
 pub mod cameras;
+pub mod output;
 pub mod processor;
 pub mod ring;

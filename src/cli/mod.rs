@@ -11,6 +11,7 @@ pub mod design;
 pub mod devices;
 pub mod laser;
 pub mod measure;
+pub mod progress;
 pub mod simulate;
 
 /// threadgauge: laser stereo-vision gauging of internal oilfield pipe threads.

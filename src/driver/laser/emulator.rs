@@ -970,7 +970,7 @@ impl Runner {
             Ok(pty) => {
                 if let Some(link) = &self.cfg.link {
                     if let Err(e) = update_link(link, &pty.path) {
-                        eprintln!("{e}");
+                        tracing::warn!("laser emulator: {e}");
                     }
                 }
                 *self
@@ -984,7 +984,7 @@ impl Runner {
                 });
                 self.pty = Some(pty);
             }
-            Err(e) => eprintln!("{e}"),
+            Err(e) => tracing::error!("laser emulator: {e}"),
         }
     }
 }
