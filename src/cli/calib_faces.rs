@@ -1,13 +1,9 @@
-//! `threadgauge calib faces`: the prism faces from a setting-ring capture (calib::faces).
+//! `threadgauge calib faces`: argument parsing and printing of `app::faces` (the prism faces
+//! from a setting-ring capture).
 
-use anyhow::Context;
+use crate::app::faces::{self, FacesOptions};
 use clap::Args;
-use serde_json::json;
 use std::path::PathBuf;
-
-use crate::app::ring::solve_capture;
-use crate::base::Calibration;
-use crate::calib::faces::FaceSolveOptions;
 
 /// Arguments of `calib faces`.
 #[derive(Debug, Args)]
@@ -43,57 +39,18 @@ pub struct FacesArgs {
 
 /// Runs `calib faces`.
 pub fn run(a: FacesArgs) -> anyhow::Result<()> {
-    if a.out.exists() && !a.force {
-        anyhow::bail!(
-            "calibration file {} exists: refusing to overwrite it (pass --force to replace it)",
-            a.out.display()
-        );
-    }
-    let start = Calibration::load(&a.calib)?;
-    let rig = match &a.rig {
-        Some(p) => Some(crate::optics::load_rig(p)?),
-        None => None,
-    };
-    let opts = FaceSolveOptions {
+    let s = faces::solve(&FacesOptions {
+        capture: a.capture.clone(),
+        diameter: a.diameter,
+        calib: a.calib.clone(),
+        out: a.out.clone(),
+        rig: a.rig.clone(),
         tilt_sigma_deg: a.tilt_sigma_deg,
         offset_sigma_mm: a.offset_sigma_mm,
-        ..FaceSolveOptions::default()
-    };
-    let command = format!(
-        "threadgauge calib faces --capture {} --calib {} --out {}{}",
-        a.capture.display(),
-        a.calib.display(),
-        a.out.display(),
-        a.diameter
-            .map(|d| format!(" --diameter {d}"))
-            .unwrap_or_default()
-    );
-    let out = solve_capture(
-        &a.capture,
-        &start,
-        a.diameter,
-        rig.as_ref(),
-        &opts,
-        &command,
-    )
-    .with_context(|| format!("solving prism faces from {}", a.capture.display()))?;
-    out.calibration.save(&a.out, a.force)?;
-    let s = &out.solution;
+        force: a.force,
+    })?;
     if a.json {
-        let v = json!({
-            "diameter_mm": s.diameter_mm,
-            "frames": s.frames,
-            "points_used": s.points_used,
-            "points_rejected": s.points_rejected,
-            "residual_rms_mm": s.residual_rms_mm,
-            "start_residual_rms_mm": s.start_residual_rms_mm,
-            "unobservable_directions": s.unobservable_directions,
-            "prior_dominated_directions": s.prior_dominated_directions,
-            "faces": s.faces,
-            "rings": s.rings,
-            "out": a.out.display().to_string(),
-        });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        println!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(());
     }
     println!(
@@ -127,6 +84,6 @@ pub fn run(a: FacesArgs) -> anyhow::Result<()> {
          mainly by the design prior",
         s.unobservable_directions, s.prior_dominated_directions
     );
-    println!("wrote {}", a.out.display());
+    println!("wrote {}", s.out);
     Ok(())
 }

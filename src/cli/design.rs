@@ -1,21 +1,12 @@
-//! `threadgauge design`: imaging parameters of a rig, optimisation and sensitivity sweeps.
+//! `threadgauge design`: argument parsing and printing of `app::design` (imaging parameters of
+//! a rig, optimisation and sensitivity sweeps).
 
-use anyhow::{bail, Context};
+use crate::app::design::{
+    self, DesignOptions, DesignReport, OptimizeOptions, SweepOptions, SweepReport, AGREE_REL,
+};
+use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
-use threadgauge_design::*;
-
-/// Re-exports used by this command (the library's design module).
-mod threadgauge_design {
-    pub use crate::optics::design::{
-        api_taper_delta_deg, evaluate, virtual_centres, DesignInput, Quantity, PARAM_NAMES,
-        PRINTED_SLIPS,
-    };
-    pub use crate::optics::optimize::{optimize, OptimizeGoal, Pipe};
-}
-
-/// Relative tolerance under which the printed formula and the ray trace "agree".
-const AGREE_REL: f64 = 1e-6;
 
 /// Arguments of `design`.
 #[derive(Debug, Args)]
@@ -29,8 +20,9 @@ pub struct DesignArgs {
     /// theta delta R (degrees, mm), e.g. `--set beta=52`.
     #[arg(long = "set", value_name = "NAME=VALUE")]
     pub set: Vec<String>,
-    /// Print JSON (closed form, ray traced and their difference for each parameter).
-    #[arg(long)]
+    /// Print JSON (closed form, ray traced and their difference for each parameter; the
+    /// sweep table; the optimisation's result).
+    #[arg(long, global = true)]
     pub json: bool,
 }
 
@@ -94,18 +86,8 @@ pub struct SweepArgs {
     pub steps: u32,
 }
 
-fn design_input(common: &CommonArgs, set: &[String]) -> anyhow::Result<(String, DesignInput)> {
-    let delta = common.delta_deg.unwrap_or_else(api_taper_delta_deg);
-    let (name, mut inp) = match &common.rig {
-        Some(p) => {
-            let rig = crate::optics::load_rig(p)?;
-            (
-                rig.name.clone(),
-                DesignInput::from_rig(&rig, common.thread_radius_mm, delta),
-            )
-        }
-        None => bail!("design needs --rig FILE (for example hw/rigs/reference.toml)"),
-    };
+fn design_options(common: &CommonArgs, set: &[String]) -> anyhow::Result<DesignOptions> {
+    let mut pairs = Vec::with_capacity(set.len());
     for s in set {
         let (k, v) = s
             .split_once('=')
@@ -114,62 +96,67 @@ fn design_input(common: &CommonArgs, set: &[String]) -> anyhow::Result<(String, 
             .trim()
             .parse()
             .with_context(|| format!("--set {s}: `{v}` is not a number"))?;
-        inp.set(k.trim(), v).map_err(anyhow::Error::msg)?;
+        pairs.push((k.trim().to_string(), v));
     }
-    Ok((name, inp))
+    Ok(DesignOptions {
+        rig: common.rig.clone(),
+        thread_radius_mm: common.thread_radius_mm,
+        delta_deg: common.delta_deg,
+        set: pairs,
+    })
 }
 
 /// Runs `design`.
 pub fn run(args: DesignArgs) -> anyhow::Result<()> {
+    let opts = design_options(&args.common, &args.set)?;
     match &args.action {
-        None => print_design(&args),
-        Some(DesignAction::Sweep(s)) => sweep(&args, s),
-        Some(DesignAction::Optimize(o)) => run_optimize(&args, o),
+        None => {
+            let r = design::report(&opts)?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print_design(&r);
+            }
+        }
+        Some(DesignAction::Sweep(s)) => {
+            let sweep = SweepOptions {
+                param: s.param.clone(),
+                from: s.from,
+                to: s.to,
+                steps: s.steps,
+            };
+            let r = design::sweep(&opts, &sweep)?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print_sweep_csv(&r);
+            }
+        }
+        Some(DesignAction::Optimize(o)) => {
+            let oo = OptimizeOptions {
+                pipe: o.pipe.clone(),
+                free: o.free.clone(),
+                teeth: o.teeth,
+                out: o.out.clone(),
+                force: o.force,
+            };
+            let r = design::optimize_rig(&opts, &oo)?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!("{}", r.summary);
+                println!("wrote {}", r.out);
+            }
+        }
     }
+    Ok(())
 }
 
-fn print_design(args: &DesignArgs) -> anyhow::Result<()> {
-    let (name, inp) = design_input(&args.common, &args.set)?;
-    let qs = evaluate(&inp);
-    let [o_r, o_l] = virtual_centres(&inp);
-    let disagree: Vec<&Quantity> = qs.iter().filter(|q| !q.printed_agrees(AGREE_REL)).collect();
-    if args.json {
-        let mut m = serde_json::Map::new();
-        m.insert("rig".into(), name.into());
-        m.insert("inputs".into(), serde_json::to_value(inp)?);
-        for q in &qs {
-            let diff = q.closed_form.zip(q.ray_traced).map(|(a, b)| a - b);
-            m.insert(
-                q.key.into(),
-                serde_json::json!({
-                    "symbol": q.symbol,
-                    "unit": q.unit,
-                    "closed_form": q.closed_form,
-                    "corrected_closed_form": q.corrected,
-                    "ray_traced": q.ray_traced,
-                    "difference": diff,
-                    "agrees": q.printed_agrees(AGREE_REL),
-                }),
-            );
-        }
-        m.insert(
-            "virtual_camera_right_center_mm".into(),
-            serde_json::json!([o_r.x, o_r.y, o_r.z]),
-        );
-        m.insert(
-            "virtual_camera_left_center_mm".into(),
-            serde_json::json!([o_l.x, o_l.y, o_l.z]),
-        );
-        m.insert(
-            "disagreements".into(),
-            serde_json::json!(disagree.iter().map(|q| q.key).collect::<Vec<_>>()),
-        );
-        println!("{}", serde_json::to_string_pretty(&m)?);
-        return Ok(());
-    }
+fn print_design(r: &DesignReport) {
+    let inp = &r.inputs;
     println!(
-        "rig `{name}`: alpha {} beta {} d {} L {} | Sx {:.3} Sy {:.3} f {} | l {} h {} gamma {} theta {} | R {} delta {:.3}",
-        inp.alpha_deg, inp.beta_deg, inp.d_mm, inp.l_mm, inp.sx_mm, inp.sy_mm, inp.f_mm,
+        "rig `{}`: alpha {} beta {} d {} L {} | Sx {:.3} Sy {:.3} f {} | l {} h {} gamma {} theta {} | R {} delta {:.3}",
+        r.rig, inp.alpha_deg, inp.beta_deg, inp.d_mm, inp.l_mm, inp.sx_mm, inp.sy_mm, inp.f_mm,
         inp.base_mm, inp.h_mm, inp.gamma_deg, inp.theta_deg, inp.r_mm, inp.delta_deg
     );
     println!(
@@ -177,157 +164,66 @@ fn print_design(args: &DesignArgs) -> anyhow::Result<()> {
         "symbol", "key", "closed form", "ray traced", "difference"
     );
     let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.6}"));
-    for q in &qs {
-        let diff = q.closed_form.zip(q.ray_traced).map(|(a, b)| a - b);
-        let note = if q.printed_agrees(AGREE_REL) {
-            String::new()
-        } else if q.ray_traced.is_none() {
-            "not defined for this design (no ray-traced value)".into()
-        } else {
-            let slip = PRINTED_SLIPS
-                .iter()
-                .find(|(k, _)| {
-                    *k == q.key || (k.ends_with('*') && q.key.starts_with(&k[..k.len() - 1]))
-                })
-                .map_or("", |(_, s)| s);
-            format!("DISAGREES: printed formula slips; {slip}")
-        };
+    for q in &r.quantities {
         println!(
             "{:<16} {:<34} {:>14} {:>14} {:>12}  {}",
             format!("{} [{}]", q.symbol, q.unit),
             q.key,
             f(q.closed_form),
             f(q.ray_traced),
-            f(diff),
-            note
+            f(q.difference),
+            q.note
         );
     }
-    if let Some(p) = &args.common.rig {
-        let rig = crate::optics::load_rig(p)?;
-        let probe = crate::optics::Probe::new(&rig);
-        for k in 0..4u8 {
-            match probe.visible_axial_range(k, inp.r_mm, 0.02) {
-                Some([z0, z1]) => println!(
-                    "face {k}: lit line on a {:.1} mm bore seen by both views for z = {z0:.2}..{z1:.2} mm: {:.2} mm = {:.1} teeth of 10 TPI (rig optics with distortion, smooth bore)",
-                    2.0 * inp.r_mm,
-                    z1 - z0,
-                    (z1 - z0) / 2.54
-                ),
-                None => println!("face {k}: lit line on a {:.1} mm bore is not seen by both views", 2.0 * inp.r_mm),
-            }
+    for v in &r.face_views {
+        match (v.z_mm, v.teeth_10tpi) {
+            (Some([z0, z1]), Some(teeth)) => println!(
+                "face {}: lit line on a {:.1} mm bore seen by both views for z = {z0:.2}..{z1:.2} mm: {:.2} mm = {:.1} teeth of 10 TPI (rig optics with distortion, smooth bore)",
+                v.face,
+                v.bore_diameter_mm,
+                z1 - z0,
+                teeth
+            ),
+            _ => println!(
+                "face {}: lit line on a {:.1} mm bore is not seen by both views",
+                v.face, v.bore_diameter_mm
+            ),
         }
     }
+    let [rx, ry, rz] = r.virtual_camera_right_center_mm;
+    let [lx, ly, lz] = r.virtual_camera_left_center_mm;
     println!(
-        "virtual camera centres: O_r = ({:.4}, {:.4}, {:.4}) mm, O_l = ({:.4}, {:.4}, {:.4}) mm",
-        o_r.x, o_r.y, o_r.z, o_l.x, o_l.y, o_l.z
+        "virtual camera centres: O_r = ({rx:.4}, {ry:.4}, {rz:.4}) mm, O_l = ({lx:.4}, {ly:.4}, {lz:.4}) mm"
     );
     println!(
         "{} of {} printed closed forms disagree with the ray trace (> {AGREE_REL} relative); the ray-traced value is the truth (docs/optics.md)",
-        disagree.len(),
-        qs.len()
+        r.disagreements.len(),
+        r.quantities.len()
     );
-    Ok(())
 }
 
-fn sweep(args: &DesignArgs, s: &SweepArgs) -> anyhow::Result<()> {
-    let (_, base) = design_input(&args.common, &args.set)?;
-    if base.param(&s.param).is_none() {
-        bail!(
-            "--param {}: unknown; expected one of {}",
-            s.param,
-            PARAM_NAMES.join(", ")
-        );
-    }
-    if s.steps == 0 || s.to.partial_cmp(&s.from) != Some(std::cmp::Ordering::Greater) {
-        bail!(
-            "--from {} --to {} --steps {}: need from < to and steps >= 1",
-            s.from,
-            s.to,
-            s.steps
-        );
-    }
-    let keys: Vec<&str> = evaluate(&base).iter().map(|q| q.key).collect();
-    let at = |x: f64| -> anyhow::Result<Vec<Option<f64>>> {
-        let mut i = base;
-        i.set(&s.param, x).map_err(anyhow::Error::msg)?;
-        Ok(evaluate(&i).iter().map(|q| q.ray_traced).collect())
-    };
-    let step = (s.to - s.from) / s.steps as f64;
-    let hstep = step * 1e-3;
-    let mut header = vec![s.param.clone()];
-    for k in &keys {
-        header.push(k.to_string());
-        header.push(format!("d_{k}_per_{}", s.param));
+/// The sweep as CSV: the parameter, then each key's value and rate, and a last row of the mean
+/// absolute rates.
+fn print_sweep_csv(r: &SweepReport) {
+    let mut header = vec![r.param.clone()];
+    for k in &r.keys {
+        header.push(k.clone());
+        header.push(format!("d_{k}_per_{}", r.param));
     }
     println!("{}", header.join(","));
-    let mut sums = vec![0.0; keys.len()];
-    let mut counts = vec![0usize; keys.len()];
-    let cell = |x: Option<f64>| x.map_or(String::new(), |x| format!("{x:.6}"));
-    for i in 0..=s.steps {
-        let x = s.from + step * i as f64;
-        let (v, vp, vm) = (at(x)?, at(x + hstep)?, at(x - hstep)?);
-        let mut row = vec![format!("{x:.6}")];
-        for j in 0..keys.len() {
-            let rate = vp[j].zip(vm[j]).map(|(p, m)| (p - m) / (2.0 * hstep));
-            if let Some(r) = rate {
-                sums[j] += r.abs();
-                counts[j] += 1;
-            }
-            row.push(cell(v[j]));
-            row.push(cell(rate));
+    let cell = |x: &Option<f64>| x.map_or(String::new(), |x| format!("{x:.6}"));
+    for row in &r.rows {
+        let mut line = vec![format!("{:.6}", row.value)];
+        for (v, rate) in row.quantities.iter().zip(&row.rates) {
+            line.push(cell(v));
+            line.push(cell(rate));
         }
-        println!("{}", row.join(","));
+        println!("{}", line.join(","));
     }
-    let mut row = vec!["mean_abs_rate".to_string()];
-    for j in 0..keys.len() {
-        row.push(String::new());
-        row.push(cell((counts[j] > 0).then(|| sums[j] / counts[j] as f64)));
+    let mut line = vec!["mean_abs_rate".to_string()];
+    for m in &r.mean_abs_rate {
+        line.push(String::new());
+        line.push(cell(m));
     }
-    println!("{}", row.join(","));
-    Ok(())
-}
-
-fn run_optimize(args: &DesignArgs, o: &OptimizeArgs) -> anyhow::Result<()> {
-    let rig_path = args
-        .common
-        .rig
-        .clone()
-        .context("design optimize needs --rig FILE (the starting design)")?;
-    let rig = crate::optics::load_rig(&rig_path)?;
-    if o.out.exists() && !o.force {
-        bail!(
-            "{} exists: refusing to overwrite it (pass --force to replace it)",
-            o.out.display()
-        );
-    }
-    let pipes: Vec<Pipe> = o
-        .pipe
-        .split(',')
-        .map(|p| Pipe::parse(p.trim()).map_err(anyhow::Error::msg))
-        .collect::<anyhow::Result<_>>()?;
-    if pipes.len() != 2 {
-        bail!(
-            "--pipe {}: expected two pipes, smaller first (e.g. 2-7/8,3-1/2)",
-            o.pipe
-        );
-    }
-    let free: Vec<String> = o.free.split(',').map(|s| s.trim().to_string()).collect();
-    let goal = OptimizeGoal {
-        small: pipes[0],
-        large: pipes[1],
-        teeth: o.teeth,
-    };
-    let result = optimize(&rig, &free, &goal).map_err(anyhow::Error::msg)?;
-    let text = toml::to_string_pretty(&result.rig)?;
-    let header = format!(
-        "# Written by `threadgauge design optimize` from {} (free: {}).\n# {}\n",
-        rig_path.display(),
-        free.join(","),
-        result.summary
-    );
-    crate::base::write_atomic(&o.out, format!("{header}{text}").as_bytes())
-        .with_context(|| format!("writing {}", o.out.display()))?;
-    println!("{}", result.summary);
-    println!("wrote {}", o.out.display());
-    Ok(())
+    println!("{}", line.join(","));
 }

@@ -736,7 +736,9 @@ fn heartbeat_loop(shared: Arc<Shared>) {
                 let _ = shared.command(Request::Laser(false));
                 switched_off_for_signal = true;
                 if shared.cfg.exit_on_signal {
-                    tracing::warn!("laser controller: signal received, laser switched off, exiting");
+                    tracing::warn!(
+                        "laser controller: signal received, laser switched off, exiting"
+                    );
                     std::process::exit(130);
                 }
             }

@@ -1,0 +1,376 @@
+//! Replay: measure every frame of a recorded capture, laser-off frames taken as the background
+//! of the laser-on frames after them, and combine the frames into the capture's result.
+
+use crate::app::error::AppError;
+use crate::app::measure::{thread_nominal, FrameReport, Margins};
+use crate::app::output::{format_version, Elements};
+use crate::base::{Calibration, LaserState};
+use crate::capture::{Capture, Truth};
+use crate::thread::params::{combine_frames, lead_error_per_inch};
+use crate::vision::pipeline::{FrameView, Pipeline, PipelineOptions};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Options of `replay`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReplayOptions {
+    /// Capture directory (manifest.json, frames/).
+    pub dir: PathBuf,
+    /// Rig file (default: the rig stored in the manifest).
+    pub rig: Option<PathBuf>,
+    /// Calibration file (default: the capture's calib.json).
+    pub calib: Option<PathBuf>,
+    /// Thread form (default: the manifest's, else api-10rd).
+    pub thread: Option<String>,
+    /// Compare each result with the capture's truth.json.
+    pub truth: bool,
+    /// Do not subtract laser-off frames from the laser-on frames after them.
+    pub no_background: bool,
+}
+
+/// A laser-off frame of a replay.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BackgroundLine {
+    /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
+    #[serde(default = "format_version")]
+    pub format_version: u32,
+    /// Frame sequence number.
+    pub frame: u64,
+    /// Always `off`.
+    pub laser: String,
+    /// Whether it became the background of the frames after it.
+    pub background: bool,
+    /// What was done with it, in words.
+    pub note: String,
+}
+
+/// A frame of a replay that could not be read or measured (the replay goes on).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameErrorLine {
+    /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
+    #[serde(default = "format_version")]
+    pub format_version: u32,
+    /// Frame sequence number.
+    pub frame: u64,
+    /// Why, in words (starts with `frame N:`).
+    pub error: String,
+}
+
+/// What a replay made of one frame of the capture (one JSON line each).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+// One line per frame, moved to the caller; boxing would allocate per frame for nothing.
+#[allow(clippy::large_enum_variant)]
+pub enum ReplayFrame {
+    /// A laser-on frame measured.
+    Measured(FrameReport),
+    /// A laser-off frame.
+    Background(BackgroundLine),
+    /// A frame not measured.
+    Failed(FrameErrorLine),
+}
+
+impl ReplayFrame {
+    /// Frame sequence number.
+    pub fn frame(&self) -> u64 {
+        match self {
+            ReplayFrame::Measured(r) => r.frame,
+            ReplayFrame::Background(b) => b.frame,
+            ReplayFrame::Failed(e) => e.frame,
+        }
+    }
+}
+
+/// A frame left out of the combination, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RejectedReport {
+    /// Frame sequence number.
+    pub frame: u64,
+    /// Why, in words.
+    pub reason: String,
+}
+
+/// The combined values of a capture with at least one frame measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CombinedReport {
+    /// Frames combined (measured and not rejected).
+    pub frames_used: usize,
+    /// Pitch, mm.
+    pub pitch_mm: f64,
+    /// Lead error per inch of the combined pitch, mm.
+    pub lead_error_per_inch_mm: f64,
+    /// Teeth used over the combined frames.
+    pub teeth: usize,
+    /// Thread height, mm.
+    pub thread_height_mm: f64,
+    /// Taper on diameter, mm/m.
+    pub taper_mm_per_m: f64,
+    /// The verdict per element with its margins.
+    pub margins: Margins,
+    /// Spread (SD) of the frames' values.
+    pub spread: Elements,
+    /// Standard uncertainty of the combined values.
+    pub uncertainty: Elements,
+    /// Frames rejected as outliers.
+    pub rejected: Vec<RejectedReport>,
+    /// Median pipeline time of the measured frames, microseconds.
+    pub median_total_us: Option<f64>,
+}
+
+/// The summary of a replay.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplaySummary {
+    /// Frames combined over (laser-on frames; all frames when none was measured).
+    pub frames: usize,
+    /// Frames with a measurement.
+    pub frames_measured: usize,
+    /// Laser-off frames used as background.
+    pub background_frames: usize,
+    /// `pass`, `fail` or `no measurement`.
+    pub verdict: String,
+    /// The combined values (absent when no frame was measured).
+    #[serde(flatten)]
+    pub combined: Option<CombinedReport>,
+    /// With `--truth`: combined minus true values.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<Elements>,
+    /// With `--truth`: the true values.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<Elements>,
+}
+
+/// The last JSON line of `replay --json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SummaryLine {
+    /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
+    #[serde(default = "format_version")]
+    pub format_version: u32,
+    /// The summary.
+    pub summary: ReplaySummary,
+}
+
+/// The result of a replay: every frame and the summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplayReport {
+    /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
+    #[serde(default = "format_version")]
+    pub format_version: u32,
+    /// The capture directory.
+    pub capture: String,
+    /// The thread form measured against.
+    pub thread: String,
+    /// Every frame of the capture, in manifest order.
+    pub frames: Vec<ReplayFrame>,
+    /// The combination of the measured frames.
+    pub summary: ReplaySummary,
+}
+
+impl ReplayReport {
+    /// The summary as the last line of `replay --json`.
+    pub fn summary_line(&self) -> SummaryLine {
+        SummaryLine {
+            format_version: format_version(),
+            summary: self.summary.clone(),
+        }
+    }
+}
+
+/// Replays a capture; `on_frame(done, total, frame)` is called after each frame (for progress
+/// and streamed output).
+pub fn replay(
+    opts: &ReplayOptions,
+    mut on_frame: impl FnMut(usize, usize, &ReplayFrame),
+) -> Result<ReplayReport, AppError> {
+    let dir = &opts.dir;
+    let cap = Capture::open(dir)?;
+    let rig = match (&opts.rig, &cap.manifest.rig) {
+        (Some(p), _) => crate::optics::load_rig(p)?,
+        (None, Some(r)) => r.clone(),
+        (None, None) => {
+            return Err(AppError::Invalid(format!(
+                "capture {}: the manifest holds no rig: pass --rig FILE",
+                dir.display()
+            )))
+        }
+    };
+    let calib_path = match (&opts.calib, cap.calib_path()) {
+        (Some(p), _) => p.clone(),
+        (None, Some(p)) => p,
+        (None, None) => {
+            return Err(AppError::Invalid(format!(
+                "capture {}: no calib.json in the capture: pass --calib FILE",
+                dir.display()
+            )))
+        }
+    };
+    let calib = Calibration::load(&calib_path)?;
+    let thread = opts
+        .thread
+        .clone()
+        .or_else(|| cap.manifest.thread.clone())
+        .unwrap_or_else(|| "api-10rd".into());
+    let nominal = thread_nominal(&thread)?;
+    let truth: Option<Elements> = if opts.truth {
+        let p = cap.truth_path().ok_or_else(|| {
+            AppError::Invalid(format!(
+                "--truth: capture {} has no truth.json",
+                dir.display()
+            ))
+        })?;
+        let t: Truth = crate::capture::read_json(&p)?;
+        Some(Elements {
+            pitch_mm: t.pitch_mm,
+            thread_height_mm: t.thread_height_mm,
+            taper_mm_per_m: t.taper_mm_per_m,
+        })
+    } else {
+        None
+    };
+    let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())?;
+    let n = cap.manifest.frames.len();
+    let mut frames = Vec::with_capacity(n);
+    let mut results = Vec::with_capacity(n);
+    let mut seqs = Vec::with_capacity(n);
+    let mut background: Option<u64> = None;
+    let mut backgrounds = 0usize;
+    let mut totals = Vec::with_capacity(n);
+    let failed = |seq: u64, e: &dyn std::fmt::Display| {
+        ReplayFrame::Failed(FrameErrorLine {
+            format_version: format_version(),
+            frame: seq,
+            error: format!("frame {seq}: {e}"),
+        })
+    };
+    for (i, rec) in cap.manifest.frames.iter().enumerate() {
+        let t = Instant::now();
+        let line = match cap.read_frame(rec) {
+            Err(e) => {
+                results.push(None);
+                seqs.push(rec.seq);
+                failed(rec.seq, &e)
+            }
+            Ok(img) if rec.laser == LaserState::Off && !opts.no_background => {
+                // A laser-off frame: the ambient background of the laser-on frames after it.
+                let set = FrameView::of(&img).and_then(|v| pipe.set_background(Some(&v)));
+                let used = set.is_ok();
+                let note = match set {
+                    Ok(()) => {
+                        background = Some(rec.seq);
+                        format!(
+                            "frame {}: laser off, background for the frames after it",
+                            rec.seq
+                        )
+                    }
+                    Err(e) => format!(
+                        "frame {}: laser off, not usable as background: {e}",
+                        rec.seq
+                    ),
+                };
+                backgrounds += used as usize;
+                ReplayFrame::Background(BackgroundLine {
+                    format_version: format_version(),
+                    frame: rec.seq,
+                    laser: "off".into(),
+                    background: used,
+                    note,
+                })
+            }
+            Ok(img) => {
+                let decode_us = t.elapsed().as_secs_f64() * 1e6;
+                seqs.push(rec.seq);
+                match pipe.measure_frame(&img) {
+                    Err(e) => {
+                        results.push(None);
+                        failed(rec.seq, &e)
+                    }
+                    Ok(res) => {
+                        totals.push(res.timing.total);
+                        let mut r = FrameReport::new(rec.seq, &res, decode_us);
+                        r.background_frame = background;
+                        if let (Some(tr), Some(m)) = (&truth, r.elements()) {
+                            r.error = Some(m.minus(tr));
+                        }
+                        results.push(res.params);
+                        ReplayFrame::Measured(r)
+                    }
+                }
+            }
+        };
+        on_frame(i + 1, n, &line);
+        frames.push(line);
+    }
+    let combined = combine_frames(&results, &nominal);
+    let summary = match &combined {
+        Some(s) => {
+            let value = Elements {
+                pitch_mm: s.pitch.value,
+                thread_height_mm: s.thread_height.value,
+                taper_mm_per_m: s.taper.value,
+            };
+            ReplaySummary {
+                frames: s.frames,
+                frames_measured: s.measured,
+                background_frames: backgrounds,
+                verdict: s.verdict.as_str().to_string(),
+                combined: Some(CombinedReport {
+                    frames_used: s.used,
+                    pitch_mm: s.pitch.value,
+                    lead_error_per_inch_mm: lead_error_per_inch(
+                        s.pitch.value,
+                        nominal.form.pitch_mm,
+                    ),
+                    teeth: s.teeth,
+                    thread_height_mm: s.thread_height.value,
+                    taper_mm_per_m: s.taper.value,
+                    margins: Margins::from(&s.verdict),
+                    spread: Elements {
+                        pitch_mm: s.pitch.spread,
+                        thread_height_mm: s.thread_height.spread,
+                        taper_mm_per_m: s.taper.spread,
+                    },
+                    uncertainty: Elements {
+                        pitch_mm: s.pitch.u,
+                        thread_height_mm: s.thread_height.u,
+                        taper_mm_per_m: s.taper.u,
+                    },
+                    rejected: s
+                        .rejected
+                        .iter()
+                        .map(|r| RejectedReport {
+                            frame: seqs.get(r.index).copied().unwrap_or(r.index as u64),
+                            reason: r.reason.clone(),
+                        })
+                        .collect(),
+                    median_total_us: median(&mut totals),
+                }),
+                error: truth.map(|tr| value.minus(&tr)),
+                truth,
+            }
+        }
+        None => ReplaySummary {
+            frames: n,
+            frames_measured: 0,
+            background_frames: backgrounds,
+            verdict: "no measurement".into(),
+            combined: None,
+            error: None,
+            truth: None,
+        },
+    };
+    Ok(ReplayReport {
+        format_version: format_version(),
+        capture: dir.display().to_string(),
+        thread,
+        frames,
+        summary,
+    })
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    Some(v[v.len() / 2])
+}
