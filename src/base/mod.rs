@@ -2,14 +2,17 @@
 //!
 //! Geometry ([`geom`]: ray, plane, rigid transform, triangulation), the one lens model
 //! ([`lens`]), what a frame is ([`frame`]: pixels, laser state, view), the rig description
-//! ([`rig`]) and the calibration data ([`calibration`]), and atomic file writes ([`fs`]).
+//! ([`rig`]) and the calibration data ([`calibration`]), atomic file writes ([`fs`]), the one
+//! Levenberg-Marquardt solver ([`lm`]) and the robust statistics ([`stats`]).
 
 pub mod calibration;
 pub mod frame;
 pub mod fs;
 pub mod geom;
 pub mod lens;
+pub mod lm;
 pub mod rig;
+pub mod stats;
 
 pub use calibration::{
     CalibFileError, Calibration, Provenance, VirtualCameraCalib, CALIBRATION_FORMAT_VERSION,
