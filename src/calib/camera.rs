@@ -2,8 +2,8 @@
 //! intrinsics, then joint Levenberg-Marquardt refinement of intrinsics, Brown-Conrady distortion
 //! and every target pose (Z. Zhang, MSR-TR-98-71, Sec. 3; OpenCV's calibrateCamera model).
 
-use super::lm::{self, LeastSquares, LmOptions};
 use super::CalibError;
+use crate::base::lm::{self, Problem};
 use crate::base::{Intrinsics, RigidTransform};
 use nalgebra::{DMatrix, Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
@@ -383,7 +383,7 @@ struct MonoProblem<'a> {
 
 impl MonoProblem<'_> {
     fn full(&self, p: &[f64]) -> Vec<f64> {
-        super::lm::expand_free(&self.base, &self.free, p)
+        lm::expand_free(&self.base, &self.free, p)
     }
 
     fn view_res(&self, f: &[f64], i: usize, out: &mut Vec<f64>) {
@@ -397,30 +397,30 @@ impl MonoProblem<'_> {
     }
 }
 
-impl LeastSquares for MonoProblem<'_> {
+impl Problem for MonoProblem<'_> {
     fn n_params(&self) -> usize {
         self.free.len()
     }
 
-    fn residuals(&self, p: &[f64]) -> Vec<f64> {
+    fn residuals(&self, p: &[f64], out: &mut Vec<f64>) {
         let f = self.full(p);
-        let mut out = Vec::with_capacity(*self.offsets.last().unwrap_or(&0));
+        out.reserve(*self.offsets.last().unwrap_or(&0));
         for i in 0..self.views.len() {
-            self.view_res(&f, i, &mut out);
+            self.view_res(&f, i, out);
         }
-        out
     }
 
-    fn jacobian(&self, p: &[f64], n_res: usize) -> DMatrix<f64> {
-        crate::calib::lm::view_block_jacobian(
+    fn jacobian(&self, p: &[f64], j: &mut DMatrix<f64>) -> bool {
+        lm::block_jacobian(
             &self.full(p),
             &self.free,
             10,
             6,
             &self.offsets,
-            n_res,
+            j,
             |f, i, out| self.view_res(f, i, out),
-        )
+        );
+        true
     }
 }
 
@@ -534,7 +534,7 @@ pub fn calibrate_camera(
             offsets: offsets.clone(),
         };
         let start: Vec<f64> = prob.free.iter().map(|&i| prob.base[i]).collect();
-        let res = lm::solve(&prob, &start, LmOptions::default());
+        let res = lm::solve(&prob, &start, &lm::Options::default());
         let full = prob.full(&res.params);
         (prob.free, full, res)
     };
@@ -570,7 +570,7 @@ pub fn calibrate_camera(
         })
         .collect();
     let n_pts = acc / 2;
-    let rms_px = (res.sse / n_pts as f64).sqrt();
+    let rms_px = (res.cost / n_pts as f64).sqrt();
     let outliers = flag_outliers(&per_image_rms_px, opts.outlier_factor);
     Ok(MonoCalibration {
         intrinsics,
@@ -589,8 +589,7 @@ pub fn flag_outliers(per_image: &[f64], factor: f64) -> Vec<usize> {
         return Vec::new();
     }
     let mut s = per_image.to_vec();
-    s.sort_by(f64::total_cmp);
-    let med = s[s.len() / 2];
+    let med = crate::base::stats::median(&mut s).unwrap_or(0.0);
     per_image
         .iter()
         .enumerate()

@@ -18,10 +18,10 @@
 //! how many directions the data do not determine; standard deviations come from the Jacobian.
 //! The probe frame (`probe_from_left`) and the stereo pair are kept as given.
 
+use crate::base::lm::{self, Problem};
 use crate::base::rig::Rig;
 use crate::base::{Calibration, Plane, RigidTransform};
 use crate::base::{FrameImage, LaserState};
-use crate::calib::lm::{self, LeastSquares, LmOptions};
 use crate::capture::{Capture, CaptureError};
 use crate::optics::truth::transform_plane;
 use crate::thread::params::ThreadNominal;
@@ -375,27 +375,27 @@ struct FreeProblem<'a> {
     free: Vec<usize>,
 }
 
-impl LeastSquares for FreeProblem<'_> {
+impl Problem for FreeProblem<'_> {
     fn n_params(&self) -> usize {
         self.free.len()
     }
 
-    fn residuals(&self, p: &[f64]) -> Vec<f64> {
+    fn residuals(&self, p: &[f64], out: &mut Vec<f64>) {
         let full = lm::expand_free(&self.base, &self.free, p);
-        self.inner.residuals_full(&full, &self.free)
+        out.extend(self.inner.residuals_full(&full, &self.free));
     }
 }
 
 /// One LM solve over the parameters `free` from `base`; returns the full parameter vector and
 /// the solver's result over the free ones.
-fn solve_free(problem: &RingProblem<'_>, base: &[f64], free: &[usize]) -> (Vec<f64>, lm::LmResult) {
+fn solve_free(problem: &RingProblem<'_>, base: &[f64], free: &[usize]) -> (Vec<f64>, lm::Solution) {
     let fp = FreeProblem {
         inner: problem,
         base: base.to_vec(),
         free: free.to_vec(),
     };
     let x0: Vec<f64> = free.iter().map(|&i| base[i]).collect();
-    let res = lm::solve(&fp, &x0, LmOptions::default());
+    let res = lm::solve(&fp, &x0, &lm::Options::default());
     (lm::expand_free(base, free, &res.params), res)
 }
 

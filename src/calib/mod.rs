@@ -5,7 +5,6 @@
 pub mod camera;
 pub mod detect;
 pub mod faces;
-pub mod lm;
 pub mod session;
 pub mod stereo;
 pub mod target;

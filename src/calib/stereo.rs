@@ -7,8 +7,8 @@ use super::camera::{
     calibrate_camera, flag_outliers, intrinsics_from_slice, intrinsics_to_vec, view_residuals,
     MonoCalibration, Pose, SolveOptions, View,
 };
-use super::lm::{self, LeastSquares, LmOptions};
 use super::CalibError;
+use crate::base::lm::{self, Problem};
 use crate::base::{Intrinsics, RigidTransform};
 use nalgebra::{DMatrix, Matrix3, Point2, Point3, Rotation3, Vector3};
 
@@ -91,7 +91,7 @@ const POSE0: usize = 2 * NI + 6;
 
 impl StereoProblem<'_> {
     fn full(&self, p: &[f64]) -> Vec<f64> {
-        super::lm::expand_free(&self.base, &self.free, p)
+        lm::expand_free(&self.base, &self.free, p)
     }
 
     fn view_res(&self, f: &[f64], i: usize, out: &mut Vec<f64>) {
@@ -128,30 +128,29 @@ impl StereoProblem<'_> {
     }
 }
 
-impl LeastSquares for StereoProblem<'_> {
+impl Problem for StereoProblem<'_> {
     fn n_params(&self) -> usize {
         self.free.len()
     }
 
-    fn residuals(&self, p: &[f64]) -> Vec<f64> {
+    fn residuals(&self, p: &[f64], out: &mut Vec<f64>) {
         let f = self.full(p);
-        let mut out = Vec::new();
         for i in 0..self.views.len() {
-            self.view_res(&f, i, &mut out);
+            self.view_res(&f, i, out);
         }
-        out
     }
 
-    fn jacobian(&self, p: &[f64], n_res: usize) -> DMatrix<f64> {
-        crate::calib::lm::view_block_jacobian(
+    fn jacobian(&self, p: &[f64], j: &mut DMatrix<f64>) -> bool {
+        lm::block_jacobian(
             &self.full(p),
             &self.free,
             POSE0,
             6,
             &self.offsets,
-            n_res,
+            j,
             |f, i, out| self.view_res(f, i, out),
-        )
+        );
+        true
     }
 }
 
@@ -293,7 +292,7 @@ pub fn calibrate_stereo(
         shared,
     };
     let start: Vec<f64> = prob.free.iter().map(|&i| prob.base[i]).collect();
-    let res = lm::solve(&prob, &start, LmOptions::default());
+    let res = lm::solve(&prob, &start, &lm::Options::default());
     let f = prob.full(&res.params);
     let sd = res.std_devs();
     let mut pose_std_devs = [0.0; 6];
@@ -326,7 +325,7 @@ pub fn calibrate_stereo(
             (r.iter().map(|x| x * x).sum::<f64>() / (r.len() / 2) as f64).sqrt()
         })
         .collect();
-    let rms_px = (res.sse / (acc / 2) as f64).sqrt();
+    let rms_px = (res.cost / (acc / 2) as f64).sqrt();
     let left_poses = (0..views.len())
         .map(|i| {
             let o = POSE0 + 6 * i;

@@ -430,7 +430,7 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
                 "frame": seqs.get(r.index).copied().unwrap_or(r.index as u64),
                 "reason": r.reason,
             })).collect::<Vec<_>>(),
-            "median_total_us": median(&mut totals),
+            "median_total_us": crate::base::stats::median(&mut totals),
         }),
         None => json!({"frames": n, "frames_measured": 0, "verdict": "no measurement"}),
     };
@@ -486,12 +486,4 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
         bail!("no frame of {} could be measured", args.dir.display());
     }
     Ok(())
-}
-
-fn median(v: &mut [f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    Some(v[v.len() / 2])
 }

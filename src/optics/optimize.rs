@@ -1,13 +1,13 @@
-//! `design optimize`: structural parameters by Levenberg-Marquardt (the `levenberg-marquardt`
-//! crate) under the paper's constraints (Sec. 5.1): the probe passes through the smaller pipe,
+//! `design optimize`: structural parameters by Levenberg-Marquardt (the crate's solver,
+//! [`crate::base::lm`]) under the paper's constraints (Sec. 5.1): the probe passes through the smaller pipe,
 //! the common visible region through each prism face reaches the larger pipe's wall, and each face
 //! shows the wanted axial length of thread in the smaller pipe; among such designs the longest
 //! baseline is preferred.
 
 use super::design::{evaluate, outer_mirror_max_radius_mm, DesignInput};
+use crate::base::lm::{self, Problem};
 use crate::base::rig::Rig;
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
+use nalgebra::{DMatrix, DVector};
 use std::path::Path;
 
 /// A pipe by its bore.
@@ -112,15 +112,14 @@ fn residuals_of(inp: &DesignInput, goal: &OptimizeGoal) -> DVector<f64> {
     ])
 }
 
-struct Problem {
+struct DesignProblem {
     base: DesignInput,
     free: Vec<String>,
-    x: DVector<f64>,
     goal: OptimizeGoal,
 }
 
-impl Problem {
-    fn input(&self, x: &DVector<f64>) -> DesignInput {
+impl DesignProblem {
+    fn input(&self, x: &[f64]) -> DesignInput {
         let mut i = self.base;
         for (k, name) in self.free.iter().enumerate() {
             if let Some(v) = i.param_mut(name) {
@@ -131,38 +130,31 @@ impl Problem {
     }
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x = x.clone();
+impl Problem for DesignProblem {
+    fn n_params(&self) -> usize {
+        self.free.len()
     }
 
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
+    fn residuals(&self, x: &[f64], out: &mut Vec<f64>) {
+        out.extend(residuals_of(&self.input(x), &self.goal).iter());
     }
 
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(residuals_of(&self.input(&self.x), &self.goal))
-    }
-
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let r0 = self.residuals()?;
-        let mut j = DMatrix::zeros(r0.len(), self.x.len());
-        for k in 0..self.x.len() {
-            let h = 1e-4 * self.x[k].abs().max(1.0);
-            let mut xp = self.x.clone();
-            xp[k] += h;
-            let mut xm = self.x.clone();
-            xm[k] -= h;
+    /// Central differences with a step of 1e-4 of the parameter (at least 1e-4 mm or deg):
+    /// the design quantities come from ray traces and are not smooth below that.
+    fn jacobian(&self, x: &[f64], j: &mut DMatrix<f64>) -> bool {
+        let (mut xp, mut xm) = (x.to_vec(), x.to_vec());
+        for k in 0..x.len() {
+            let h = 1e-4 * x[k].abs().max(1.0);
+            xp[k] = x[k] + h;
+            xm[k] = x[k] - h;
             let d = (residuals_of(&self.input(&xp), &self.goal)
                 - residuals_of(&self.input(&xm), &self.goal))
                 / (2.0 * h);
             j.set_column(k, &d);
+            xp[k] = x[k];
+            xm[k] = x[k];
         }
-        Some(j)
+        true
     }
 }
 
@@ -183,19 +175,15 @@ pub fn optimize(rig: &Rig, free: &[String], goal: &OptimizeGoal) -> Result<Optim
             ));
         }
     }
-    let x0 = DVector::from_iterator(
-        free.len(),
-        free.iter().map(|f| base.param(f).unwrap_or(0.0)),
-    );
+    let x0: Vec<f64> = free.iter().map(|f| base.param(f).unwrap_or(0.0)).collect();
     let start = residuals_of(&base, goal).norm();
-    let problem = Problem {
+    let problem = DesignProblem {
         base,
         free: free.to_vec(),
-        x: x0,
         goal: *goal,
     };
-    let (problem, report) = LevenbergMarquardt::new().minimize(problem);
-    let best = problem.input(&problem.x);
+    let sol = lm::solve(&problem, &x0, &lm::Options::default());
+    let best = problem.input(&sol.params);
     let mut out = rig.clone();
     out.name = format!("{}-optimized", rig.name);
     out.stereo.alpha_deg = best.alpha_deg;
@@ -209,9 +197,9 @@ pub fn optimize(rig: &Rig, free: &[String], goal: &OptimizeGoal) -> Result<Optim
     let r = residuals_of(&best, goal);
     let qs = evaluate(&best);
     let summary = format!(
-        "LM {:?} after {} evaluations: residual {:.4} -> {:.4}; baseline {:.2} mm; constraint penalties {:?}",
-        report.termination,
-        report.number_of_evaluations,
+        "LM {:?} after {} steps: residual {:.4} -> {:.4}; baseline {:.2} mm; constraint penalties {:?}",
+        sol.termination,
+        sol.iterations,
         start,
         r.norm(),
         get(&qs, "baseline_mm").unwrap_or(f64::NAN),
