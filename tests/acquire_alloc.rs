@@ -206,6 +206,10 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
              triangulation nothing, per frame in steady state ({what} background): {c:?}"
         );
         assert!(
+            c.params <= PARAMS_BOUND,
+            "parameter-stage allocations per frame ({what} background) above {PARAMS_BOUND}: {c:?}"
+        );
+        assert!(
             c.total <= PIPELINE_BOUND,
             "pipeline allocations per frame ({what} background) above {PIPELINE_BOUND}: {c:?}"
         );
@@ -222,12 +226,16 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
 /// allocates nothing.
 const SPAWN_ALLOCS: u64 = 8;
 
+/// Allocations per frame the parameter stage may make in steady state: the second section's
+/// fit thread ([`SPAWN_ALLOCS`]) and the `sections` Vec of the result handed out with each
+/// frame; the section fits and their combination make none (tests/params_alloc.rs).
+const PARAMS_BOUND: u64 = SPAWN_ALLOCS + 1;
+
 /// Allocations per frame the real pipeline may make in steady state: the extraction thread's
-/// spawn ([`SPAWN_ALLOCS`]), none in stereo and triangulation; in the parameter stage those of the thread fits
-/// (src/thread/params.rs: 53 per section in `fit_section`, 6 in `combine_sections` when this
-/// bound was set), the second section's fit thread and the `sections` Vec of the result handed
-/// out with each frame: 121-123.
-const PIPELINE_BOUND: u64 = 128;
+/// spawn ([`SPAWN_ALLOCS`]), none in stereo and triangulation, and the parameter stage's
+/// [`PARAMS_BOUND`] (measured 10 per frame: 4 + 6; 121-123 before the thread fits kept their
+/// buffers).
+const PIPELINE_BOUND: u64 = SPAWN_ALLOCS + PARAMS_BOUND;
 
 /// Allocation counter read by the pipeline at its stage boundaries.
 fn allocations() -> u64 {
