@@ -368,18 +368,18 @@ impl Workspace {
     fn central_differences<P: Problem + ?Sized>(&mut self, problem: &P, p: &[f64], free: &[bool]) {
         self.fd.clear();
         self.fd.extend_from_slice(p);
-        for k in 0..p.len() {
+        for (k, &pk) in p.iter().enumerate() {
             if !free.get(k).copied().unwrap_or(true) {
                 continue;
             }
-            let h = 1e-6 * p[k].abs().max(1e-3);
-            self.fd[k] = p[k] + h;
+            let h = 1e-6 * pk.abs().max(1e-3);
+            self.fd[k] = pk + h;
             self.r_plus.clear();
             problem.residuals(&self.fd, &mut self.r_plus);
-            self.fd[k] = p[k] - h;
+            self.fd[k] = pk - h;
             self.r_minus.clear();
             problem.residuals(&self.fd, &mut self.r_minus);
-            self.fd[k] = p[k];
+            self.fd[k] = pk;
             for (i, (a, b)) in self.r_plus.iter().zip(&self.r_minus).enumerate() {
                 if i < self.jac.nrows() {
                     self.jac[(i, k)] = (a - b) / (2.0 * h);
