@@ -1,5 +1,5 @@
 //! Prism faces from a setting ring: each face's mirror plane in the stereo frame, estimated
-//! from captures of a plain ring of known diameter (Levenberg-Marquardt, [`crate::calib::lm`]):
+//! from captures of a plain ring of known diameter (Levenberg-Marquardt, [`crate::base::lm`]):
 //! the laser profiles triangulated through all four faces, un-reflected (Eq. 1) through the
 //! face planes being solved, must lie on one cylinder of the ring's radius.
 //!
