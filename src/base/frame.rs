@@ -65,3 +65,52 @@ pub enum View {
     /// The paper's right virtual camera O_r.
     Right,
 }
+
+/// Pixel formats the cameras deliver (Mono12 sits in the low bits of 16-bit little-endian words).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PixelFormat {
+    /// 8 bits per pixel.
+    Mono8,
+    /// 12 significant bits in 16-bit words.
+    Mono12,
+    /// 16 bits per pixel.
+    Mono16,
+}
+
+impl PixelFormat {
+    /// Bytes per pixel in a frame buffer.
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Mono8 => 1,
+            PixelFormat::Mono12 | PixelFormat::Mono16 => 2,
+        }
+    }
+
+    /// Significant bits per pixel.
+    pub fn bit_depth(self) -> u8 {
+        match self {
+            PixelFormat::Mono8 => 8,
+            PixelFormat::Mono12 => 12,
+            PixelFormat::Mono16 => 16,
+        }
+    }
+
+    /// The format for a significant bit depth (8, 12 or 16).
+    pub fn from_bit_depth(bits: u8) -> Option<PixelFormat> {
+        match bits {
+            8 => Some(PixelFormat::Mono8),
+            12 => Some(PixelFormat::Mono12),
+            16 => Some(PixelFormat::Mono16),
+            _ => None,
+        }
+    }
+
+    /// SFNC name (`Mono8`, `Mono12`, `Mono16`).
+    pub fn sfnc_name(self) -> &'static str {
+        match self {
+            PixelFormat::Mono8 => "Mono8",
+            PixelFormat::Mono12 => "Mono12",
+            PixelFormat::Mono16 => "Mono16",
+        }
+    }
+}

@@ -1,7 +1,7 @@
 //! The bottom layer: plain data and geometry that every room may use and that uses no room.
 //!
 //! Geometry ([`geom`]: ray, plane, rigid transform, triangulation), the one lens model
-//! ([`lens`]), what a frame is ([`frame`]: pixels, laser state, view), the rig description
+//! ([`lens`]), what a frame is ([`frame`]: pixels, pixel format, laser state, view), the rig description
 //! ([`rig`]) and the calibration data ([`calibration`]), and atomic file writes ([`fs`]).
 
 pub mod calibration;
@@ -14,7 +14,7 @@ pub mod rig;
 pub use calibration::{
     CalibFileError, Calibration, Provenance, VirtualCameraCalib, CALIBRATION_FORMAT_VERSION,
 };
-pub use frame::{FrameImage, LaserState, View};
+pub use frame::{FrameImage, LaserState, PixelFormat, View};
 pub use fs::{now_iso8601, write_atomic};
 pub use geom::{apply_h, triangulate_midpoint, Plane, Ray, RayMidpoint, RigidTransform};
 pub use lens::Intrinsics;
