@@ -182,7 +182,13 @@ pub fn optimize(rig: &Rig, free: &[String], goal: &OptimizeGoal) -> Result<Optim
         free: free.to_vec(),
         goal: *goal,
     };
-    let sol = lm::solve(&problem, &x0, &lm::Options::default());
+    // Stop at a relative cost change of 1.5e-8 (MINPACK's ftol): the weak baseline pull would
+    // otherwise creep for the full 200 steps without changing the design materially.
+    let opts = lm::Options {
+        cost_tolerance: 1.5e-8,
+        ..lm::Options::default()
+    };
+    let sol = lm::solve(&problem, &x0, &opts);
     let best = problem.input(&sol.params);
     let mut out = rig.clone();
     out.name = format!("{}-optimized", rig.name);
