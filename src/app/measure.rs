@@ -167,7 +167,7 @@ impl From<&SectionParams> for SectionReport {
             pitch_mm: s.pitch_mm,
             lead_error_per_inch_mm: s.lead_error_per_inch_mm,
             teeth: s.teeth,
-            per_tooth_pitch_mm: s.per_tooth_pitch_mm.clone(),
+            per_tooth_pitch_mm: s.per_tooth_pitch_mm.as_slice().to_vec(),
             thread_height_mm: s.thread_height_mm,
             taper_mm_per_m: s.taper_mm_per_m,
             pitch_diameter_mm: s.pitch_diameter_mm,

@@ -342,7 +342,7 @@ pub fn replay(
                             reason: r.reason.clone(),
                         })
                         .collect(),
-                    median_total_us: median(&mut totals),
+                    median_total_us: crate::base::stats::median(&mut totals),
                 }),
                 error: truth.map(|tr| value.minus(&tr)),
                 truth,
@@ -365,12 +365,4 @@ pub fn replay(
         frames,
         summary,
     })
-}
-
-fn median(v: &mut [f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    Some(v[v.len() / 2])
 }

@@ -1,5 +1,5 @@
 //! Prism faces from a setting ring: each face's mirror plane in the stereo frame, estimated
-//! from captures of a plain ring of known diameter (Levenberg-Marquardt, [`crate::calib::lm`]):
+//! from captures of a plain ring of known diameter (Levenberg-Marquardt, [`crate::base::lm`]):
 //! the laser profiles triangulated through all four faces, un-reflected (Eq. 1) through the
 //! face planes being solved, must lie on one cylinder of the ring's radius.
 //!
@@ -21,8 +21,8 @@
 //! A pure function of observations: measuring a ring capture into [`RingObservation`]s is the
 //! app layer's (`app::ring`).
 
+use crate::base::lm::{self, Problem};
 use crate::base::{Calibration, Plane};
-use crate::calib::lm::{self, LeastSquares, LmOptions};
 use crate::optics::truth::transform_plane;
 use nalgebra::{DMatrix, Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -350,27 +350,27 @@ struct FreeProblem<'a> {
     free: Vec<usize>,
 }
 
-impl LeastSquares for FreeProblem<'_> {
+impl Problem for FreeProblem<'_> {
     fn n_params(&self) -> usize {
         self.free.len()
     }
 
-    fn residuals(&self, p: &[f64]) -> Vec<f64> {
+    fn residuals(&self, p: &[f64], out: &mut Vec<f64>) {
         let full = lm::expand_free(&self.base, &self.free, p);
-        self.inner.residuals_full(&full, &self.free)
+        out.extend(self.inner.residuals_full(&full, &self.free));
     }
 }
 
 /// One LM solve over the parameters `free` from `base`; returns the full parameter vector and
 /// the solver's result over the free ones.
-fn solve_free(problem: &RingProblem<'_>, base: &[f64], free: &[usize]) -> (Vec<f64>, lm::LmResult) {
+fn solve_free(problem: &RingProblem<'_>, base: &[f64], free: &[usize]) -> (Vec<f64>, lm::Solution) {
     let fp = FreeProblem {
         inner: problem,
         base: base.to_vec(),
         free: free.to_vec(),
     };
     let x0: Vec<f64> = free.iter().map(|&i| base[i]).collect();
-    let res = lm::solve(&fp, &x0, LmOptions::default());
+    let res = lm::solve(&fp, &x0, &lm::Options::default());
     (lm::expand_free(base, free, &res.params), res)
 }
 
