@@ -1,6 +1,12 @@
 //! The app layer: composes the rooms into the workflows users run (rig loop, replay, scan,
 //! calibration and setting-ring workflows) and the typed results every command prints.
 
+pub mod calib;
 pub mod cameras;
+pub mod frame_report;
+pub mod laser;
 pub mod processor;
+pub mod record;
+pub mod rig;
+pub mod rig_format;
 pub mod ring;

@@ -1,22 +1,15 @@
 //! `threadgauge cameras`, `record` and `run`: the rig's devices and the live loop.
 
-use crate::acquire::{AcqEvent, AcquireConfig, FramePath, Processed};
-use crate::app::processor::{MeasureProcessor, Measured};
-use crate::base::{now_iso8601, LaserState};
-use crate::capture::{CameraInfo, CaptureWriter, FrameRecord, Manifest};
-use crate::driver::camera::{
-    self, CameraConfig, Frame, LaserLine, PixelFormat, TriggerEdge, TriggerInput, TriggerMode,
-};
-use crate::driver::laser::emulator::{Emulator, EmulatorConfig, EmulatorEvent};
-use crate::driver::laser::host::LaserController;
+use crate::app::record::{self, RecordEvent, RecordOptions, RecordSummary};
+use crate::app::rig::{self, RunEvent, RunOptions, Strobe, TriggerSource};
 use anyhow::{bail, Context};
 use clap::Args;
-use std::io::Write;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
 
 /// Arguments of `cameras`.
 #[derive(Debug, Args)]
@@ -62,6 +55,9 @@ pub struct RecordArgs {
     /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file.
     #[arg(long)]
     pub emulator_json: Option<PathBuf>,
+    /// Print the summary as one JSON object (docs/output-rig.md).
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Arguments of `run`.
@@ -127,29 +123,42 @@ pub enum ReplayPace {
     Fast,
 }
 
-/// Enables libaravis's in-process Fake camera when asked (genicam backend).
-#[cfg(feature = "genicam")]
-pub(super) fn enable_fake(fake: bool) {
-    if fake {
-        camera::genicam::enable_fake_interface();
+/// A live status line on stderr: drawn only when stdout is a terminal and the output is not
+/// JSON (hidden otherwise, so piped and JSON output stay clean).
+pub(super) fn live_bar(json: bool, len: Option<u64>) -> ProgressBar {
+    let bar = match len {
+        Some(n) => ProgressBar::new(n),
+        None => ProgressBar::new_spinner(),
+    };
+    if json || !std::io::stdout().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    } else {
+        let template = if len.is_some() {
+            "[{bar:30}] {pos}/{len} {msg}"
+        } else {
+            "{spinner} {msg}"
+        };
+        if let Ok(style) = ProgressStyle::with_template(template) {
+            bar.set_style(style.progress_chars("#>-"));
+        }
+        bar.enable_steady_tick(Duration::from_millis(200));
     }
+    bar
 }
 
-/// Enables libaravis's in-process Fake camera when asked (genicam backend).
-#[cfg(not(feature = "genicam"))]
-pub(super) fn enable_fake(fake: bool) {
-    if fake {
-        eprintln!("warning: --fake needs the genicam feature; ignored");
+/// A stop flag set by Ctrl-C.
+pub(super) fn ctrl_c_flag() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    if let Err(e) = signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone()) {
+        tracing::warn!("cannot install the Ctrl-C handler: {e}");
     }
+    stop
 }
 
 /// Runs `cameras`.
 pub fn run_cameras(args: CamerasArgs) -> anyhow::Result<()> {
-    enable_fake(args.fake);
-    let list = crate::app::cameras::registry()
-        .enumerate()
-        .context("enumerating cameras")?;
-    for d in &list {
+    let list = rig::list_cameras(args.fake).context("enumerating cameras")?;
+    for d in &list.cameras {
         if args.json {
             println!("{}", serde_json::to_string(d)?);
         } else {
@@ -162,431 +171,130 @@ pub fn run_cameras(args: CamerasArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The laser for a session: a controller on a port, or one on an emulator started here (whose
-/// events are relayed: logged as JSON lines, and its camera line wired to a camera input).
-pub(super) struct Laser {
-    /// The controller.
-    pub(super) controller: Arc<LaserController>,
-    emulator: Option<Emulator>,
-    relay: Option<JoinHandle<std::io::Result<()>>>,
-}
-
-/// What an emulated controller is connected to.
-#[derive(Default)]
-pub(super) struct EmulatorWiring {
-    /// Its JSON event log.
-    json: Option<PathBuf>,
-    /// The camera input its trigger line drives.
-    camera_input: Option<TriggerInput>,
-}
-
-impl Laser {
-    /// Switches the laser off, closes the controller (and emulator) and ends the relay.
-    pub(super) fn close(mut self) -> anyhow::Result<()> {
-        let off = self.controller.off().context("switching the laser off");
-        drop(self.controller);
-        drop(self.emulator.take());
-        if let Some(h) = self.relay.take() {
-            h.join()
-                .map_err(|_| anyhow::anyhow!("emulator relay panicked"))?
-                .context("writing the emulator's JSON log")?;
-        }
-        off
-    }
-}
-
-/// Opens the laser controller on `port`, or on an emulator started here for `emulator`.
-pub(super) fn open_laser(port: &str, wiring: EmulatorWiring) -> anyhow::Result<Laser> {
-    if port == "emulator" {
-        let emu = Emulator::start(EmulatorConfig::default())
-            .context("starting the laser controller emulator")?;
-        let log = match &wiring.json {
-            Some(p) => Some(std::io::BufWriter::new(
-                std::fs::File::create(p)
-                    .with_context(|| format!("creating emulator log {}", p.display()))?,
-            )),
-            None => None,
-        };
-        let relay = relay_emulator(emu.events().clone(), wiring.camera_input, log)?;
-        let path = emu.port_path();
-        let controller = LaserController::open(&path)
-            .with_context(|| format!("opening emulated laser controller {}", path.display()))?;
-        Ok(Laser {
-            controller: Arc::new(controller),
-            emulator: Some(emu),
-            relay: Some(relay),
-        })
-    } else {
-        if wiring.json.is_some() {
-            bail!("--emulator-json needs --laser emulator (a real controller has no event log)");
-        }
-        let controller = LaserController::open(port)
-            .with_context(|| format!("opening laser controller {port}"))?;
-        Ok(Laser {
-            controller: Arc::new(controller),
-            emulator: None,
-            relay: None,
-        })
-    }
-}
-
-/// Relays the emulator's events until it stops: each one to the JSON log, and each camera
-/// trigger-line edge to the camera input with the laser light at that instant (the events come
-/// in the emulator's order, so the light is exact whatever the relay's own delay).
-fn relay_emulator(
-    events: crossbeam_channel::Receiver<EmulatorEvent>,
-    camera_input: Option<TriggerInput>,
-    mut log: Option<std::io::BufWriter<std::fs::File>>,
-) -> anyhow::Result<JoinHandle<std::io::Result<()>>> {
-    std::thread::Builder::new()
-        .name("laser-relay".into())
-        .spawn(move || {
-            let mut light = LaserState::Off;
-            for ev in events.iter() {
-                match &ev {
-                    EmulatorEvent::Laser { on, .. } => {
-                        light = if *on { LaserState::On } else { LaserState::Off };
-                    }
-                    EmulatorEvent::CameraTrigger { .. } => {
-                        if let Some(input) = &camera_input {
-                            input.fire(light);
-                        }
-                    }
-                    _ => {}
-                }
-                if let Some(w) = log.as_mut() {
-                    writeln!(w, "{}", ev.to_json())?;
-                }
-            }
-            if let Some(w) = log.as_mut() {
-                w.flush()?;
-            }
-            Ok(())
-        })
-        .context("starting the emulator relay thread")
-}
-
 /// Runs `record`.
 pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
-    if args.out.join("manifest.json").exists() || args.out.join("frames").exists() {
-        bail!(
-            "{} already holds a capture: refusing to overwrite recorded data",
-            args.out.display()
-        );
-    }
-    if args.frames == 0 {
-        bail!("--frames must be at least 1");
-    }
-    if args.emulator_json.is_some() && args.laser.as_deref() != Some("emulator") {
-        bail!("--emulator-json needs --laser emulator");
-    }
-    enable_fake(args.fake);
-    let pixel_format = match args.bit_depth {
-        None => None,
-        Some(b) => Some(
-            PixelFormat::from_bit_depth(b)
-                .with_context(|| format!("--bit-depth {b}: expected 8, 12 or 16"))?,
-        ),
-    };
-    let mut cam = crate::app::cameras::registry().open(&args.camera)?;
-    let settings = cam.configure(&CameraConfig {
+    let opts = RecordOptions {
+        camera: args.camera.clone(),
+        laser: args.laser.clone(),
+        frames: args.frames,
+        out: args.out.clone(),
         exposure_us: args.exposure_us,
         gain_db: args.gain_db,
-        pixel_format,
-        frame_rate_hz: args.fps,
-        ..CameraConfig::default()
-    })?;
-    let laser_line = LaserLine::new(LaserState::Unknown);
-    cam.attach_laser(laser_line.clone());
-    let laser = match &args.laser {
-        Some(p) => {
-            let wiring = EmulatorWiring {
-                json: args.emulator_json.clone(),
-                camera_input: None,
-            };
-            let l = open_laser(p, wiring)?;
-            l.controller.on().context("switching the laser on")?;
-            laser_line.set(LaserState::On);
-            Some(l)
-        }
-        None => None,
+        fps: args.fps,
+        bit_depth: args.bit_depth,
+        fake: args.fake,
+        emulator_json: args.emulator_json.clone(),
     };
+    let stop = ctrl_c_flag();
+    let bar = live_bar(args.json, Some(args.frames));
+    bar.set_message("frames written");
+    let summary = record::record(&opts, &stop, &mut |ev| match ev {
+        RecordEvent::Progress(p) => bar.set_position(p.written),
+        RecordEvent::Acquisition(ev) => bar.suspend(|| rig::log_acquisition(&ev)),
+    });
+    bar.finish_and_clear();
+    let summary = summary?;
+    print_record(&summary, args.json)
+}
 
-    let manifest = Manifest {
-        format_version: crate::capture::CAPTURE_FORMAT_VERSION,
-        source: "record".into(),
-        created: now_iso8601(),
-        rig: None,
-        camera: CameraInfo {
-            id: args.camera.clone(),
-            width_px: settings.width_px,
-            height_px: settings.height_px,
-            bit_depth: settings.pixel_format.bit_depth(),
-            exposure_us: settings.exposure_us,
-            gain_db: settings.gain_db,
-        },
-        thread: None,
-        target: None,
-        frames: Vec::new(),
-        frames_failed: 0,
-        complete: false,
-    };
-    let writer = CaptureWriter::create(&args.out, manifest)?;
-    let writer = Arc::new(Mutex::new(Some(writer)));
-    let write_errors = Arc::new(Mutex::new(Vec::<String>::new()));
-    let t0 = Instant::now();
-    let w = writer.clone();
-    let errs = write_errors.clone();
-    // The processing thread is the writer thread: PNG encoding of each frame happens there,
-    // and frames it cannot keep up with are dropped by the frame path and counted below.
-    let processor = move |f: &Frame| {
-        let m = f.meta();
-        let rec = FrameRecord {
-            seq: m.seq,
-            file: String::new(),
-            timestamp_us: m.host_timestamp.saturating_duration_since(t0).as_micros() as u64,
-            device_timestamp_ns: m.device_timestamp_ns,
-            exposure_us: m.exposure_us,
-            laser: m.laser,
-            probe_rotation_deg: m.probe_rotation_deg,
-        };
-        let img = f.to_frame_image();
-        if let Ok(mut g) = w.lock() {
-            if let Some(wr) = g.as_mut() {
-                if let Err(e) = wr.add_frame(&img, rec) {
-                    if let Ok(mut v) = errs.lock() {
-                        v.push(e.to_string());
-                    }
-                }
-            }
-        }
-    };
-    let path = FramePath::start(
-        cam,
-        processor,
-        AcquireConfig {
-            max_frames: Some(args.frames),
-            channel_capacity: 8,
-            frame_timeout: Duration::from_secs(2),
-            ..AcquireConfig::default()
-        },
-        None,
-    )?;
-    let interrupted = Arc::new(AtomicBool::new(false));
-    let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, interrupted.clone());
-    while !path.acquisition_finished() && !interrupted.load(Ordering::Relaxed) {
-        for ev in path.events().try_iter() {
-            report_event(&ev);
-        }
-        std::thread::sleep(Duration::from_millis(50));
+fn print_record(s: &RecordSummary, json: bool) -> anyhow::Result<()> {
+    // The frame path's report stays on stderr: it is the run's diagnostics.
+    eprintln!("{}", s.report);
+    for e in &s.write_errors {
+        tracing::warn!("write error: {e}");
     }
-    for ev in path.events().try_iter() {
-        report_event(&ev);
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+    } else {
+        println!(
+            "recorded {} frames to {} ({} could not be written)",
+            s.frames_recorded,
+            s.out.display(),
+            s.frames_failed
+        );
     }
-    let (_, report) = path.stop();
-    let laser_closed = laser.map(Laser::close).transpose();
-    let mut g = writer
-        .lock()
-        .map_err(|_| anyhow::anyhow!("capture writer poisoned"))?;
-    let mut wr = g.take().context("capture writer missing")?;
-    for _ in 0..report.dropped() {
-        wr.count_failed()?;
-    }
-    let manifest = wr.finish()?;
-    eprintln!("{report}");
-    let errs = write_errors.lock().map(|v| v.clone()).unwrap_or_default();
-    for e in errs.iter().take(5) {
-        eprintln!("write error: {e}");
-    }
-    println!(
-        "recorded {} frames to {} ({} could not be written)",
-        manifest.frames.len(),
-        args.out.display(),
-        manifest.frames_failed
-    );
-    laser_closed?;
     Ok(())
 }
 
-fn report_event(ev: &AcqEvent) {
-    match ev {
-        AcqEvent::DeviceLost(m) => eprintln!("error: {m}"),
-        AcqEvent::Reconnected(m) => eprintln!("{m}"),
-        AcqEvent::CameraError(m) => eprintln!("camera error: {m}"),
-        AcqEvent::Ended(m) => eprintln!("{m}"),
-    }
-}
-
-/// Runs `run`: laser on, camera free-running, every frame measured in the real-time thread.
-pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
-    let pipeline = args.setup.pipeline()?;
+/// The rig loop's options from the command line.
+fn run_options(args: &RunArgs) -> anyhow::Result<RunOptions> {
     if args.dark_every.is_some() && !args.strobe {
         bail!("--dark-every needs --strobe (the laser is switched per frame only when strobed)");
     }
-    if args.dark_every == Some(0) {
-        bail!("--dark-every 0: expected a frame count of at least 1");
-    }
-    let software = match args.trigger.as_str() {
-        "hardware" => false,
-        "software" => true,
+    let trigger = match args.trigger.as_str() {
+        "hardware" => TriggerSource::Hardware,
+        "software" => TriggerSource::Software,
         t => bail!("--trigger {t}: expected hardware or software"),
     };
-    let trigger = match (args.strobe, software) {
-        (false, _) => TriggerMode::FreeRun,
-        (true, false) => TriggerMode::Hardware {
-            line: "Line0".into(),
-            edge: TriggerEdge::Rising,
+    Ok(RunOptions {
+        camera: args.camera.clone(),
+        laser: args.laser.clone(),
+        frames: args.frames,
+        fps: args.fps,
+        strobe: args.strobe.then_some(Strobe {
+            strobe_us: args.strobe_us,
+            trigger_delay_us: args.trigger_delay_us,
+            trigger,
+            dark_every: args.dark_every,
+        }),
+        emulator_json: args.emulator_json.clone(),
+        replay_pace: match args.replay_pace {
+            ReplayPace::Recorded => rig::ReplayPace::Recorded,
+            ReplayPace::Fast => rig::ReplayPace::Fast,
         },
-        (true, true) => TriggerMode::Software,
-    };
-    let replay_options = camera::replay::ReplayOptions {
-        pacing: match args.replay_pace {
-            ReplayPace::Recorded => camera::replay::Pacing::Recorded,
-            ReplayPace::Fast => camera::replay::Pacing::AsFastAsPossible,
-        },
-        looping: args.replay_loop,
-        ..camera::replay::ReplayOptions::default()
-    };
-    let mut cam = crate::app::cameras::registry().open_with(&args.camera, replay_options)?;
-    let settings = cam
-        .configure(&CameraConfig {
-            frame_rate_hz: args.fps,
-            trigger: trigger.clone(),
-            ..CameraConfig::default()
-        })
-        .with_context(|| format!("configuring camera {} ({trigger:?})", args.camera))?;
-    let laser_line = LaserLine::new(LaserState::Unknown);
-    cam.attach_laser(laser_line.clone());
-    let mut wiring = EmulatorWiring {
-        json: args.emulator_json.clone(),
-        camera_input: None,
-    };
-    if args.strobe && !software && args.laser == "emulator" {
-        // The emulated controller's camera line drives the camera's trigger input, if the
-        // camera has one that is not a physical wire (sim); others must be wired for real.
-        let input = TriggerInput::default();
-        if cam.attach_trigger_input(input.clone()).is_ok() {
-            wiring.camera_input = Some(input);
-        }
-    }
-    let laser = open_laser(&args.laser, wiring)?;
-    let hook: Option<crate::acquire::TriggerHook> = if args.strobe {
-        let delay_us = args.trigger_delay_us;
-        let strobe_us = args
-            .strobe_us
-            .unwrap_or_else(|| delay_us + settings.exposure_us.ceil() as u32 + 3000);
-        if f64::from(strobe_us) < f64::from(delay_us) + settings.exposure_us {
-            bail!(
-                "--strobe-us {strobe_us} does not cover the exposure: the camera line fires after \
-                 {delay_us} us and exposes for {} us",
-                settings.exposure_us
-            );
-        }
-        laser
-            .controller
-            .off()
-            .context("switching the laser off for strobing")?;
-        let controller = laser.controller.clone();
-        let line = laser_line.clone();
-        let dark_every = args.dark_every;
-        Some(Box::new(move |k: u64| {
-            // The strobe covers the exposure by construction, so a frame triggered by an
-            // acknowledged strobe was exposed with the laser on; a dark frame's TRIGGER has no
-            // strobe (camera line only).
-            let dark = dark_every.is_some_and(|n| k.is_multiple_of(n));
-            line.set(LaserState::Off);
-            controller
-                .trigger(delay_us, if dark { 0 } else { strobe_us })
-                .map_err(|e| format!("frame {k}: laser TRIGGER: {e}"))?;
-            if !dark {
-                line.set(LaserState::On);
-            }
-            Ok(())
-        }))
-    } else {
-        laser.controller.on().context("switching the laser on")?;
-        laser_line.set(LaserState::On);
-        None
-    };
+        replay_loop: args.replay_loop,
+        keep_frames: false,
+        stats_every: Some(Duration::from_secs(1)),
+    })
+}
 
-    // The real-time thread measures each pooled frame in place (no copy, no allocation by the
-    // frame path); results go back over the frame path's results channel.
-    let processor = if args.dark_every.is_some() {
-        MeasureProcessor::with_dark_frames(pipeline)
-    } else {
-        MeasureProcessor::new(pipeline)
-    };
-    let path = FramePath::start(
-        cam,
-        processor,
-        AcquireConfig {
-            max_frames: args.frames,
-            // Two frames in flight at most: when the pipeline is slower than the camera, the
-            // newest frame is dropped rather than results going stale behind a long queue.
-            channel_capacity: 2,
-            frame_timeout: Duration::from_secs(5),
-            software_trigger: args.strobe && software,
-            ..AcquireConfig::default()
-        },
-        hook,
-    );
-    let path = match path {
-        Ok(p) => p,
-        Err(e) => {
-            let _ = laser.close();
-            return Err(e.into());
-        }
-    };
-    let interrupted = Arc::new(AtomicBool::new(false));
-    let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, interrupted.clone());
-    let print = |r: Processed<Measured>| {
-        let laser = serde_json::to_value(r.meta.laser).unwrap_or_default();
-        match r.output {
-            Measured::Frame(Ok(res)) if args.json => {
-                let mut v = super::measure::frame_json(r.meta.seq, &res, 0.0);
-                if let Some(o) = v.as_object_mut() {
-                    o.insert("laser".into(), laser);
-                }
-                println!("{v}");
+/// Runs `run`: laser on (or strobed), camera, every frame measured in the real-time thread.
+pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
+    let pipeline = args.setup.pipeline()?;
+    let opts = run_options(&args)?;
+    let stop = ctrl_c_flag();
+    let bar = live_bar(args.json, args.frames);
+    let mut out = std::io::stdout().lock();
+    let mut write_err: Option<std::io::Error> = None;
+    let summary = rig::run(&opts, pipeline, &stop, &mut |ev| match ev {
+        RunEvent::Frame(f) => {
+            let line = if args.json {
+                serde_json::to_string(&f).map_err(std::io::Error::from)
+            } else {
+                Ok(f.text())
+            };
+            let written = line.and_then(|l| bar.suspend(|| writeln_flush(&mut out, &l)));
+            if let (Err(e), None) = (written, &write_err) {
+                write_err = Some(e);
             }
-            Measured::Frame(Ok(res)) => println!(
-                "{} (laser {})",
-                super::measure::frame_text(r.meta.seq, &res),
-                laser.as_str().unwrap_or("?")
-            ),
-            Measured::Background(Ok(())) if args.json => println!(
-                "{}",
-                serde_json::json!({"frame": r.meta.seq, "laser": laser, "background": true})
-            ),
-            Measured::Background(Ok(())) => {
-                println!("frame {}: laser off, new background", r.meta.seq)
-            }
-            Measured::Frame(Err(e)) | Measured::Background(Err(e)) => {
-                eprintln!("frame {}: {e}", r.meta.seq)
-            }
+            bar.inc(1);
         }
-    };
-    while !path.acquisition_finished() && !interrupted.load(Ordering::Relaxed) {
-        for ev in path.events().try_iter() {
-            report_event(&ev);
+        RunEvent::FrameError { frame, message } => {
+            bar.suspend(|| eprintln!("frame {frame}: {message}"));
+            bar.inc(1);
         }
-        while let Ok(r) = path.results().recv_timeout(Duration::from_millis(50)) {
-            print(r);
-        }
+        RunEvent::Acquisition(ev) => bar.suspend(|| rig::log_acquisition(&ev)),
+        RunEvent::Stats(s) => bar.set_message(format!(
+            "{} measured, {} dropped, {:.1} fps{}",
+            s.measured,
+            s.accounting.dropped,
+            s.accounting.fps,
+            s.pitch_mm
+                .map(|p| format!(", pitch {:.4} mm", p.mean))
+                .unwrap_or_default()
+        )),
+    });
+    bar.finish_and_clear();
+    let summary = summary?;
+    if let Some(e) = write_err {
+        return Err(anyhow::Error::new(e).context("writing the results"));
     }
-    // Frames already queued are still measured: drain until the processing thread goes quiet.
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while Instant::now() < deadline {
-        match path.results().recv_timeout(Duration::from_millis(500)) {
-            Ok(r) => print(r),
-            Err(_) => break,
-        }
-    }
-    for ev in path.events().try_iter() {
-        report_event(&ev);
-    }
-    let (_, report) = path.stop();
-    laser.close()?;
-    eprintln!("{report}");
+    // The frame path's report (frame accounting, latencies) goes to stderr, after the results.
+    eprintln!("{}", summary.report);
     Ok(())
+}
+
+fn writeln_flush(out: &mut impl std::io::Write, line: &str) -> std::io::Result<()> {
+    writeln!(out, "{line}")?;
+    out.flush()
 }

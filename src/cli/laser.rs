@@ -1,15 +1,13 @@
 //! `threadgauge laser` and `threadgauge laser-emulator`.
 
-use crate::driver::laser::protocol::fault_names;
-use crate::driver::laser::{
-    Emulator, EmulatorConfig, EmulatorEvent, LaserConfig, LaserController, PortTarget,
-    StatusReport, DEFAULT_PORT,
+use crate::app::laser::{
+    self as app_laser, EmulatorNote, LaserCommand, LaserReply, OnOff, DEFAULT_LASER_PORT,
 };
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::io::BufRead;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -17,7 +15,7 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Args)]
 pub struct LaserArgs {
     /// Serial port of the controller (device, udev symlink or pty).
-    #[arg(long, default_value = DEFAULT_PORT, global = true)]
+    #[arg(long, default_value = DEFAULT_LASER_PORT, global = true)]
     pub port: PathBuf,
     /// Print results as one JSON object per line.
     #[arg(long, global = true)]
@@ -114,153 +112,83 @@ pub struct EmulatorArgs {
     pub duration_s: Option<f64>,
 }
 
-fn status_json(port: &str, laser: &LaserController, s: &StatusReport) -> serde_json::Value {
-    let hello = laser.hello();
-    serde_json::json!({
-        "port": port,
-        "serial": hello.as_ref().map(|h| h.serial.clone()),
-        "firmware": hello.as_ref().map(|h| h.firmware_string()),
-        "watchdog_ms": hello.as_ref().map(|h| h.watchdog_ms),
-        "laser": if s.laser_on { "on" } else { "off" },
-        "interlock": if s.interlock_open { "open" } else { "closed" },
-        "temperature_c": s.temperature_c(),
-        "faults": fault_names(s.faults),
-        "power_permille": s.power_permille,
-        "last_reason": s.last_reason.name(),
-        "rx_bad": s.rx_bad,
-        "trigger_count": s.trigger_count,
-        "uptime_ms": s.uptime_ms,
-    })
-}
-
 /// Runs `laser`.
 pub fn run_laser(args: LaserArgs) -> anyhow::Result<()> {
-    let cfg = LaserConfig {
+    let laser = app_laser::open_controller(&app_laser::LaserLinkOptions {
+        port: args.port.clone(),
         banner_timeout: Duration::from_millis(args.banner_ms),
         reply_timeout: Duration::from_millis(args.timeout_ms),
         retries: args.retries,
-        ..LaserConfig::default()
-    };
-    let laser = LaserController::open_with(PortTarget::Path(args.port.clone()), cfg)?;
-    let port = laser.port_name();
-    let say = |what: &str, v: serde_json::Value| {
-        if args.json {
-            println!("{v}");
-        } else {
-            println!("{what}");
-        }
-    };
-    match args.action {
-        LaserAction::Status => {
-            let s = laser.status()?;
-            let v = status_json(&port, &laser, &s);
-            let text = format!(
-                "{port}: serial {} firmware {}, laser {}, interlock {}, {:.2} °C, power {} ‰, \
-                 faults [{}], last change: {}, {} triggers, {} bad frames received, up {} ms",
-                v["serial"].as_str().unwrap_or("?"),
-                v["firmware"].as_str().unwrap_or("?"),
-                v["laser"].as_str().unwrap_or("?"),
-                v["interlock"].as_str().unwrap_or("?"),
-                s.temperature_c(),
-                s.power_permille,
-                fault_names(s.faults).join(", "),
-                s.last_reason.name(),
-                s.trigger_count,
-                s.rx_bad,
-                s.uptime_ms
-            );
-            say(&text, v);
-        }
-        LaserAction::On { for_s } => {
-            laser.on()?;
-            let started = Instant::now();
-            say(
-                &format!(
-                    "{port}: laser on{}",
-                    for_s.map(|s| format!(" for {s} s")).unwrap_or_default()
-                ),
-                serde_json::json!({"port": port, "laser": "on", "t_s": 0.0}),
-            );
-            let until = for_s.map(|s| started + Duration::from_secs_f64(s.max(0.0)));
-            loop {
-                if until.is_some_and(|u| Instant::now() >= u) {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(50));
-                if laser.take_resets() > 0 {
-                    eprintln!(
-                        "{port}: the controller reset (reconnected); switching the laser on again"
-                    );
-                    laser.on()?;
-                }
-                if let Some(ev) = laser.last_event() {
-                    if !ev.laser_on {
-                        anyhow::bail!(
-                            "{port}: the controller switched the laser off ({}, faults [{}])",
-                            ev.reason.name(),
-                            fault_names(ev.faults).join(", ")
-                        );
-                    }
-                }
-            }
-            laser.off()?;
-            say(
-                &format!("{port}: laser off"),
-                serde_json::json!({"port": port, "laser": "off", "t_s": started.elapsed().as_secs_f64()}),
-            );
-        }
-        LaserAction::Off => {
-            laser.off()?;
-            say(
-                &format!("{port}: laser off"),
-                serde_json::json!({"port": port, "laser": "off"}),
-            );
-        }
-        LaserAction::Pulse { duration_us } => {
-            laser.pulse(duration_us)?;
-            say(
-                &format!("{port}: pulse of {duration_us} us fired"),
-                serde_json::json!({"port": port, "pulse_us": duration_us}),
-            );
-        }
+    })?;
+    let (cmd, hold_s) = match args.action {
+        LaserAction::Status => (LaserCommand::Status, None),
+        LaserAction::On { for_s } => (
+            LaserCommand::On {
+                hold: for_s.map(|s| Duration::from_secs_f64(s.max(0.0))),
+            },
+            for_s,
+        ),
+        LaserAction::Off => (LaserCommand::Off, None),
+        LaserAction::Pulse { duration_us } => (LaserCommand::Pulse { duration_us }, None),
         LaserAction::Trigger {
             delay_us,
             strobe_us,
-        } => {
-            let n = laser.trigger(delay_us, strobe_us)?;
-            say(
-                &format!("{port}: trigger {n} fired (strobe {strobe_us} us, camera line after {delay_us} us)"),
-                serde_json::json!({"port": port, "trigger_count": n, "delay_us": delay_us, "strobe_us": strobe_us}),
-            );
+        } => (
+            LaserCommand::Trigger {
+                delay_us,
+                strobe_us,
+            },
+            None,
+        ),
+        LaserAction::Power { permille } => (LaserCommand::Power { permille }, None),
+    };
+    // Ctrl-C during a hold: the controller's own signal handler switches the laser off.
+    let stop = AtomicBool::new(false);
+    let mut failed: Option<serde_json::Error> = None;
+    app_laser::run_command(&laser, cmd, &stop, &mut |r| {
+        if args.json {
+            match serde_json::to_string(&r) {
+                Ok(l) => println!("{l}"),
+                Err(e) => failed = Some(e),
+            }
+            return;
         }
-        LaserAction::Power { permille } => {
-            let p = laser.set_power(permille)?;
-            say(
-                &format!("{port}: power {p} permille"),
-                serde_json::json!({"port": port, "power_permille": p}),
-            );
+        let mut text = app_laser::reply_text(&r);
+        if let (
+            LaserReply::Laser {
+                laser: OnOff::On, ..
+            },
+            Some(s),
+        ) = (&r, hold_s)
+        {
+            text.push_str(&format!(" for {s} s"));
         }
+        println!("{text}");
+    })?;
+    if let Some(e) = failed {
+        return Err(e.into());
     }
     Ok(())
 }
 
 /// Runs `laser-emulator`.
 pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
-    let cfg = EmulatorConfig {
-        serial: args.serial.clone(),
+    let opts = app_laser::EmulatorOptions {
+        link: args.link.clone(),
+        corrupt: args.corrupt,
+        drop: args.drop,
+        delay_ms: args.delay_ms,
+        seed: args.seed,
         watchdog_ms: args.watchdog_ms,
         boot_ms: args.boot_ms,
         reset_on_open: !args.no_reset_on_open,
         interlock_open: args.interlock_open,
         temperature_c: args.temperature_c,
-        corrupt_rate: args.corrupt.clamp(0.0, 1.0),
-        drop_rate: args.drop.clamp(0.0, 1.0),
-        delay_ms: args.delay_ms,
-        seed: args.seed,
-        link: args.link.clone(),
-        ..EmulatorConfig::default()
+        serial: args.serial.clone(),
+        until: args
+            .duration_s
+            .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0))),
     };
-    let emu = Emulator::start(cfg).context("starting the laser emulator")?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [
         signal_hook::consts::SIGINT,
@@ -268,16 +196,6 @@ pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
         signal_hook::consts::SIGHUP,
     ] {
         signal_hook::flag::register(sig, stop.clone()).context("installing signal handlers")?;
-    }
-    if !args.json {
-        println!(
-            "laser emulator on {}{} (stdin: 'interlock open|closed', 'temperature C', 'reenumerate', 'quit')",
-            emu.pty_path().display(),
-            args.link
-                .as_ref()
-                .map(|l| format!(", link {}", l.display()))
-                .unwrap_or_default()
-        );
     }
     // Commands on stdin drive the inputs a physical board would have.
     let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<String>();
@@ -293,59 +211,26 @@ pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
             }
         })
         .context("spawning the stdin reader")?;
-    let until = args
-        .duration_s
-        .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0)));
-    let print = |e: &EmulatorEvent| {
-        if args.json {
-            println!("{}", e.to_json());
-        } else {
-            match e {
-                EmulatorEvent::Pty { path, .. } => println!("pty {}", path.display()),
-                other => println!("{}", other.to_json()),
-            }
-        }
-    };
-    loop {
-        if stop.load(Ordering::SeqCst) || until.is_some_and(|u| Instant::now() >= u) {
-            break;
-        }
-        while let Ok(e) = emu.events().try_recv() {
-            print(&e);
-        }
-        let line = match cmd_rx.recv_timeout(Duration::from_millis(5)) {
-            Ok(line) => line,
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => continue,
-            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => {
-                // stdin closed: keep serving, just without commands.
-                std::thread::sleep(Duration::from_millis(5));
-                continue;
-            }
-        };
-        {
-            let words: Vec<&str> = line.split_whitespace().collect();
-            match words.as_slice() {
-                ["interlock", "open"] => emu.set_interlock_open(true),
-                ["interlock", "closed"] => emu.set_interlock_open(false),
-                ["temperature", t] => match t.parse::<f64>() {
-                    Ok(t) => emu.set_temperature_c(t),
-                    Err(_) => eprintln!("temperature: expected °C, got {t:?}"),
-                },
-                ["reenumerate"] => emu.reenumerate(),
-                ["quit"] => break,
-                [] => {}
-                _ => eprintln!("unknown emulator command {line:?}"),
+    app_laser::emulate(&opts, &cmd_rx, &stop, &mut |n| {
+        match n {
+        EmulatorNote::Started { pty } if !args.json => println!(
+            "laser emulator on {}{} (stdin: 'interlock open|closed', 'temperature C', 'reenumerate', 'quit')",
+            pty.display(),
+            args.link
+                .as_ref()
+                .map(|l| format!(", link {}", l.display()))
+                .unwrap_or_default()
+        ),
+        EmulatorNote::Started { .. } => {}
+        EmulatorNote::Event { pty: Some(p), .. } if !args.json => println!("pty {}", p.display()),
+        EmulatorNote::Event { json, .. } => println!("{json}"),
+        EmulatorNote::BadCommand(m) => tracing::warn!("{m}"),
+        EmulatorNote::Stopped { laser_was_on } => {
+            if laser_was_on && !args.json {
+                println!("emulator stopped: laser off");
             }
         }
     }
-    let laser_was_on = emu.laser_on();
-    let events = emu.events().clone();
-    emu.stop();
-    while let Ok(e) = events.try_recv() {
-        print(&e);
-    }
-    if laser_was_on && !args.json {
-        println!("emulator stopped: laser off");
-    }
+    })?;
     Ok(())
 }
