@@ -3,8 +3,8 @@
 //! dot-target accuracy check; each returns a typed report.
 
 use crate::app::laser::{EmulatorWiring, LaserSession, LaserSessionError};
+use crate::app::output::OUTPUT_FORMAT_VERSION;
 use crate::app::rig::enable_fake;
-use crate::app::rig_format::OUTPUT_FORMAT_VERSION;
 use crate::base::rig::Rig;
 use crate::base::{Calibration, FrameImage, Intrinsics, LaserState, Provenance, RigidTransform};
 use crate::calib::camera::{SolveOptions, INTRINSIC_NAMES};

@@ -1,7 +1,7 @@
 //! The laser workflows: a rig session's laser (a controller on a port, or on an emulator
 //! started here whose events are relayed), and the `laser` commands' typed results.
 
-use crate::app::rig_format::OUTPUT_FORMAT_VERSION;
+use crate::app::output::OUTPUT_FORMAT_VERSION;
 use crate::base::LaserState;
 use crate::driver::camera::TriggerInput;
 use crate::driver::laser::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorEvent};

@@ -3,8 +3,8 @@
 
 use crate::acquire::{AcqEvent, AcquireConfig, FramePath, StatsReport};
 use crate::app::laser::{EmulatorWiring, LaserSession, LaserSessionError, EMULATOR_PORT};
+use crate::app::output::OUTPUT_FORMAT_VERSION;
 use crate::app::rig::{enable_fake, FrameAccounting};
-use crate::app::rig_format::OUTPUT_FORMAT_VERSION;
 use crate::base::{now_iso8601, LaserState};
 use crate::capture::{CameraInfo, CaptureError, CaptureWriter, FrameRecord, Manifest};
 use crate::driver::camera::{CameraConfig, CameraError, Frame, LaserLine, PixelFormat};

@@ -6,8 +6,8 @@
 use crate::acquire::{AcqEvent, AcquireConfig, FramePath, Processed, StatsReport, TriggerHook};
 use crate::app::frame_report::FrameReport;
 use crate::app::laser::{EmulatorWiring, LaserSession, LaserSessionError, EMULATOR_PORT};
+use crate::app::output::OUTPUT_FORMAT_VERSION;
 use crate::app::processor::{MeasureProcessor, Measured};
-use crate::app::rig_format::OUTPUT_FORMAT_VERSION;
 use crate::base::LaserState;
 use crate::driver::camera::{
     self, CameraConfig, CameraError, LaserLine, TriggerEdge, TriggerInput, TriggerMode,

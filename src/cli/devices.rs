@@ -1,11 +1,11 @@
 //! `threadgauge cameras`, `record` and `run`: the rig's devices and the live loop.
 
+use super::progress::Progress;
 use crate::app::record::{self, RecordEvent, RecordOptions, RecordSummary};
 use crate::app::rig::{self, RunEvent, RunOptions, Strobe, TriggerSource};
 use anyhow::{bail, Context};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -123,20 +123,20 @@ pub enum ReplayPace {
     Fast,
 }
 
-/// A live status line on stderr: drawn only when stdout is a terminal and the output is not
-/// JSON (hidden otherwise, so piped and JSON output stay clean).
+/// A live status line on stderr with a message (the run's statistics, the coverage of a
+/// calibration session): drawn only where `cli::progress` draws its bars (stdout a terminal,
+/// no `--json`), hidden otherwise.
 pub(super) fn live_bar(json: bool, len: Option<u64>) -> ProgressBar {
     let bar = match len {
-        Some(n) => ProgressBar::new(n),
-        None => ProgressBar::new_spinner(),
+        Some(n) => ProgressBar::with_draw_target(Some(n), ProgressDrawTarget::hidden()),
+        None => ProgressBar::hidden(),
     };
-    if json || !std::io::stdout().is_terminal() {
-        bar.set_draw_target(ProgressDrawTarget::hidden());
-    } else {
+    if super::progress::visible(json) {
+        bar.set_draw_target(ProgressDrawTarget::stderr());
         let template = if len.is_some() {
             "[{bar:30}] {pos}/{len} {msg}"
         } else {
-            "{spinner} {msg}"
+            "{spinner} {pos} frames {msg}"
         };
         if let Ok(style) = ProgressStyle::with_template(template) {
             bar.set_style(style.progress_chars("#>-"));
@@ -186,13 +186,12 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         emulator_json: args.emulator_json.clone(),
     };
     let stop = ctrl_c_flag();
-    let bar = live_bar(args.json, Some(args.frames));
-    bar.set_message("frames written");
+    let bar = Progress::bar(args.frames, "frames written", args.json);
     let summary = record::record(&opts, &stop, &mut |ev| match ev {
-        RecordEvent::Progress(p) => bar.set_position(p.written),
-        RecordEvent::Acquisition(ev) => bar.suspend(|| rig::log_acquisition(&ev)),
+        RecordEvent::Progress(p) => bar.set(p.written),
+        RecordEvent::Acquisition(ev) => rig::log_acquisition(&ev),
     });
-    bar.finish_and_clear();
+    bar.finish();
     let summary = summary?;
     print_record(&summary, args.json)
 }
