@@ -311,3 +311,50 @@ fn run_and_record_json_read_back_into_the_app_types() {
     assert_eq!(s.out, rec);
     assert!(s.complete);
 }
+
+#[test]
+fn dark_frames_and_laser_replies_keep_their_json_shape() {
+    let dark = RunFrame {
+        format_version: 1,
+        laser: LaserState::Off,
+        latency_us: 12.5,
+        result: RunFrameResult::Background {
+            frame: 3,
+            background: true,
+        },
+    };
+    let v = serde_json::to_value(&dark).expect("serialises");
+    assert_eq!(v["frame"], 3);
+    assert_eq!(v["laser"], "off");
+    assert_eq!(v["background"], true);
+    let back: RunFrame = serde_json::from_value(v).expect("reads back");
+    assert_eq!(back, dark);
+
+    use threadgauge::app::laser::{LaserReply, OnOff};
+    let replies = [
+        LaserReply::Laser {
+            format_version: 1,
+            port: "/dev/pts/9".into(),
+            laser: OnOff::Off,
+            t_s: None,
+        },
+        LaserReply::Trigger {
+            format_version: 1,
+            port: "/dev/pts/9".into(),
+            trigger_count: 4,
+            delay_us: 100,
+            strobe_us: 2000,
+        },
+        LaserReply::Power {
+            format_version: 1,
+            port: "/dev/pts/9".into(),
+            power_permille: 500,
+        },
+    ];
+    for r in replies {
+        let text = serde_json::to_string(&r).expect("serialises");
+        assert!(!text.contains("t_s"), "no t_s outside a held on: {text}");
+        let back: LaserReply = serde_json::from_str(&text).expect("reads back");
+        assert_eq!(back, r, "{text}");
+    }
+}
