@@ -1,14 +1,19 @@
 //! The app layer: composes the rooms into the workflows users run (rig loop, replay, scan,
 //! calibration and setting-ring workflows) and the typed results every command prints.
 
+pub mod calib;
 pub mod cameras;
 pub mod demo;
 pub mod design;
 pub mod error;
 pub mod faces;
+pub mod frame_report;
+pub mod laser;
 pub mod measure;
 pub mod output;
 pub mod processor;
+pub mod record;
 pub mod replay;
+pub mod rig;
 pub mod ring;
 pub mod simulate;

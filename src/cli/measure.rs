@@ -2,11 +2,10 @@
 //! `app::measure` and `app::replay`.
 
 use super::progress::Progress;
-use crate::app::measure::{self, FrameReport, FrameResult, MeasureOptions, Pipeline, Setup};
+use crate::app::measure::{self, FrameReport, MeasureOptions, Pipeline, Setup};
 use crate::app::output::Elements;
 use crate::app::replay::{self, ReplayFrame, ReplayOptions, ReplaySummary};
 use clap::Args;
-use serde_json::Value;
 use std::path::PathBuf;
 
 /// Arguments of `measure`.
@@ -81,16 +80,6 @@ pub struct ReplayArgs {
     /// Do not subtract the capture's laser-off frames from the laser-on frames after them.
     #[arg(long)]
     pub no_background: bool,
-}
-
-/// JSON of one frame's result ([`FrameReport`]).
-pub fn frame_json(frame: u64, res: &FrameResult, decode_us: f64) -> Value {
-    serde_json::to_value(FrameReport::new(frame, res, decode_us)).unwrap_or(Value::Null)
-}
-
-/// One-line text of one frame's result.
-pub fn frame_text(frame: u64, res: &FrameResult) -> String {
-    report_text(&FrameReport::new(frame, res, 0.0))
 }
 
 /// Text of a frame report: one line, then a line per failed face.
