@@ -1,10 +1,19 @@
 //! Speed of the full measurement pipeline on a rendered 1440x1080 reference frame (the twin's
 //! reference rig, api-10rd, noise 2 DN, speckle): median and p90 per stage over repeated runs.
-//! Run: `cargo bench --bench pipeline` (a few seconds after the one render).
+//! Measured three ways: direct calls (with the pipeline's persistent worker), single-threaded,
+//! and through `run`'s own code path (the frame replayed through the frame path, measured by
+//! `MeasureProcessor` in the processing thread), with plain threads and with `--realtime`.
+//! Run: `cargo bench --all-features --bench pipeline` (a few seconds after the one render).
 
+#[path = "../tests/acquire_support/mod.rs"]
+mod acquire_support;
 mod common;
 
 use std::time::Instant;
+use threadgauge::acquire::measure::{MeasureProcessor, Measured};
+use threadgauge::acquire::{AcquireConfig, FramePath, StatsReport};
+use threadgauge::base::LaserState;
+use threadgauge::driver::camera::replay::Pacing;
 use threadgauge::optics::true_calibration;
 use threadgauge::sim::SimOptions;
 use threadgauge::thread::params::ThreadNominal;
@@ -23,6 +32,65 @@ fn thread_cpu_us() -> f64 {
         return f64::NAN;
     }
     ts.tv_sec as f64 * 1e6 + ts.tv_nsec as f64 * 1e-3
+}
+
+/// Threads of this process now (/proc/self/task).
+fn threads_now() -> usize {
+    std::fs::read_dir("/proc/self/task")
+        .map(|d| d.count())
+        .unwrap_or(0)
+}
+
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "?".into())
+}
+
+/// Prints median and p90 per stage (and the frame path's own processing time and real-time
+/// outcome, when measured through it).
+fn print_stages(label: &str, timings: &[StageTimings], report: Option<&StatsReport>) {
+    if timings.is_empty() {
+        println!("== {label}: no frame measured");
+        return;
+    }
+    println!("== {label} (microseconds):");
+    println!("{:<12} {:>10} {:>10}", "stage", "median", "p90");
+    for (name, f) in [
+        (
+            "extract",
+            (|t: &StageTimings| t.extract) as fn(&StageTimings) -> f64,
+        ),
+        ("stereo", |t| t.stereo),
+        ("triangulate", |t| t.triangulate),
+        ("params", |t| t.params),
+        ("total", |t| t.total),
+    ] {
+        let (m, p90) = stats(timings.iter().map(f).collect());
+        println!("{name:<12} {m:>10.0} {p90:>10.0}");
+    }
+    if let Some(r) = report {
+        println!(
+            "frame path: processing p50 {:.0} us p99 {:.0} us (histogram bucket edges); dropped {}",
+            r.process.p50_us,
+            r.process.p99_us,
+            r.dropped()
+        );
+        for (what, st) in [
+            ("processing thread", &r.realtime),
+            ("worker", &r.realtime_worker),
+        ] {
+            if let Some(s) = st {
+                println!("{what}: {}; {}", s.affinity, s.scheduling);
+            }
+        }
+    }
+    let (m, _) = stats(timings.iter().map(|t| t.total).collect());
+    println!(
+        "RESULT [{label}] median_total_ms={:.2} (target <= 5: {})",
+        m / 1000.0,
+        if m <= 5000.0 { "met" } else { "NOT met" }
+    );
 }
 
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
@@ -62,6 +130,8 @@ fn main() {
         t.elapsed().as_secs_f64()
     );
     let runs = 40;
+    // 1. Direct calls on this thread (the pipeline's worker beside it, started on the first
+    //    frame): the figures of earlier sessions.
     let mut timings: Vec<StageTimings> = Vec::with_capacity(runs);
     for i in 0..runs + 3 {
         let r = match pipe.measure_frame(&img) {
@@ -89,21 +159,121 @@ fn main() {
             timings.push(r.timing);
         }
     }
-    println!("pipeline on a 1440x1080 reference frame, {runs} runs (microseconds):");
-    println!("{:<12} {:>10} {:>10}", "stage", "median", "p90");
-    for (name, f) in [
-        (
-            "extract",
-            (|t: &StageTimings| t.extract) as fn(&StageTimings) -> f64,
-        ),
-        ("stereo", |t| t.stereo),
-        ("triangulate", |t| t.triangulate),
-        ("params", |t| t.params),
-        ("total", |t| t.total),
-    ] {
-        let (m, p90) = stats(timings.iter().map(f).collect());
-        println!("{name:<12} {m:>10.0} {p90:>10.0}");
+    print_stages(
+        &format!("direct calls on the bench thread + the pipeline's worker, {runs} runs"),
+        &timings,
+        None,
+    );
+    let single = {
+        let mut p = Pipeline::new(
+            &calib,
+            &rig,
+            &nominal,
+            PipelineOptions {
+                single_thread: true,
+                ..PipelineOptions::default()
+            },
+        )
+        .unwrap_or_else(|e| {
+            eprintln!("pipeline: {e}");
+            std::process::exit(1)
+        });
+        let mut t = Vec::new();
+        for i in 0..runs + 3 {
+            if let Ok(r) = p.measure_frame(&img) {
+                if i >= 3 {
+                    t.push(r.timing);
+                }
+            }
+        }
+        t
+    };
+    print_stages(
+        &format!("single-threaded (PipelineOptions::single_thread), {runs} runs"),
+        &single,
+        None,
+    );
+
+    // 2. run's own configuration: the frame is replayed through the frame path and measured by
+    //    MeasureProcessor in the processing thread with the pipeline's persistent worker, with
+    //    plain threads (run's default) and with run --realtime's pinning and SCHED_FIFO.
+    let tmp = match tempfile::tempdir() {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("temp dir: {e}");
+            std::process::exit(1);
+        }
+    };
+    let cap = tmp.path().join("ref");
+    acquire_support::write_images(
+        &cap,
+        std::slice::from_ref(&img),
+        400.0,
+        0.0,
+        20_000,
+        &|_| LaserState::On,
+    );
+    for (label, realtime) in [("run (plain threads)", false), ("run --realtime", true)] {
+        let pipe = match Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default()) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("pipeline: {e}");
+                std::process::exit(1);
+            }
+        };
+        let base = AcquireConfig {
+            max_frames: Some(runs as u64 + 3),
+            channel_capacity: 2,
+            progress_every: None,
+            ..AcquireConfig::default()
+        };
+        let cfg = if realtime { base.realtime() } else { base };
+        let threads_before = threads_now();
+        // 25 fps: each frame is measured alone (no queueing behind the previous one).
+        let path = match FramePath::start(
+            acquire_support::replay(&cap, Pacing::FixedRate(25.0), 4),
+            MeasureProcessor::new(pipe),
+            cfg,
+            None,
+        ) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("frame path: {e}");
+                std::process::exit(1);
+            }
+        };
+        let mut t = Vec::new();
+        let mut k = 0;
+        let mut threads_mid = 0;
+        while let Ok(p) = path
+            .results()
+            .recv_timeout(std::time::Duration::from_secs(10))
+        {
+            if let Measured::Frame(Ok(r)) = p.output {
+                if k >= 3 {
+                    t.push(r.timing);
+                }
+                if k == 3 {
+                    threads_mid = threads_now();
+                }
+            }
+            k += 1;
+            if k == runs + 3 {
+                break;
+            }
+        }
+        let threads_end = threads_now();
+        let (_, report) = path.wait();
+        print_stages(
+            &format!(
+                "{label}: processing thread + the pipeline's worker, {} frames (threads: {threads_before} before, {threads_mid} after 3 frames, {threads_end} at the end)",
+                t.len()
+            ),
+            &t,
+            Some(&report),
+        );
     }
+    println!("machine load (1/5/15 min): {}", loadavg());
     extract_detail(&pipe, &img);
 }
 

@@ -13,7 +13,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use threadgauge::acquire::measure::MeasureProcessor;
-use threadgauge::acquire::{FramePath, NoopProcessor, Processor};
+use threadgauge::acquire::rt::RtStatus;
+use threadgauge::acquire::{FramePath, NoopProcessor, Processor, WorkerPlan};
 use threadgauge::base::FrameImage;
 use threadgauge::capture::Capture;
 use threadgauge::driver::camera::replay::Pacing;
@@ -74,6 +75,9 @@ struct Counted<P> {
 
 impl<P: Processor> Processor for Counted<P> {
     type Output = P::Output;
+    fn on_start(&mut self, plan: &WorkerPlan) -> Option<RtStatus> {
+        self.inner.on_start(plan)
+    }
     fn process(&mut self, frame: &Frame) -> P::Output {
         if self.k == self.warm_up {
             self.opened_at = ALLOCATIONS.load(Ordering::SeqCst);
@@ -201,13 +205,14 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
     );
     for (what, c) in [("without", split.plain), ("with", split.background)] {
         assert!(
-            c.extract <= SPAWN_ALLOCS && (c.stereo, c.triangulate) == (0, 0),
-            "extraction allocates only its second thread's spawn ({SPAWN_ALLOCS}), stereo and \
-             triangulation nothing, per frame in steady state ({what} background): {c:?}"
+            (c.extract, c.stereo, c.triangulate) == (0, 0, 0),
+            "extraction, stereo and triangulation allocate nothing per frame in steady state \
+             ({what} background): {c:?}"
         );
         assert!(
-            c.total <= PIPELINE_BOUND,
-            "pipeline allocations per frame ({what} background) above {PIPELINE_BOUND}: {c:?}"
+            c.params <= PARAMS_ALLOWANCE && c.total <= PARAMS_ALLOWANCE,
+            "pipeline allocations per frame ({what} background) above the parameter stage's \
+             {PARAMS_ALLOWANCE}: {c:?}"
         );
     }
     assert_eq!(
@@ -216,18 +221,24 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
     );
 }
 
-/// Allocations of `std::thread::scope` spawning a second thread per frame (the right half's
-/// extraction; likewise the second section's fit in the parameter stage)
-/// (the thread handle, its result packet and the like: 4-6 measured); the extraction itself
-/// allocates nothing.
-const SPAWN_ALLOCS: u64 = 8;
+/// Allocations per frame of handing the second face group to the pipeline's persistent worker
+/// (`base::par::Pool::join`: the job's box, and one block of the pool's injector queue every
+/// 63 hand-offs). No thread is spawned per frame any more (it was 4-6 allocations per spawn,
+/// two spawns per frame).
+const JOIN_ALLOCS: u64 = 2;
 
-/// Allocations per frame the real pipeline may make in steady state: the extraction thread's
-/// spawn ([`SPAWN_ALLOCS`]), none in stereo and triangulation; in the parameter stage those of the thread fits
-/// (src/thread/params.rs: 53 per section in `fit_section`, 6 in `combine_sections` when this
-/// bound was set), the second section's fit thread and the `sections` Vec of the result handed
-/// out with each frame: 121-123.
-const PIPELINE_BOUND: u64 = 128;
+/// Allocations per frame left to the parameter stage in steady state: those of the thread fits
+/// (src/thread/params.rs: `fit_section`, `combine_sections`) and the `sections` Vec of the
+/// result handed out with each frame, 113 measured when this bound was set. This is an
+/// allowance for work another engineer is doing (removing the thread::params allocations);
+/// lower it when that lands.
+const PARAMS_ALLOWANCE: u64 = 113;
+
+/// Allocations per frame the real pipeline may make in steady state: none in extraction,
+/// stereo and triangulation, [`PARAMS_ALLOWANCE`] in the parameter stage, [`JOIN_ALLOCS`] for
+/// the worker hand-off (only through the frame path: with a stage counter set the pipeline runs
+/// both face groups on the calling thread so each stage's count is its own).
+const PIPELINE_BOUND: u64 = PARAMS_ALLOWANCE + JOIN_ALLOCS;
 
 /// Allocation counter read by the pipeline at its stage boundaries.
 fn allocations() -> u64 {

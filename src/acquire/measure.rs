@@ -2,7 +2,9 @@
 //! place through a borrowed [`FrameView`], without copying its pixels; optionally laser-off
 //! frames become the pipeline's background.
 
-use super::Processor;
+use super::rt::RtStatus;
+use super::{Processor, WorkerPlan};
+use crate::base::par::PoolConfig;
 use crate::base::LaserState;
 use crate::driver::camera::pool::Pixels;
 use crate::driver::camera::Frame;
@@ -67,6 +69,27 @@ impl MeasureProcessor {
 
 impl Processor for MeasureProcessor {
     type Output = Measured;
+
+    /// Starts the pipeline's persistent worker as planned (pinned and SCHED_FIFO when real-time
+    /// scheduling is on); a plain worker if that cannot be started.
+    fn on_start(&mut self, plan: &WorkerPlan) -> Option<RtStatus> {
+        let config = PoolConfig {
+            name: "tg-pipeline".into(),
+            workers: 1,
+            cores: plan.core.into_iter().collect(),
+            fifo_priority: plan.fifo_priority,
+        };
+        let asked = plan.core.is_some() || plan.fifo_priority.is_some();
+        match self.pipeline.set_worker(config) {
+            Ok(pool) if asked => pool.rt_status().into_iter().next().flatten(),
+            Ok(_) => None,
+            Err(e) => Some(RtStatus {
+                affinity: format!("not pinned: {e}"),
+                scheduling: "normal scheduling (no worker)".into(),
+            }),
+        }
+    }
+
     fn process(&mut self, frame: &Frame) -> Measured {
         let view = match frame_view(frame) {
             Ok(v) => v,

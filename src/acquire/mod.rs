@@ -23,6 +23,22 @@ pub trait Processor: Send + 'static {
     type Output: Send + 'static;
     /// Processes one frame; the frame's buffer goes back to the pool after this returns.
     fn process(&mut self, frame: &Frame) -> Self::Output;
+
+    /// Called once on the processing thread before its first frame, with how the processor's
+    /// own worker threads are to be made (their core and SCHED_FIFO priority, from the
+    /// config); returns what the worker got, if the processor has one.
+    fn on_start(&mut self, _worker: &WorkerPlan) -> Option<rt::RtStatus> {
+        None
+    }
+}
+
+/// How a processor's worker threads are to be set up (see [`Processor::on_start`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct WorkerPlan {
+    /// Core to pin the worker to (None: not pinned).
+    pub core: Option<usize>,
+    /// SCHED_FIFO priority for the worker (None: normal scheduling).
+    pub fifo_priority: Option<i32>,
 }
 
 impl<F, O> Processor for F
@@ -102,8 +118,12 @@ pub struct AcquireConfig {
     pub max_frames: Option<u64>,
     /// Drop frames older than this when processing could start (counted as late).
     pub late_after: Option<Duration>,
-    /// Core to pin the processing thread to.
+    /// Core to pin the processing thread to (None by default; see [`AcquireConfig::realtime`]).
     pub pin_core: Option<usize>,
+    /// Core to pin the processor's worker thread to (off the processing thread's core).
+    pub worker_core: Option<usize>,
+    /// SCHED_FIFO priority to ask for the processor's worker thread.
+    pub worker_fifo_priority: Option<i32>,
     /// Core to pin the acquisition thread to (keep it off the processing thread's core).
     pub acquire_core: Option<usize>,
     /// SCHED_FIFO priority to ask for the acquisition thread (so no ordinary task delays the
@@ -112,7 +132,7 @@ pub struct AcquireConfig {
     /// Longest time the processing thread spins on the channel before it parks (0: park at
     /// once). The spin adapts to the frame interval: at most twice the recent mean gap.
     pub spin_before_park: Duration,
-    /// SCHED_FIFO priority to ask for the processing thread.
+    /// SCHED_FIFO priority to ask for the processing thread (None by default).
     pub fifo_priority: Option<i32>,
     /// Fire a software trigger before each frame wait.
     pub software_trigger: bool,
@@ -122,22 +142,51 @@ pub struct AcquireConfig {
     pub progress_every: Option<Duration>,
 }
 
-impl Default for AcquireConfig {
-    fn default() -> Self {
+impl AcquireConfig {
+    /// Real-time scheduling on: the processing thread pinned to the last core at SCHED_FIFO 50,
+    /// the processor's worker pinned to the core before it at SCHED_FIFO 49 (where the OS
+    /// permits; what it got is in the report).
+    pub fn realtime(self) -> AcquireConfig {
         let ncpu = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1);
+        let last = ncpu.saturating_sub(1);
+        AcquireConfig {
+            pin_core: Some(last),
+            fifo_priority: Some(50),
+            worker_core: (ncpu > 1).then(|| last - 1),
+            worker_fifo_priority: Some(49),
+            ..self
+        }
+    }
+
+    /// True if any real-time scheduling (pinning or SCHED_FIFO) is asked for.
+    pub fn is_realtime(&self) -> bool {
+        self.pin_core.is_some()
+            || self.fifo_priority.is_some()
+            || self.worker_core.is_some()
+            || self.worker_fifo_priority.is_some()
+            || self.acquire_core.is_some()
+            || self.acquire_fifo_priority.is_some()
+    }
+}
+
+impl Default for AcquireConfig {
+    /// Plain threads: nothing pinned, normal scheduling.
+    fn default() -> Self {
         AcquireConfig {
             channel_capacity: 4,
             results_capacity: 256,
             frame_timeout: Duration::from_millis(1000),
             max_frames: None,
             late_after: None,
-            pin_core: Some(ncpu.saturating_sub(1)),
+            pin_core: None,
+            worker_core: None,
+            worker_fifo_priority: None,
             acquire_core: None,
             acquire_fifo_priority: None,
             spin_before_park: Duration::from_micros(1000),
-            fifo_priority: Some(50),
+            fifo_priority: None,
             software_trigger: false,
             reconnect_interval: Duration::from_millis(500),
             progress_every: Some(Duration::from_secs(3)),
@@ -206,6 +255,7 @@ pub struct FramePath<O> {
     camera_counters: Arc<Mutex<crate::driver::camera::CameraCounters>>,
     rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
     acq_rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
+    worker_rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
     results: Receiver<Processed<O>>,
     events: Receiver<AcqEvent>,
     acq: Option<JoinHandle<Box<dyn Camera>>>,
@@ -231,6 +281,7 @@ impl<O: Send + 'static> FramePath<O> {
         let camera_counters = Arc::new(Mutex::new(camera.counters()));
         let rt_status = Arc::new(Mutex::new(None));
         let acq_rt_status = Arc::new(Mutex::new(None));
+        let worker_rt_status = Arc::new(Mutex::new(None));
         let (job_tx, job_rx) = crossbeam_channel::bounded::<Job>(config.channel_capacity.max(1));
         let (res_tx, res_rx) = crossbeam_channel::bounded(config.results_capacity.max(1));
         let (ev_tx, ev_rx) = crossbeam_channel::bounded(256);
@@ -397,6 +448,7 @@ impl<O: Send + 'static> FramePath<O> {
         let proc_ = {
             let stats = stats.clone();
             let rt_status = rt_status.clone();
+            let worker_rt = worker_rt_status.clone();
             let cfg = config.clone();
             std::thread::Builder::new()
                 .name("tg-process".into())
@@ -404,6 +456,15 @@ impl<O: Send + 'static> FramePath<O> {
                     let status = rt::make_realtime(cfg.pin_core, cfg.fifo_priority);
                     if let Ok(mut s) = rt_status.lock() {
                         *s = Some(status);
+                    }
+                    // The processor's worker is made once, here, before the first frame.
+                    let plan = WorkerPlan {
+                        core: cfg.worker_core,
+                        fifo_priority: cfg.worker_fifo_priority,
+                    };
+                    let worker_status = processor.on_start(&plan);
+                    if let Ok(mut s) = worker_rt.lock() {
+                        *s = worker_status;
                     }
                     let mut waiter = SpinThenPark::new(cfg.spin_before_park);
                     while let Some((job, parked)) = waiter.recv(&job_rx) {
@@ -474,6 +535,7 @@ impl<O: Send + 'static> FramePath<O> {
             camera_counters,
             rt_status,
             acq_rt_status,
+            worker_rt_status,
             results: res_rx,
             events: ev_rx,
             acq: Some(acq),
@@ -509,6 +571,9 @@ impl<O: Send + 'static> FramePath<O> {
         }
         if let Ok(s) = self.acq_rt_status.lock() {
             r.realtime_acquire = s.clone();
+        }
+        if let Ok(s) = self.worker_rt_status.lock() {
+            r.realtime_worker = s.clone();
         }
         r.elapsed_s = self.started.elapsed().as_secs_f64();
         r
@@ -553,5 +618,35 @@ impl<O> Drop for FramePath<O> {
         if let Some(h) = self.progress.take() {
             let _ = h.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn realtime_scheduling_is_off_by_default_and_on_when_asked() {
+        let d = AcquireConfig::default();
+        assert!(!d.is_realtime(), "default config asks for real-time: {d:?}");
+        assert_eq!((d.pin_core, d.fifo_priority), (None, None));
+        assert_eq!((d.worker_core, d.worker_fifo_priority), (None, None));
+        let r = AcquireConfig::default().realtime();
+        assert!(r.is_realtime());
+        let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert_eq!(r.pin_core, Some(ncpu - 1));
+        assert_eq!(r.fifo_priority, Some(50));
+        if ncpu > 1 {
+            let w = r.worker_core.expect("a worker core");
+            assert_ne!(Some(w), r.pin_core, "the worker has its own core");
+        }
+        assert!(r.worker_fifo_priority < r.fifo_priority);
+        // The other settings are kept.
+        let r2 = AcquireConfig {
+            channel_capacity: 7,
+            ..AcquireConfig::default()
+        }
+        .realtime();
+        assert_eq!(r2.channel_capacity, 7);
     }
 }

@@ -205,6 +205,8 @@ pub struct StatsReport {
     pub realtime: Option<super::rt::RtStatus>,
     /// Real-time setup of the acquisition thread, when one was asked for.
     pub realtime_acquire: Option<super::rt::RtStatus>,
+    /// Real-time setup of the processor's worker thread, when the processor has one.
+    pub realtime_worker: Option<super::rt::RtStatus>,
     /// Wall time since start, seconds.
     pub elapsed_s: f64,
 }
@@ -248,6 +250,7 @@ impl FrameStats {
             camera: CameraCounters::default(),
             realtime: None,
             realtime_acquire: None,
+            realtime_worker: None,
             elapsed_s: 0.0,
         }
     }
@@ -302,6 +305,13 @@ impl std::fmt::Display for StatsReport {
         }
         if let Some(rt) = &self.realtime {
             write!(f, "\nprocessing thread: {}; {}", rt.affinity, rt.scheduling)?;
+        }
+        if let Some(rt) = &self.realtime_worker {
+            write!(
+                f,
+                "\nprocessing worker thread: {}; {}",
+                rt.affinity, rt.scheduling
+            )?;
         }
         if let Some(rt) = &self.realtime_acquire {
             write!(

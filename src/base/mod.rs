@@ -2,13 +2,16 @@
 //!
 //! Geometry ([`geom`]: ray, plane, rigid transform, triangulation), the one lens model
 //! ([`lens`]), what a frame is ([`frame`]: pixels, laser state, view), the rig description
-//! ([`rig`]) and the calibration data ([`calibration`]), and atomic file writes ([`fs`]).
+//! ([`rig`]) and the calibration data ([`calibration`]), atomic file writes ([`fs`]), and the
+//! one way of running work in parallel ([`par`]: persistent worker pools, thread pinning and
+//! SCHED_FIFO).
 
 pub mod calibration;
 pub mod frame;
 pub mod fs;
 pub mod geom;
 pub mod lens;
+pub mod par;
 pub mod rig;
 
 pub use calibration::{

@@ -116,6 +116,10 @@ pub struct RunArgs {
     /// Ctrl-C).
     #[arg(long)]
     pub replay_loop: bool,
+    /// Real-time scheduling: pin the processing thread and the pipeline's worker to their own
+    /// cores at SCHED_FIFO (where the OS permits; said on stderr if it refuses).
+    #[arg(long)]
+    pub realtime: bool,
 }
 
 /// Pacing of a replayed capture in `run`.
@@ -524,7 +528,11 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             channel_capacity: 2,
             frame_timeout: Duration::from_secs(5),
             software_trigger: args.strobe && software,
-            ..AcquireConfig::default()
+            ..if args.realtime {
+                AcquireConfig::default().realtime()
+            } else {
+                AcquireConfig::default()
+            }
         },
         hook,
     );
@@ -535,6 +543,9 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             return Err(e.into());
         }
     };
+    if args.realtime {
+        report_realtime(&path);
+    }
     let interrupted = Arc::new(AtomicBool::new(false));
     let _ = signal_hook::flag::register(signal_hook::consts::SIGINT, interrupted.clone());
     let print = |r: Processed<Measured>| {
@@ -587,4 +598,30 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     laser.close()?;
     eprintln!("{report}");
     Ok(())
+}
+
+/// Says on stderr what real-time scheduling the processing thread and the pipeline's worker
+/// got (waiting up to 2 s for both to have started), loudly where the OS refused it.
+fn report_realtime<O: Send + 'static>(path: &FramePath<O>) {
+    let t0 = Instant::now();
+    let mut r = path.report();
+    while (r.realtime.is_none() || r.realtime_worker.is_none())
+        && t0.elapsed() < Duration::from_secs(2)
+    {
+        std::thread::sleep(Duration::from_millis(5));
+        r = path.report();
+    }
+    for (what, st) in [
+        ("processing thread", &r.realtime),
+        ("pipeline worker", &r.realtime_worker),
+    ] {
+        match st {
+            Some(s) if s.refused() => eprintln!(
+                "realtime: REFUSED for the {what}: {}; {}",
+                s.affinity, s.scheduling
+            ),
+            Some(s) => eprintln!("realtime: {what}: {}; {}", s.affinity, s.scheduling),
+            None => eprintln!("realtime: the {what} has not reported its setup"),
+        }
+    }
 }

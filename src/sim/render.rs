@@ -69,7 +69,8 @@ pub struct SimOptions {
     pub exposure_us: f64,
     /// Spacing of the coarse ambient grid, pixels.
     pub ambient_grid_px: u32,
-    /// Worker threads; 0 uses every core.
+    /// Worker threads: 1 renders on the calling thread, any other value on the crate's shared
+    /// pool (one persistent worker per core).
     pub threads: usize,
 }
 
@@ -701,34 +702,8 @@ fn refine<F: Fn(f64) -> Option<Point3<f64>>>(
     refine(cast, em, pm, eb, pb, depth + 1, out);
 }
 
-/// Maps `f` over 0..n on `threads` scoped threads, keeping the order.
-fn par_map<T: Send, F: Fn(usize) -> T + Sync>(n: usize, threads: usize, f: F) -> Vec<T> {
-    let threads = threads.clamp(1, n.max(1));
-    if threads == 1 {
-        return (0..n).map(&f).collect();
-    }
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut results: Vec<(usize, T)> = std::thread::scope(|sc| {
-        let handles: Vec<_> = (0..threads)
-            .map(|_| {
-                sc.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        if i >= n {
-                            break;
-                        }
-                        mine.push((i, f(i)));
-                    }
-                    mine
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-            .collect()
-    });
-    results.sort_by_key(|r| r.0);
-    results.into_iter().map(|r| r.1).collect()
+/// Maps `f` over 0..n in order: on the crate's shared worker pool (`base::par`), or on the
+/// calling thread when `threads` is 1.
+fn par_map<T: Send, F: Fn(usize) -> T + Sync + Send>(n: usize, threads: usize, f: F) -> Vec<T> {
+    crate::base::par::map(n, threads == 1, f)
 }

@@ -3,6 +3,7 @@
 //! thread parameters per section and combined. Built once per probe (`Pipeline::new`), then
 //! called per frame with its buffers reused.
 
+use crate::base::par::{ParError, Pool, PoolConfig};
 use crate::base::rig::Rig;
 use crate::base::Calibration;
 use crate::base::FrameImage;
@@ -11,7 +12,7 @@ use crate::thread::params::{
     combine_sections, fit_section, ParamError, SectionParams, SectionScratch, ThreadNominal,
     ThreadParams,
 };
-use crate::vision::line::{ExtractParams, ImageView, LineExtractor, Polyline, Region};
+use crate::vision::line::{ExtractParams, ImageView, LineExtractor, Polyline, Region, Sample};
 use crate::vision::roi::FaceRegions;
 use crate::vision::stereo::{
     match_face, EpipolarGeometry, MatchStats, NormProfile, StereoMatch, StereoOptions,
@@ -211,8 +212,8 @@ pub struct PipelineOptions {
     pub radius_band_mm: Option<(f64, f64)>,
     /// Expected laser line width (FWHM) in the image, pixels (None = from the rig).
     pub line_width_px: Option<f64>,
-    /// Extract both sensor halves on the calling thread (default: the right half on a second,
-    /// scoped thread while the calling thread does the left).
+    /// Run everything on the calling thread (default: faces 1 and 3 on the pipeline's
+    /// persistent worker while the calling thread does faces 0 and 2).
     pub single_thread: bool,
 }
 
@@ -232,13 +233,12 @@ pub struct Pipeline {
     background: Option<Background>,
     lines: [[Vec<Polyline>; 4]; 2],
     // Reused buffers.
-    left: NormProfile,
-    right: NormProfile,
-    matches: Vec<StereoMatch>,
-    stereo_scratch: StereoScratch,
+    group_work: [GroupWork; 2],
     profiles: [Vec<[f64; 3]>; 4],
     walls: [Vec<[f64; 2]>; 4],
-    section_scratch: [SectionScratch; 2],
+    /// The persistent worker the second face group runs on (started once, on first use).
+    worker: Option<Pool>,
+    worker_failed: bool,
     stage_counter: Option<fn() -> u64>,
     stage_counts: StageCounts,
 }
@@ -297,13 +297,11 @@ impl Pipeline {
             lines: Default::default(),
             opts,
             regions,
-            left: NormProfile::default(),
-            right: NormProfile::default(),
-            matches: Vec::new(),
-            stereo_scratch: StereoScratch::default(),
+            group_work: Default::default(),
             profiles: Default::default(),
             walls: Default::default(),
-            section_scratch: Default::default(),
+            worker: None,
+            worker_failed: false,
             stage_counter: None,
             stage_counts: StageCounts::default(),
         }
@@ -411,17 +409,34 @@ impl Pipeline {
     /// Measures one borrowed frame (no copy): stages 1-6, as [`Pipeline::measure_frame`].
     pub fn measure_view(&mut self, view: &FrameView<'_>) -> Result<FrameResult, FrameError> {
         let [w, h] = self.check_size(view)?;
-        let t0 = Instant::now();
-        let c0 = self.count();
-        let mut lines = std::mem::take(&mut self.lines);
-        let mut failures = Vec::new();
-        let (bg8, bg16) = background_views(self.background.as_ref(), w as usize, h as usize)?;
-        let res = match view {
+        // The background is lent out for the frame (run_frame needs the pipeline mutably).
+        let background = self.background.take();
+        let out = self.measure_with(view, background.as_ref(), w as usize, h as usize);
+        self.background = background;
+        out
+    }
+
+    /// [`Pipeline::measure_view`] with the background given.
+    fn measure_with(
+        &mut self,
+        view: &FrameView<'_>,
+        background: Option<&Background>,
+        w: usize,
+        h: usize,
+    ) -> Result<FrameResult, FrameError> {
+        let (bg8, bg16) = background_views(background, w, h)?;
+        match view {
             FrameView::Mono8(img) => {
                 if self.bit_depth > 8 {
                     return Err(FrameError::BitDepth {
                         found: 8,
                         expected: self.bit_depth,
+                    });
+                }
+                if bg16.is_some() {
+                    return Err(FrameError::BitDepth {
+                        found: 8,
+                        expected: 16,
                     });
                 }
                 if self.extractor8.is_none() {
@@ -431,31 +446,25 @@ impl Pipeline {
                     };
                     self.extractor8 = Some([new()?, new()?]);
                 }
-                let ex = self
-                    .extractor8
-                    .as_mut()
-                    .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                if bg16.is_some() {
-                    return Err(FrameError::BitDepth {
-                        found: 8,
-                        expected: 16,
-                    });
-                }
-                extract_all(
-                    ex,
-                    img,
-                    bg8.as_ref(),
-                    &self.regions,
-                    &mut lines,
-                    &mut failures,
-                    self.opts.single_thread,
-                )
+                let mut exs = self.extractor8.take();
+                let out = match exs.as_mut() {
+                    Some(ex) => self.run_frame(Some((ex, img, bg8.as_ref())), None),
+                    None => Err(FrameError::Extract("no extractor".into())),
+                };
+                self.extractor8 = exs;
+                out
             }
             FrameView::Mono16(img) => {
                 if self.bit_depth <= 8 {
                     return Err(FrameError::BitDepth {
                         found: 16,
                         expected: self.bit_depth,
+                    });
+                }
+                if bg8.is_some() {
+                    return Err(FrameError::BitDepth {
+                        found: 16,
+                        expected: 8,
                     });
                 }
                 if self.extractor16.is_none() {
@@ -465,40 +474,15 @@ impl Pipeline {
                     };
                     self.extractor16 = Some([new()?, new()?]);
                 }
-                let ex = self
-                    .extractor16
-                    .as_mut()
-                    .ok_or_else(|| FrameError::Extract("no extractor".into()))?;
-                if bg8.is_some() {
-                    return Err(FrameError::BitDepth {
-                        found: 16,
-                        expected: 8,
-                    });
-                }
-                extract_all(
-                    ex,
-                    img,
-                    bg16.as_ref(),
-                    &self.regions,
-                    &mut lines,
-                    &mut failures,
-                    self.opts.single_thread,
-                )
+                let mut exs = self.extractor16.take();
+                let out = match exs.as_mut() {
+                    Some(ex) => self.run_frame(Some((ex, img, bg16.as_ref())), None),
+                    None => Err(FrameError::Extract("no extractor".into())),
+                };
+                self.extractor16 = exs;
+                out
             }
-        };
-        if let Err(e) = res {
-            self.lines = lines;
-            return Err(e);
         }
-        let extract_us = t0.elapsed().as_secs_f64() * 1e6;
-        let c1 = self.count();
-        let refs: [[&[Polyline]; 4]; 2] =
-            [0, 1].map(|v| [0, 1, 2, 3].map(|k| lines[v][k].as_slice()));
-        let out = self.measure_polylines(&refs, extract_us, failures);
-        self.lines = lines;
-        self.stage_counts.extract = c1 - c0;
-        self.stage_counts.total = self.count() - c0;
-        Ok(out)
     }
 
     /// Centrelines of the last frame measured by [`Pipeline::measure_frame`], [view][face].
@@ -514,167 +498,227 @@ impl Pipeline {
         extract_us: f64,
         failures_so_far: Vec<FaceFailure>,
     ) -> FrameResult {
-        let t0 = Instant::now();
-        let c0 = self.count();
-        let (mut c_stereo, mut c_tri) = (0, 0);
-        let mut res = FrameResult {
+        let given = Given {
+            lines,
+            extract_us,
             failures: failures_so_far,
-            ..Default::default()
         };
-        res.timing.extract = extract_us;
-        let mut t_stereo = 0.0;
-        let mut t_tri = 0.0;
-        for face in 0..4u8 {
-            self.profiles[face as usize].clear();
-            if res.failures.iter().any(|f| f.face == face) {
-                continue;
+        match self.run_frame::<u8>(None, Some(given)) {
+            Ok(r) => r,
+            // Without extraction no stage returns an error (faces fail one by one).
+            Err(e) => FrameResult {
+                failures: vec![FaceFailure {
+                    face: 0,
+                    stage: Stage::Extract,
+                    reason: e.to_string(),
+                }],
+                ..Default::default()
+            },
+        }
+    }
+
+    /// Starts the pipeline's worker (a plain thread) if it has none and is not single-threaded.
+    fn ensure_worker(&mut self) {
+        if !self.opts.single_thread && self.worker.is_none() && !self.worker_failed {
+            match Pool::new(PoolConfig::plain("tg-pipeline", 1)) {
+                Ok(p) => self.worker = Some(p),
+                Err(_) => self.worker_failed = true,
             }
-            let ts = Instant::now();
-            let cs = self.count();
-            self.left.clear();
-            self.right.clear();
-            for pl in lines[0][face as usize] {
-                self.left.push_piece(
-                    &self.calib.left.intrinsics,
-                    pl.points.iter().map(|p| [p.u, p.v]),
+        }
+    }
+
+    /// Starts the pipeline's persistent worker as `config` says (one thread, e.g. pinned to its
+    /// own core with SCHED_FIFO), replacing the plain one it would otherwise start on its first
+    /// frame; waits until it has applied its real-time request.
+    pub fn set_worker(&mut self, config: PoolConfig) -> Result<&Pool, ParError> {
+        let pool = Pool::new(PoolConfig {
+            workers: 1,
+            ..config
+        })?;
+        pool.wait_started(std::time::Duration::from_secs(2));
+        self.worker_failed = false;
+        Ok(self.worker.insert(pool))
+    }
+
+    /// The persistent worker the pipeline runs the second face group on, once started.
+    pub fn worker(&self) -> Option<&Pool> {
+        self.worker.as_ref()
+    }
+
+    /// One frame: the faces split into two groups (faces 0 and 2, faces 1 and 3: one section
+    /// each), each group extracted (if `ex` is given), matched, triangulated and, when its two
+    /// walls lie opposite each other, fitted as a section, the second group on the persistent
+    /// worker; then the pairing of all four faces decides which sections stand.
+    fn run_frame<T: Sample>(
+        &mut self,
+        ex: Option<ExtractIn<'_, '_, T>>,
+        given: Option<Given<'_, '_>>,
+    ) -> Result<FrameResult, FrameError> {
+        let t0 = Instant::now();
+        let counter = self.stage_counter;
+        let c0 = self.count();
+        // With a stage counter set the two groups run in turn on this thread, so that each
+        // stage's count is that stage's own.
+        let parallel = counter.is_none();
+        let mut lines = std::mem::take(&mut self.lines);
+        let mut group_work = std::mem::take(&mut self.group_work);
+        if parallel {
+            self.ensure_worker();
+        }
+        let worker = if parallel && !self.opts.single_thread {
+            self.worker.as_ref()
+        } else {
+            None
+        };
+        let sh = Shared {
+            calib: &self.calib,
+            geom: &self.geom,
+            tri: &self.tri,
+            opts: &self.opts,
+            nominal: &self.nominal,
+            regions: &self.regions,
+            counter,
+        };
+        let pre_failed: [bool; 4] = match &given {
+            Some(g) => [0u8, 1, 2, 3].map(|f| g.failures.iter().any(|x| x.face == f)),
+            None => [false; 4],
+        };
+        let [[l0, l1, l2, l3], [r0, r1, r2, r3]] = &mut lines;
+        let [p0, p1, p2, p3] = &mut self.profiles;
+        let [w0, w1, w2, w3] = &mut self.walls;
+        let [gw_a, gw_b] = &mut group_work;
+        let (ex_a, ex_b) = match ex {
+            Some(([ea, eb], img, bg)) => (Some((ea, img, bg)), Some((eb, img, bg))),
+            None => (None, None),
+        };
+        let given_lines = given.as_ref().map(|g| g.lines);
+        let job_a = GroupJob {
+            faces: [0, 2],
+            lines: [[l0, r0], [l2, r2]],
+            profiles: [p0, p2],
+            walls: [w0, w2],
+            pre_failed: [pre_failed[0], pre_failed[2]],
+            work: gw_a,
+        };
+        let job_b = GroupJob {
+            faces: [1, 3],
+            lines: [[l1, r1], [l3, r3]],
+            profiles: [p1, p3],
+            walls: [w1, w3],
+            pre_failed: [pre_failed[1], pre_failed[3]],
+            work: gw_b,
+        };
+        let (out_a, out_b) = match worker {
+            Some(pool) => {
+                let (a, b) = pool.join(
+                    || run_group(&sh, ex_a, given_lines, job_a),
+                    || run_group(&sh, ex_b, given_lines, job_b),
                 );
+                let b = b.unwrap_or_else(|e| {
+                    Err(GroupError {
+                        at: (0, 1),
+                        error: FrameError::Extract(format!("faces 1 and 3: {e}")),
+                    })
+                });
+                (a, b)
             }
-            for pl in lines[1][face as usize] {
-                self.right.push_piece(
-                    &self.calib.right.intrinsics,
-                    pl.points.iter().map(|p| [p.u, p.v]),
-                );
+            None => (
+                run_group(&sh, ex_a, given_lines, job_a),
+                run_group(&sh, ex_b, given_lines, job_b),
+            ),
+        };
+        let out = match (out_a, out_b) {
+            (Ok(a), Ok(b)) => Ok([a, b]),
+            // The error the serial order (left faces 0-3, then right) meets first.
+            (Err(a), Err(b)) => Err(if a.at <= b.at { a.error } else { b.error }),
+            (Err(e), _) | (_, Err(e)) => Err(e.error),
+        };
+        self.lines = lines;
+        self.group_work = group_work;
+        let [a, b] = out?;
+        Ok(self.assemble([a, b], given, t0, c0))
+    }
+
+    /// The frame's result from the two groups' outcomes, in the order one thread doing the
+    /// faces in turn gives: extraction failures (left view, then right), stereo and
+    /// triangulation failures by face, then the sections of the pairing of all four faces.
+    fn assemble(
+        &mut self,
+        groups: [GroupOut; 2],
+        given: Option<Given<'_, '_>>,
+        t0: Instant,
+        c0: u64,
+    ) -> FrameResult {
+        let given_us = given.as_ref().map(|g| g.extract_us);
+        let face_out = |f: u8| &groups[(f % 2) as usize].faces[(f / 2) as usize];
+        let mut res = FrameResult::default();
+        match given {
+            Some(g) => {
+                res.failures = g.failures;
+                res.timing.extract = g.extract_us;
             }
-            self.matches.clear();
-            let m = match_face(
-                &self.geom,
-                &self.left,
-                &self.right,
-                &self.opts.stereo,
-                &mut self.stereo_scratch,
-                &mut self.matches,
-            );
-            t_stereo += ts.elapsed().as_secs_f64() * 1e6;
-            match m {
-                Ok(stats) => res.match_stats[face as usize] = stats,
-                Err(e) => {
-                    res.failures.push(FaceFailure {
-                        face,
-                        stage: Stage::Stereo,
-                        reason: e.to_string(),
-                    });
-                    c_stereo += self.count() - cs;
-                    continue;
-                }
-            }
-            let tt = Instant::now();
-            let ct = self.count();
-            c_stereo += ct - cs;
-            let prof = &mut self.profiles[face as usize];
-            let mut behind = 0usize;
-            for m in &self.matches {
-                match self.tri.triangulate(m) {
-                    Some(pv) => {
-                        let p = self.tri.to_probe(face, &pv);
-                        let r = (p.x * p.x + p.y * p.y).sqrt();
-                        if let Some((lo, hi)) = self.opts.radius_band_mm {
-                            if r < lo || r > hi {
-                                behind += 1;
-                                continue;
+            None => {
+                for vi in 0..2 {
+                    for f in 0..4u8 {
+                        if let Some(reason) = face_out(f).extract_fail[vi].clone() {
+                            if !res.failures.iter().any(|x| x.face == f) {
+                                res.failures.push(FaceFailure {
+                                    face: f,
+                                    stage: Stage::Extract,
+                                    reason,
+                                });
                             }
                         }
-                        prof.push([p.x, p.y, p.z]);
                     }
-                    None => behind += 1,
                 }
+                res.timing.extract = groups[0].timing.extract.max(groups[1].timing.extract);
             }
-            t_tri += tt.elapsed().as_secs_f64() * 1e6;
-            res.points_per_face[face as usize] = prof.len();
-            if prof.len() < self.opts.stereo.min_matches {
-                res.failures.push(FaceFailure {
-                    face,
-                    stage: Stage::Triangulate,
-                    reason: format!(
-                        "{} of {} matched points triangulated to a plausible wall point ({} rejected)",
-                        prof.len(),
-                        self.matches.len(),
-                        behind
-                    ),
-                });
-                prof.clear();
-            }
-            c_tri += self.count() - ct;
         }
-        res.timing.stereo = t_stereo;
-        res.timing.triangulate = t_tri;
-
-        // Sections: pair opposite walls by their measured azimuths.
+        for f in 0..4u8 {
+            let o = face_out(f);
+            if let Some(fail) = &o.fail {
+                res.failures.push(fail.clone());
+            }
+            res.match_stats[f as usize] = o.match_stats;
+            res.points_per_face[f as usize] = o.points;
+        }
         let tp = Instant::now();
         let cp = self.count();
         let mut az = [None; 4];
         for (k, prof) in self.profiles.iter().enumerate() {
-            if !prof.is_empty() {
-                let (sx, sy) = prof
-                    .iter()
-                    .fold((0.0, 0.0), |(a, b), p| (a + p[0], b + p[1]));
-                az[k] = Some(sy.atan2(sx));
-            }
+            az[k] = azimuth(prof);
         }
-        let pairs = pair_opposite(&az);
-        let mut jobs: [Option<(u8, u8)>; 2] = [None; 2];
-        for (a, b) in pairs.into_iter().flatten() {
-            let (pa, pb) = (az[a as usize], az[b as usize]);
-            let (Some(phi_a), Some(phi_b)) = (pa, pb) else {
-                continue;
+        let [ga, gb] = groups;
+        let mut spec = [ga.section, gb.section];
+        let mut extra_params = 0.0;
+        for (a, b) in pair_opposite(&az).into_iter().flatten() {
+            // A group's own pair was fitted speculatively beside the other group.
+            let own = match (a, b) {
+                (0, 2) => spec[0].take(),
+                (1, 3) => spec[1].take(),
+                _ => None,
             };
-            for (k, phi) in [(a, phi_a), (b, phi_b)] {
-                let (s, c) = phi.sin_cos();
-                let w = &mut self.walls[k as usize];
-                w.clear();
-                w.extend(
-                    self.profiles[k as usize]
-                        .iter()
-                        .map(|p| [p[2], p[0] * c + p[1] * s]),
-                );
-            }
-            if let Some(slot) = jobs.iter_mut().find(|j| j.is_none()) {
-                *slot = Some((a, b));
-            }
-        }
-        // The two sections are independent: the second is fitted on a scoped thread.
-        let (walls, nominal) = (&self.walls, &self.nominal);
-        let [scratch0, scratch1] = &mut self.section_scratch;
-        let fit = |job: Option<(u8, u8)>, scratch: &mut SectionScratch| {
-            job.map(|(a, b)| {
-                fit_section(
-                    [a, b],
-                    &walls[a as usize],
-                    &walls[b as usize],
-                    nominal,
-                    scratch,
-                )
-            })
-        };
-        let (r0, r1) = if jobs[1].is_some() && !self.opts.single_thread {
-            std::thread::scope(|s| {
-                let second = s.spawn(|| fit(jobs[1], scratch1));
-                let first = fit(jobs[0], scratch0);
-                let second = second.join().unwrap_or_else(|_| {
-                    jobs[1].map(|(a, _)| {
-                        Err((
-                            a,
-                            ParamError::FitFailed {
-                                reason: "the section fit thread panicked".into(),
-                            },
-                        ))
-                    })
-                });
-                (first, second)
-            })
-        } else {
-            (fit(jobs[0], scratch0), fit(jobs[1], scratch1))
-        };
-        for r in [r0, r1].into_iter().flatten() {
+            let r = match own {
+                Some(r) => r,
+                None => {
+                    let (Some(phi_a), Some(phi_b)) = (az[a as usize], az[b as usize]) else {
+                        continue;
+                    };
+                    let tf = Instant::now();
+                    for (k, phi) in [(a, phi_a), (b, phi_b)] {
+                        to_wall(&self.profiles[k as usize], phi, &mut self.walls[k as usize]);
+                    }
+                    let r = fit_section(
+                        [a, b],
+                        &self.walls[a as usize],
+                        &self.walls[b as usize],
+                        &self.nominal,
+                        &mut self.group_work[0].section,
+                    );
+                    extra_params += tf.elapsed().as_secs_f64() * 1e6;
+                    r
+                }
+            };
             match r {
                 Ok(s) => res.sections.push(s),
                 Err((face, e)) => res.failures.push(FaceFailure {
@@ -691,27 +735,271 @@ impl Pipeline {
             [a, b] => combine_sections(&[a, b], &self.nominal),
             more => combine_sections(&more.iter().collect::<Vec<_>>(), &self.nominal),
         };
-        res.timing.params = tp.elapsed().as_secs_f64() * 1e6;
-        res.timing.total = extract_us + t0.elapsed().as_secs_f64() * 1e6;
+        let tail_us = tp.elapsed().as_secs_f64() * 1e6;
+        let (ta, tb) = (ga.timing, gb.timing);
+        res.timing.stereo = ta.stereo.max(tb.stereo);
+        res.timing.triangulate = ta.triangulate.max(tb.triangulate);
+        res.timing.params = ta.params.max(tb.params) + tail_us.max(extra_params);
+        // Stages 4-6 only: the given extraction time plus this call's.
+        res.timing.total = given_us.unwrap_or(0.0) + t0.elapsed().as_secs_f64() * 1e6;
         let end = self.count();
+        let sum = |f: fn(&StageCounts) -> u64| f(&ga.counts) + f(&gb.counts);
         self.stage_counts = StageCounts {
-            extract: 0,
-            stereo: c_stereo,
-            triangulate: c_tri,
-            params: end - cp,
+            extract: sum(|c| c.extract),
+            stereo: sum(|c| c.stereo),
+            triangulate: sum(|c| c.triangulate),
+            params: sum(|c| c.params) + (end - cp),
             total: end - c0,
         };
         res
     }
 }
 
+/// The extractors (one per face group), the frame and its background.
+type ExtractIn<'e, 'v, T> = (
+    &'e mut [LineExtractor; 2],
+    &'e ImageView<'v, T>,
+    Option<&'e ImageView<'v, T>>,
+);
+
+/// Centrelines handed to [`Pipeline::measure_polylines`].
+struct Given<'l, 'p> {
+    lines: &'l [[&'p [Polyline]; 4]; 2],
+    extract_us: f64,
+    failures: Vec<FaceFailure>,
+}
+
+/// The parts of the pipeline both face groups read.
+struct Shared<'a> {
+    calib: &'a Calibration,
+    geom: &'a EpipolarGeometry,
+    tri: &'a Triangulator,
+    opts: &'a PipelineOptions,
+    nominal: &'a ThreadNominal,
+    regions: &'a FaceRegions,
+    counter: Option<fn() -> u64>,
+}
+
+impl Shared<'_> {
+    fn count(&self) -> u64 {
+        self.counter.map_or(0, |c| c())
+    }
+}
+
+/// Reused buffers of one face group.
+#[derive(Debug, Default)]
+struct GroupWork {
+    left: NormProfile,
+    right: NormProfile,
+    matches: Vec<StereoMatch>,
+    stereo: StereoScratch,
+    section: SectionScratch,
+}
+
+/// One face group's share of the pipeline's buffers.
+struct GroupJob<'a> {
+    /// The group's faces (0 and 2, or 1 and 3).
+    faces: [u8; 2],
+    /// Lines per face of the group, [left, right].
+    lines: [[&'a mut Vec<Polyline>; 2]; 2],
+    profiles: [&'a mut Vec<[f64; 3]>; 2],
+    walls: [&'a mut Vec<[f64; 2]>; 2],
+    /// Faces already failed before stages 4-6 (given failures).
+    pre_failed: [bool; 2],
+    work: &'a mut GroupWork,
+}
+
+/// What one face of a group gave.
+#[derive(Debug, Default)]
+struct FaceOut {
+    /// Why the face failed extraction in the left / right view, if it did.
+    extract_fail: [Option<String>; 2],
+    /// The face's stereo or triangulation failure.
+    fail: Option<FaceFailure>,
+    match_stats: MatchStats,
+    points: usize,
+}
+
+/// What one face group gave.
+#[derive(Debug, Default)]
+struct GroupOut {
+    faces: [FaceOut; 2],
+    /// The group's own section, if its two walls were measured and lie opposite each other.
+    section: Option<Result<SectionParams, (u8, ParamError)>>,
+    timing: StageTimings,
+    counts: StageCounts,
+}
+
+/// An extraction error of a group, with where the serial order would meet it (view, face).
+struct GroupError {
+    at: (usize, u8),
+    error: FrameError,
+}
+
+/// Azimuth of a profile's mean point about the probe axis (None if empty).
+fn azimuth(prof: &[[f64; 3]]) -> Option<f64> {
+    if prof.is_empty() {
+        return None;
+    }
+    let (sx, sy) = prof
+        .iter()
+        .fold((0.0, 0.0), |(a, b), p| (a + p[0], b + p[1]));
+    Some(sy.atan2(sx))
+}
+
+/// The wall of a profile in its section plane at azimuth `phi`: (axial, radial) points.
+fn to_wall(prof: &[[f64; 3]], phi: f64, wall: &mut Vec<[f64; 2]>) {
+    let (s, c) = phi.sin_cos();
+    wall.clear();
+    wall.extend(prof.iter().map(|p| [p[2], p[0] * c + p[1] * s]));
+}
+
+/// Whether two azimuths lie about 180 deg apart (the test of [`pair_opposite`]).
+fn opposite(a: f64, b: f64) -> bool {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    (d - std::f64::consts::PI).abs() < 0.5
+}
+
+/// One face group: extraction of its regions (if `ex`), then per face stereo and
+/// triangulation, then its own section's fit when its walls lie opposite each other.
+#[allow(clippy::type_complexity, clippy::needless_range_loop)]
+fn run_group<T: Sample>(
+    sh: &Shared<'_>,
+    ex: Option<(&mut LineExtractor, &ImageView<T>, Option<&ImageView<T>>)>,
+    given: Option<&[[&[Polyline]; 4]; 2]>,
+    job: GroupJob<'_>,
+) -> Result<GroupOut, GroupError> {
+    let GroupJob {
+        faces,
+        lines,
+        profiles,
+        walls,
+        pre_failed,
+        work,
+    } = job;
+    let mut out = GroupOut::default();
+    let te = Instant::now();
+    let ce = sh.count();
+    if let Some((ex, img, bg)) = ex {
+        for vi in 0..2 {
+            for (slot, &face) in faces.iter().enumerate() {
+                let reason = extract_region(ex, img, bg, sh.regions, vi, face, lines[slot][vi])
+                    .map_err(|error| GroupError {
+                        at: (vi, face),
+                        error,
+                    })?;
+                out.faces[slot].extract_fail[vi] = reason;
+            }
+        }
+        out.timing.extract = te.elapsed().as_secs_f64() * 1e6;
+    }
+    out.counts.extract = sh.count() - ce;
+    for slot in 0..2 {
+        let face = faces[slot];
+        let prof = &mut *profiles[slot];
+        prof.clear();
+        let fo = &mut out.faces[slot];
+        if pre_failed[slot] || fo.extract_fail.iter().any(|r| r.is_some()) {
+            continue;
+        }
+        let ts = Instant::now();
+        let cs = sh.count();
+        let (ll, rl): (&[Polyline], &[Polyline]) = match given {
+            Some(g) => (g[0][face as usize], g[1][face as usize]),
+            None => (lines[slot][0].as_slice(), lines[slot][1].as_slice()),
+        };
+        work.left.clear();
+        work.right.clear();
+        for pl in ll {
+            work.left.push_piece(
+                &sh.calib.left.intrinsics,
+                pl.points.iter().map(|p| [p.u, p.v]),
+            );
+        }
+        for pl in rl {
+            work.right.push_piece(
+                &sh.calib.right.intrinsics,
+                pl.points.iter().map(|p| [p.u, p.v]),
+            );
+        }
+        work.matches.clear();
+        let m = match_face(
+            sh.geom,
+            &work.left,
+            &work.right,
+            &sh.opts.stereo,
+            &mut work.stereo,
+            &mut work.matches,
+        );
+        out.timing.stereo += ts.elapsed().as_secs_f64() * 1e6;
+        let ct = sh.count();
+        out.counts.stereo += ct - cs;
+        match m {
+            Ok(stats) => fo.match_stats = stats,
+            Err(e) => {
+                fo.fail = Some(FaceFailure {
+                    face,
+                    stage: Stage::Stereo,
+                    reason: e.to_string(),
+                });
+                continue;
+            }
+        }
+        let tt = Instant::now();
+        let mut behind = 0usize;
+        for m in &work.matches {
+            match sh.tri.triangulate(m) {
+                Some(pv) => {
+                    let p = sh.tri.to_probe(face, &pv);
+                    let r = (p.x * p.x + p.y * p.y).sqrt();
+                    if let Some((lo, hi)) = sh.opts.radius_band_mm {
+                        if r < lo || r > hi {
+                            behind += 1;
+                            continue;
+                        }
+                    }
+                    prof.push([p.x, p.y, p.z]);
+                }
+                None => behind += 1,
+            }
+        }
+        fo.points = prof.len();
+        if prof.len() < sh.opts.stereo.min_matches {
+            fo.fail = Some(FaceFailure {
+                face,
+                stage: Stage::Triangulate,
+                reason: format!(
+                    "{} of {} matched points triangulated to a plausible wall point ({} rejected)",
+                    prof.len(),
+                    work.matches.len(),
+                    behind
+                ),
+            });
+            prof.clear();
+        }
+        out.timing.triangulate += tt.elapsed().as_secs_f64() * 1e6;
+        out.counts.triangulate += sh.count() - ct;
+    }
+    // The group's own section, if its walls lie opposite (as pair_opposite would pair them).
+    let tp = Instant::now();
+    let cp = sh.count();
+    if let (Some(pa), Some(pb)) = (azimuth(profiles[0]), azimuth(profiles[1])) {
+        if opposite(pa, pb) {
+            let [wa, wb] = walls;
+            to_wall(profiles[0], pa, wa);
+            to_wall(profiles[1], pb, wb);
+            out.section = Some(fit_section(faces, wa, wb, sh.nominal, &mut work.section));
+        }
+    }
+    out.timing.params = tp.elapsed().as_secs_f64() * 1e6;
+    out.counts.params = sh.count() - cp;
+    Ok(out)
+}
+
 /// Pairs faces whose walls lie opposite each other (azimuths about 180 deg apart); the default
 /// pairing (0, 2), (1, 3) is used where the data cannot tell. At most two pairs (four faces).
 fn pair_opposite(az: &[Option<f64>; 4]) -> [Option<(u8, u8)>; 2] {
-    let opp = |a: f64, b: f64| {
-        let d = (a - b).rem_euclid(std::f64::consts::TAU);
-        (d - std::f64::consts::PI).abs() < 0.5
-    };
+    let opp = opposite;
     let mut pairs = [None; 2];
     let mut n = 0;
     let mut used = [false; 4];
@@ -752,87 +1040,31 @@ pub fn view_slot(view: View) -> usize {
     crate::vision::roi::view_index(view)
 }
 
-/// Runs the extractor over the eight regions; a region without a line is a face failure.
-fn extract_all<T: crate::vision::line::Sample>(
-    exs: &mut [LineExtractor; 2],
-    view: &ImageView<T>,
-    background: Option<&ImageView<T>>,
-    regions: &FaceRegions,
-    lines: &mut [[Vec<Polyline>; 4]; 2],
-    failures: &mut Vec<FaceFailure>,
-    single_thread: bool,
-) -> Result<(), FrameError> {
-    let [ex_l, ex_r] = exs;
-    let [lines_l, lines_r] = lines;
-    let mut failures_r = Vec::new();
-    let (left, right) = if single_thread {
-        let left = extract_half(ex_l, view, background, regions, 0, lines_l, failures);
-        let right = extract_half(ex_r, view, background, regions, 1, lines_r, &mut failures_r);
-        (left, right)
-    } else {
-        std::thread::scope(|s| {
-            let right = s.spawn(|| {
-                extract_half(ex_r, view, background, regions, 1, lines_r, &mut failures_r)
-            });
-            let left = extract_half(ex_l, view, background, regions, 0, lines_l, failures);
-            let right = right.join().unwrap_or_else(|_| {
-                Err(FrameError::Extract(
-                    "right view: the extraction thread panicked".into(),
-                ))
-            });
-            (left, right)
-        })
-    };
-    left?;
-    right?;
-    // A face is reported once, the left view's reason first (as one thread would).
-    for f in failures_r {
-        if !failures.iter().any(|g| g.face == f.face) {
-            failures.push(f);
-        }
-    }
-    Ok(())
-}
-
-/// Extracts the four regions of one sensor half (`vi` 0 left, 1 right) into `lines`.
-fn extract_half<T: crate::vision::line::Sample>(
+/// Extracts the region of one view (`vi` 0 left, 1 right) and face into `slot`; the reason the
+/// face fails there (no part of it seen, no line found), if it does.
+fn extract_region<T: Sample>(
     ex: &mut LineExtractor,
     view: &ImageView<T>,
     background: Option<&ImageView<T>>,
     regions: &FaceRegions,
     vi: usize,
-    lines: &mut [Vec<Polyline>; 4],
-    failures: &mut Vec<FaceFailure>,
-) -> Result<(), FrameError> {
+    face: u8,
+    slot: &mut Vec<Polyline>,
+) -> Result<Option<String>, FrameError> {
     let name = if vi == 0 { "left" } else { "right" };
-    for face in 0..4u8 {
-        let slot = &mut lines[face as usize];
-        let reg = &regions.regions[vi][face as usize];
-        if reg.area_px == 0 {
-            slot.clear();
-            if !failures.iter().any(|f| f.face == face) {
-                failures.push(FaceFailure {
-                    face,
-                    stage: Stage::Extract,
-                    reason: format!("the {name} view sees no part of this face"),
-                });
-            }
-            continue;
-        }
-        let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
-        // The last frame's lines of this region are overwritten in place (buffers reused).
-        if let Err(e) = ex.extract_into(view, &region, background, slot) {
-            return Err(FrameError::Extract(format!(
-                "{name} view, face {face}: {e}"
-            )));
-        }
-        if slot.is_empty() && !failures.iter().any(|f| f.face == face) {
-            failures.push(FaceFailure {
-                face,
-                stage: Stage::Extract,
-                reason: format!("no laser line found in the {name} view"),
-            });
-        }
+    let reg = &regions.regions[vi][face as usize];
+    if reg.area_px == 0 {
+        slot.clear();
+        return Ok(Some(format!("the {name} view sees no part of this face")));
     }
-    Ok(())
+    let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
+    // The last frame's lines of this region are overwritten in place (buffers reused).
+    if let Err(e) = ex.extract_into(view, &region, background, slot) {
+        return Err(FrameError::Extract(format!(
+            "{name} view, face {face}: {e}"
+        )));
+    }
+    Ok(slot
+        .is_empty()
+        .then(|| format!("no laser line found in the {name} view")))
 }

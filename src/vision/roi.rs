@@ -190,7 +190,7 @@ fn label_half(
     c0: usize,
     c1: usize,
     h: usize,
-    keep: impl Fn(u8, &Vector3<f64>, &Vector3<f64>) -> bool + Sync,
+    keep: impl Fn(u8, &Vector3<f64>, &Vector3<f64>) -> bool + Sync + Send,
 ) -> Vec<u8> {
     let wh = c1.saturating_sub(c0);
     let mut labels = vec![0u8; wh * h];
@@ -200,33 +200,36 @@ fn label_half(
         *c_right
     };
     let rows_per = h.div_ceil(2).max(1);
-    std::thread::scope(|s| {
-        for (chunk_i, chunk) in labels.chunks_mut(rows_per * wh.max(1)).enumerate() {
-            let keep = &keep;
-            s.spawn(move || {
-                // Rays on a 2-pixel grid (cells of 2x2 pixels share a label): face edges are
-                // eroded afterwards, so this costs nothing in the regions.
-                let rows = chunk.len() / wh.max(1);
-                for vr in (0..rows).step_by(2) {
-                    for ur in (0..wh).step_by(2) {
-                        let v = chunk_i * rows_per + vr;
-                        let u = c0 + ur;
-                        let d = intr.pixel_ray(u as f64 + 0.5, v as f64 + 0.5);
-                        let dir = if view == 0 { d } else { rt * d };
-                        let lab = match geo.face_of_ray(&origin, &dir) {
-                            Some((k, _)) if keep(k, &origin, &dir) => k + 1,
-                            _ => 0,
-                        };
-                        for dv in 0..2.min(rows - vr) {
-                            for du in 0..2.min(wh - ur) {
-                                chunk[(vr + dv) * wh + ur + du] = lab;
-                            }
-                        }
+    let fill = |chunk_i: usize, chunk: &mut [u8]| {
+        // Rays on a 2-pixel grid (cells of 2x2 pixels share a label): face edges are
+        // eroded afterwards, so this costs nothing in the regions.
+        let rows = chunk.len() / wh.max(1);
+        for vr in (0..rows).step_by(2) {
+            for ur in (0..wh).step_by(2) {
+                let v = chunk_i * rows_per + vr;
+                let u = c0 + ur;
+                let d = intr.pixel_ray(u as f64 + 0.5, v as f64 + 0.5);
+                let dir = if view == 0 { d } else { rt * d };
+                let lab = match geo.face_of_ray(&origin, &dir) {
+                    Some((k, _)) if keep(k, &origin, &dir) => k + 1,
+                    _ => 0,
+                };
+                for dv in 0..2.min(rows - vr) {
+                    for du in 0..2.min(wh - ur) {
+                        chunk[(vr + dv) * wh + ur + du] = lab;
                     }
                 }
-            });
+            }
         }
-    });
+    };
+    let chunk_len = rows_per * wh.max(1);
+    match crate::base::par::shared() {
+        Some(pool) => pool.for_each_chunk_mut(&mut labels, chunk_len, fill),
+        None => labels
+            .chunks_mut(chunk_len)
+            .enumerate()
+            .for_each(|(k, c)| fill(k, c)),
+    }
     labels
 }
 

@@ -339,15 +339,57 @@ pub(crate) fn jet_at<T: Sample>(
     {
         return None;
     }
-    let mut gx = [[0f64; 3]; JET_MAX];
-    let mut gy = [[0f64; 3]; JET_MAX];
-    jet_weights(sigma, r, px - fx, &mut gx[..n]);
-    jet_weights(sigma, r, py - fy, &mut gy[..n]);
+    // Stack buffers sized to the window (zeroing 96-long ones cost more than the sums).
+    let w = JetWindow {
+        src,
+        sigma,
+        r,
+        n,
+        x0,
+        y0,
+        fx: px - fx,
+        fy: py - fy,
+    };
+    Some(if n <= 16 {
+        jet_sums::<T, 16>(&w, patch)
+    } else if n <= 32 {
+        jet_sums::<T, 32>(&w, patch)
+    } else {
+        jet_sums::<T, JET_MAX>(&w, patch)
+    })
+}
+
+/// The window of one [`jet_at`] evaluation.
+struct JetWindow<'s, 'a, 'b, T: Sample> {
+    src: &'s Src<'a, 'b, T>,
+    sigma: f64,
+    r: usize,
+    /// Side, pixels.
+    n: usize,
+    /// Top-left corner, region coordinates.
+    x0: isize,
+    y0: isize,
+    /// Sub-pixel offsets of the point in its pixel.
+    fx: f64,
+    fy: f64,
+}
+
+/// The six jet sums of [`jet_at`] over a window of side `w.n <= M`.
+#[inline(always)]
+fn jet_sums<T: Sample, const M: usize>(
+    w: &JetWindow<'_, '_, '_, T>,
+    patch: &mut Vec<f32>,
+) -> [f64; 6] {
+    let (src, n, x0, y0) = (w.src, w.n, w.x0, w.y0);
+    let mut gx = [[0f64; 3]; M];
+    let mut gy = [[0f64; 3]; M];
+    jet_weights(w.sigma, w.r, w.fx, &mut gx[..n]);
+    jet_weights(w.sigma, w.r, w.fy, &mut gy[..n]);
     patch.resize(n, 0.0);
     // Column sums first (element-wise over the row, so it vectorises), then 6 short dots.
-    let mut c0 = [0f64; JET_MAX];
-    let mut c1 = [0f64; JET_MAX];
-    let mut c2 = [0f64; JET_MAX];
+    let mut c0 = [0f64; M];
+    let mut c1 = [0f64; M];
+    let mut c2 = [0f64; M];
     for (b, wy) in gy.iter().enumerate().take(n) {
         let [w0, w1, w2] = *wy;
         let mut add = |v: f64, a: usize| {
@@ -379,5 +421,5 @@ pub(crate) fn jet_at<T: Sample>(
         out[4] += c1[a] * g1;
         out[5] += c2[a] * g0;
     }
-    Some(out)
+    out
 }
