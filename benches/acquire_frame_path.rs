@@ -79,6 +79,7 @@ fn main() {
                 max_frames: Some(n),
                 channel_capacity: 16,
                 progress_every: None,
+                pin_core: Some(ncpu.saturating_sub(1)),
                 acquire_core: (ncpu > 1).then_some(0),
                 spin_before_park: spin,
                 fifo_priority: fifo,
@@ -107,39 +108,60 @@ fn main() {
         );
     }
 
-    // 2. The real pipeline on a 200 fps replay of the digital twin: drops counted exactly.
+    // 2. The real pipeline on a 200 fps replay of the digital twin: drops counted exactly; with
+    //    run's default plain threads and with run --realtime's pinning and SCHED_FIFO.
     let twin = tmp.path().join("twin");
-    let pipeline = acquire_support::twin_capture(&twin, 2);
+    let mut first = Some(acquire_support::twin_capture(&twin, 2));
     let n = 600;
-    let path = FramePath::start(
-        replay(&twin, Pacing::FixedRate(200.0), 16),
-        MeasureProcessor::new(pipeline),
-        AcquireConfig {
+    for (label, realtime) in [("plain threads", false), ("realtime", true)] {
+        let pipeline = first.take().unwrap_or_else(reference_pipeline);
+        let base = AcquireConfig {
             max_frames: Some(n),
             channel_capacity: 4,
             progress_every: None,
-            acquire_core: (ncpu > 1).then_some(0),
             ..AcquireConfig::default()
-        },
-        None,
-    )
-    .expect("start frame path");
-    let (_, r) = path.wait();
-    println!(
-        "\n== 200 fps twin replay, real pipeline (measure_view on the pooled frame), {n} frames"
-    );
-    println!("{r}");
-    println!(
-        "RESULT acquired={} processed={} dropped={} exact={} process_p50_ms={:.1}",
-        r.acquired,
-        r.processed,
-        r.dropped(),
-        r.acquired == r.processed + r.dropped(),
-        r.process.p50_us / 1000.0,
-    );
+        };
+        let path = FramePath::start(
+            replay(&twin, Pacing::FixedRate(200.0), 16),
+            MeasureProcessor::new(pipeline),
+            if realtime { base.realtime() } else { base },
+            None,
+        )
+        .expect("start frame path");
+        let (_, r) = path.wait();
+        println!(
+            "\n== 200 fps twin replay, real pipeline (measure_view on the pooled frame), {n} frames, {label}"
+        );
+        println!("{r}");
+        println!(
+            "RESULT [{label}] acquired={} processed={} dropped={} exact={} process_p50_ms={:.1} loadavg {}",
+            r.acquired,
+            r.processed,
+            r.dropped(),
+            r.acquired == r.processed + r.dropped(),
+            r.process.p50_us / 1000.0,
+            loadavg(),
+        );
+    }
 
     #[cfg(feature = "genicam")]
     genicam_trigger_latency();
+}
+
+/// The pipeline of `acquire_support::twin_capture` (reference rig, true calibration, API
+/// 10-round).
+fn reference_pipeline() -> threadgauge::vision::pipeline::Pipeline {
+    use threadgauge::thread::spec::ThreadForm;
+    let rig = threadgauge::optics::reference_rig().expect("the built-in reference rig");
+    let calib = threadgauge::optics::true_calibration(&rig);
+    let nominal = threadgauge::thread::params::ThreadNominal::from_spec(ThreadForm::Api10Rd.spec());
+    threadgauge::vision::pipeline::Pipeline::new(
+        &calib,
+        &rig,
+        &nominal,
+        threadgauge::vision::pipeline::PipelineOptions::default(),
+    )
+    .expect("pipeline for the reference rig")
 }
 
 #[cfg(feature = "genicam")]
