@@ -10,8 +10,8 @@ mod acquire_support;
 mod common;
 
 use std::time::Instant;
-use threadgauge::acquire::measure::{MeasureProcessor, Measured};
 use threadgauge::acquire::{AcquireConfig, FramePath, StatsReport};
+use threadgauge::app::processor::{MeasureProcessor, Measured};
 use threadgauge::base::LaserState;
 use threadgauge::driver::camera::replay::Pacing;
 use threadgauge::optics::true_calibration;

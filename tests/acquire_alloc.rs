@@ -12,9 +12,9 @@ use acquire_support::{quiet, replay, twin_capture};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use threadgauge::acquire::measure::MeasureProcessor;
 use threadgauge::acquire::rt::RtStatus;
 use threadgauge::acquire::{FramePath, NoopProcessor, Processor, WorkerPlan};
+use threadgauge::app::processor::MeasureProcessor;
 use threadgauge::base::FrameImage;
 use threadgauge::capture::Capture;
 use threadgauge::driver::camera::replay::Pacing;
@@ -210,9 +210,9 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
              ({what} background): {c:?}"
         );
         assert!(
-            c.params <= PARAMS_ALLOWANCE && c.total <= PARAMS_ALLOWANCE,
+            c.params <= PARAMS_BOUND && c.total <= PARAMS_BOUND,
             "pipeline allocations per frame ({what} background) above the parameter stage's \
-             {PARAMS_ALLOWANCE}: {c:?}"
+             {PARAMS_BOUND}: {c:?}"
         );
     }
     assert_eq!(
@@ -227,18 +227,18 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
 /// two spawns per frame).
 const JOIN_ALLOCS: u64 = 2;
 
-/// Allocations per frame left to the parameter stage in steady state: those of the thread fits
-/// (src/thread/params.rs: `fit_section`, `combine_sections`) and the `sections` Vec of the
-/// result handed out with each frame, 113 measured when this bound was set. This is an
-/// allowance for work another engineer is doing (removing the thread::params allocations);
-/// lower it when that lands.
-const PARAMS_ALLOWANCE: u64 = 113;
+/// Allocations per frame the parameter stage may make in steady state: 2 measured, the
+/// `sections` Vec of the result handed out with each frame among them; the section fits
+/// themselves make none (tests/params_alloc.rs).
+const PARAMS_BOUND: u64 = 2;
 
 /// Allocations per frame the real pipeline may make in steady state: none in extraction,
-/// stereo and triangulation, [`PARAMS_ALLOWANCE`] in the parameter stage, [`JOIN_ALLOCS`] for
-/// the worker hand-off (only through the frame path: with a stage counter set the pipeline runs
-/// both face groups on the calling thread so each stage's count is its own).
-const PIPELINE_BOUND: u64 = PARAMS_ALLOWANCE + JOIN_ALLOCS;
+/// stereo and triangulation, [`PARAMS_BOUND`] in the parameter stage, [`JOIN_ALLOCS`] for the
+/// worker hand-off (only through the frame path: with a stage counter set the pipeline runs
+/// both face groups on the calling thread so each stage's count is its own). It was 10 measured
+/// (bound 17) with the two spawned threads per frame, 121-123 before the thread fits kept
+/// their buffers.
+const PIPELINE_BOUND: u64 = PARAMS_BOUND + JOIN_ALLOCS;
 
 /// Allocation counter read by the pipeline at its stage boundaries.
 fn allocations() -> u64 {

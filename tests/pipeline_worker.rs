@@ -6,8 +6,8 @@
 mod acquire_support;
 
 use acquire_support::{quiet, replay, twin_capture};
-use threadgauge::acquire::measure::{MeasureProcessor, Measured};
 use threadgauge::acquire::FramePath;
+use threadgauge::app::processor::{MeasureProcessor, Measured};
 use threadgauge::base::FrameImage;
 use threadgauge::capture::Capture;
 use threadgauge::driver::camera::replay::Pacing;

@@ -2,8 +2,8 @@
 //! place through a borrowed [`FrameView`], without copying its pixels; optionally laser-off
 //! frames become the pipeline's background.
 
-use super::rt::RtStatus;
-use super::{Processor, WorkerPlan};
+use crate::acquire::rt::RtStatus;
+use crate::acquire::{Processor, WorkerPlan};
 use crate::base::par::PoolConfig;
 use crate::base::LaserState;
 use crate::driver::camera::pool::Pixels;
