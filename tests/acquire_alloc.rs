@@ -12,7 +12,8 @@ use acquire_support::{quiet, replay, twin_capture};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use threadgauge::acquire::{FramePath, NoopProcessor, Processor};
+use threadgauge::acquire::rt::RtStatus;
+use threadgauge::acquire::{FramePath, NoopProcessor, Processor, WorkerPlan};
 use threadgauge::app::processor::MeasureProcessor;
 use threadgauge::base::FrameImage;
 use threadgauge::capture::Capture;
@@ -74,6 +75,9 @@ struct Counted<P> {
 
 impl<P: Processor> Processor for Counted<P> {
     type Output = P::Output;
+    fn on_start(&mut self, plan: &WorkerPlan) -> Option<RtStatus> {
+        self.inner.on_start(plan)
+    }
     fn process(&mut self, frame: &Frame) -> P::Output {
         if self.k == self.warm_up {
             self.opened_at = ALLOCATIONS.load(Ordering::SeqCst);
@@ -201,17 +205,14 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
     );
     for (what, c) in [("without", split.plain), ("with", split.background)] {
         assert!(
-            c.extract <= SPAWN_ALLOCS && (c.stereo, c.triangulate) == (0, 0),
-            "extraction allocates only its second thread's spawn ({SPAWN_ALLOCS}), stereo and \
-             triangulation nothing, per frame in steady state ({what} background): {c:?}"
+            (c.extract, c.stereo, c.triangulate) == (0, 0, 0),
+            "extraction, stereo and triangulation allocate nothing per frame in steady state \
+             ({what} background): {c:?}"
         );
         assert!(
-            c.params <= PARAMS_BOUND,
-            "parameter-stage allocations per frame ({what} background) above {PARAMS_BOUND}: {c:?}"
-        );
-        assert!(
-            c.total <= PIPELINE_BOUND,
-            "pipeline allocations per frame ({what} background) above {PIPELINE_BOUND}: {c:?}"
+            c.params <= PARAMS_BOUND && c.total <= PARAMS_BOUND,
+            "pipeline allocations per frame ({what} background) above the parameter stage's \
+             {PARAMS_BOUND}: {c:?}"
         );
     }
     assert_eq!(
@@ -220,22 +221,24 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
     );
 }
 
-/// Allocations of `std::thread::scope` spawning a second thread per frame (the right half's
-/// extraction; likewise the second section's fit in the parameter stage)
-/// (the thread handle, its result packet and the like: 4-6 measured); the extraction itself
-/// allocates nothing.
-const SPAWN_ALLOCS: u64 = 8;
+/// Allocations per frame of handing the second face group to the pipeline's persistent worker
+/// (`base::par::Pool::join`: the job's box, and one block of the pool's injector queue every
+/// 63 hand-offs). No thread is spawned per frame any more (it was 4-6 allocations per spawn,
+/// two spawns per frame).
+const JOIN_ALLOCS: u64 = 2;
 
-/// Allocations per frame the parameter stage may make in steady state: the second section's
-/// fit thread ([`SPAWN_ALLOCS`]) and the `sections` Vec of the result handed out with each
-/// frame; the section fits and their combination make none (tests/params_alloc.rs).
-const PARAMS_BOUND: u64 = SPAWN_ALLOCS + 1;
+/// Allocations per frame the parameter stage may make in steady state: 2 measured, the
+/// `sections` Vec of the result handed out with each frame among them; the section fits
+/// themselves make none (tests/params_alloc.rs).
+const PARAMS_BOUND: u64 = 2;
 
-/// Allocations per frame the real pipeline may make in steady state: the extraction thread's
-/// spawn ([`SPAWN_ALLOCS`]), none in stereo and triangulation, and the parameter stage's
-/// [`PARAMS_BOUND`] (measured 10 per frame: 4 + 6; 121-123 before the thread fits kept their
-/// buffers).
-const PIPELINE_BOUND: u64 = SPAWN_ALLOCS + PARAMS_BOUND;
+/// Allocations per frame the real pipeline may make in steady state: none in extraction,
+/// stereo and triangulation, [`PARAMS_BOUND`] in the parameter stage, [`JOIN_ALLOCS`] for the
+/// worker hand-off (only through the frame path: with a stage counter set the pipeline runs
+/// both face groups on the calling thread so each stage's count is its own). It was 10 measured
+/// (bound 17) with the two spawned threads per frame, 121-123 before the thread fits kept
+/// their buffers.
+const PIPELINE_BOUND: u64 = PARAMS_BOUND + JOIN_ALLOCS;
 
 /// Allocation counter read by the pipeline at its stage boundaries.
 fn allocations() -> u64 {

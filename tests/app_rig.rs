@@ -54,6 +54,7 @@ fn check_accounting(s: &rig::RunSummary) {
 #[test]
 fn rig_loop_on_the_twin_measures_its_pitch_with_exact_accounting() {
     let opts = RunOptions {
+        realtime: false,
         camera: "sim".into(),
         laser: "emulator".into(),
         frames: Some(3),
@@ -97,6 +98,7 @@ fn rig_loop_on_the_twin_measures_its_pitch_with_exact_accounting() {
 #[test]
 fn rig_loop_stops_on_request_and_accounts_for_every_frame() {
     let opts = RunOptions {
+        realtime: false,
         camera: "sim".into(),
         laser: "emulator".into(),
         frames: None,

@@ -169,6 +169,9 @@ pub struct RunOptions {
     pub keep_frames: bool,
     /// Send a [`RunEvent::Stats`] this often (`None`: never).
     pub stats_every: Option<Duration>,
+    /// Real-time scheduling: the processing thread and the pipeline's worker pinned to their
+    /// own cores at SCHED_FIFO where the OS permits (what each got is logged).
+    pub realtime: bool,
 }
 
 /// What one frame of the rig loop gave: a measurement, or a laser-off frame taken as the
@@ -476,7 +479,11 @@ pub fn run(
             channel_capacity: 2,
             frame_timeout: Duration::from_secs(5),
             software_trigger: strobe.is_some() && software,
-            ..AcquireConfig::default()
+            ..if opts.realtime {
+                AcquireConfig::default().realtime()
+            } else {
+                AcquireConfig::default()
+            }
         },
         hook,
     );
@@ -487,6 +494,9 @@ pub fn run(
             return Err(e.into());
         }
     };
+    if opts.realtime {
+        log_realtime(&path);
+    }
     let mut stats = RunStats::default();
     let mut frames = Vec::new();
     let mut take = |r: Processed<Measured>, stats: &mut RunStats, on: &mut dyn FnMut(RunEvent)| {
@@ -642,4 +652,31 @@ fn strobe_hook(
         }
         Ok(())
     })))
+}
+
+/// Logs what real-time scheduling the processing thread and the pipeline's worker got
+/// (waiting up to 2 s for both to have started), as a warning where the OS refused it.
+fn log_realtime<O: Send + 'static>(path: &FramePath<O>) {
+    let t0 = Instant::now();
+    let mut r = path.report();
+    while (r.realtime.is_none() || r.realtime_worker.is_none())
+        && t0.elapsed() < Duration::from_secs(2)
+    {
+        std::thread::sleep(Duration::from_millis(5));
+        r = path.report();
+    }
+    for (what, st) in [
+        ("processing thread", &r.realtime),
+        ("pipeline worker", &r.realtime_worker),
+    ] {
+        match st {
+            Some(s) if s.refused() => tracing::warn!(
+                "realtime: REFUSED for the {what}: {}; {}",
+                s.affinity,
+                s.scheduling
+            ),
+            Some(s) => tracing::info!("realtime: {what}: {}; {}", s.affinity, s.scheduling),
+            None => tracing::warn!("realtime: the {what} has not reported its setup"),
+        }
+    }
 }

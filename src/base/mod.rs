@@ -3,7 +3,9 @@
 //! Geometry ([`geom`]: ray, plane, rigid transform, triangulation), the one lens model
 //! ([`lens`]), what a frame is ([`frame`]: pixels, pixel format, laser state, view), the rig
 //! description ([`rig`]) and the calibration data ([`calibration`]), atomic file writes
-//! ([`fs`]), the one Levenberg-Marquardt solver ([`lm`]) and the robust statistics ([`stats`]).
+//! ([`fs`]), the one Levenberg-Marquardt solver ([`lm`]), the robust statistics ([`stats`]),
+//! and the one way of running work in parallel ([`par`]: persistent worker pools, thread
+//! pinning and SCHED_FIFO).
 
 pub mod calibration;
 pub mod frame;
@@ -11,6 +13,7 @@ pub mod fs;
 pub mod geom;
 pub mod lens;
 pub mod lm;
+pub mod par;
 pub mod rig;
 pub mod stats;
 

@@ -112,6 +112,10 @@ pub struct RunArgs {
     /// Ctrl-C).
     #[arg(long)]
     pub replay_loop: bool,
+    /// Real-time scheduling: pin the processing thread and the pipeline's worker to their own
+    /// cores at SCHED_FIFO (where the OS permits; said on stderr if it refuses).
+    #[arg(long)]
+    pub realtime: bool,
 }
 
 /// Pacing of a replayed capture in `run`.
@@ -242,6 +246,7 @@ fn run_options(args: &RunArgs) -> anyhow::Result<RunOptions> {
             ReplayPace::Fast => rig::ReplayPace::Fast,
         },
         replay_loop: args.replay_loop,
+        realtime: args.realtime,
         keep_frames: false,
         stats_every: Some(Duration::from_secs(1)),
     })
