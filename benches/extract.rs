@@ -7,6 +7,7 @@
 
 #[path = "../tests/extract_support/mod.rs"]
 mod extract_support;
+mod common;
 
 use extract_support::{render_u8, Curve, Render};
 use std::time::Instant;
@@ -23,6 +24,13 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 }
 
 fn main() {
+    if !std::env::args().any(|a| a == "--real-only") {
+        twin_frame();
+    }
+    laser_real();
+    if std::env::args().any(|a| a == "--real-only") {
+        return;
+    }
     let mut frame = vec![10u8; W * H];
     let mut rois = Vec::new();
     for k in 0..8 {
@@ -141,4 +149,129 @@ fn main() {
         pct(&mut full, 0.9)
     );
     println!("frame and ROIs for the peer: {}", out.display());
+}
+
+/// CPU time of this thread, microseconds (robust to other processes on the machine).
+fn thread_cpu_us() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 * 1e6 + ts.tv_nsec as f64 * 1e-3
+}
+
+/// The reference twin frame (reference rig, api-10rd, seed 5 as in benches/pipeline.rs)
+/// through the pipeline's 8 regions in turn, with the pipeline's own parameters.
+fn twin_frame() {
+    use threadgauge::base::FrameImage;
+    use threadgauge::optics::true_calibration;
+    use threadgauge::sim::SimOptions;
+    use threadgauge::thread::params::ThreadNominal;
+    use threadgauge::thread::spec::{ThreadErrors, ThreadForm};
+    use threadgauge::vision::pipeline::{Pipeline, PipelineOptions};
+    let rig = common::reference_rig();
+    let sim = common::simulator(
+        &rig,
+        ThreadForm::Api10Rd,
+        ThreadErrors::default(),
+        SimOptions {
+            seed: 5,
+            ..SimOptions::default()
+        },
+    );
+    let (img, _) = sim.render_frame(0, true);
+    let calib = true_calibration(&rig);
+    let nominal = ThreadNominal::from_spec(ThreadForm::Api10Rd.spec());
+    let pipe = common::or_exit(
+        Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default()),
+        "pipeline",
+    );
+    let FrameImage::Mono8(gray) = &img else {
+        eprintln!("reference frame is not 8-bit");
+        return;
+    };
+    let (w, h) = (gray.width() as usize, gray.height() as usize);
+    let view = common::or_exit(ImageView::new(gray.as_raw(), w, h, w), "view");
+    let mut ex = common::or_exit(LineExtractor::new(pipe.extract_params(8)), "extractor");
+    let regs = pipe.regions();
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    let mut points = 0;
+    for it in 0..60 {
+        let t = Instant::now();
+        let c0 = thread_cpu_us();
+        let mut n = 0;
+        for vi in 0..2 {
+            for reg in &regs.regions[vi] {
+                if reg.area_px == 0 {
+                    continue;
+                }
+                let region = Region::rect(reg.x, reg.y, reg.width, reg.height).with_mask(&reg.mask);
+                let lines = common::or_exit(ex.extract(&view, &region, None), "extract");
+                n += lines.iter().map(|l| l.points.len()).sum::<usize>();
+            }
+        }
+        if it >= 10 {
+            wall.push(t.elapsed().as_secs_f64() * 1e6);
+            cpu.push(thread_cpu_us() - c0);
+            points = n;
+        }
+    }
+    println!(
+        "twin reference frame, 8 pipeline regions in turn ({points} points): min {:.0} us, median {:.0} us, CPU median {:.0} us",
+        pct(&mut wall.clone(), 0.0),
+        pct(&mut wall, 0.5),
+        pct(&mut cpu, 0.5)
+    );
+}
+
+/// Every laser-real image through the `extract` workflow (automatic channel and width, the
+/// photo family): wall time of `timing_us.extract` (min and median of 7) and its CPU time.
+fn laser_real() {
+    use threadgauge::app::extract::{extract_loaded, load_image, ExtractOptions};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/reference-data/laser-real");
+    let entries = common::or_exit(std::fs::read_dir(&dir), "laser-real images");
+    let mut names: Vec<_> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".png") || n.ends_with(".jpg"))
+        .collect();
+    names.sort();
+    println!("laser-real, `extract` workflow (auto channel and width, photo family), microseconds:");
+    for name in names {
+        let path = dir.join(&name);
+        let img = common::or_exit(load_image(&path), "image");
+        let opts = ExtractOptions::default();
+        let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+        let mut last = None;
+        for _ in 0..7 {
+            let c0 = thread_cpu_us();
+            let r = common::or_exit(extract_loaded(&img, &path, &opts), "extract");
+            cpu.push(thread_cpu_us() - c0);
+            wall.push(r.timing_us.extract);
+            last = Some(r);
+        }
+        let Some(r) = last else { continue };
+        let st = r.timing_us.stages;
+        println!(
+            "  {name:24} extract min {:7.0} median {:7.0}  CPU median {:7.0}  (auto {:6.0}, cleanup {:6.0}, filter {:6.0}, link {:6.0}, refine {:6.0})  {:?}, width {:.2} px, {} lines{}",
+            pct(&mut wall.clone(), 0.0),
+            pct(&mut wall, 0.5),
+            pct(&mut cpu, 0.5),
+            r.timing_us.auto,
+            st[0],
+            st[1],
+            st[2],
+            st[3],
+            r.channel,
+            r.line_width_px,
+            r.lines.len(),
+            if r.work_capped { ", work bound hit" } else { "" }
+        );
+    }
 }

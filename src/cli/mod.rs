@@ -9,6 +9,7 @@ pub mod calib_faces;
 pub mod demo;
 pub mod design;
 pub mod devices;
+pub mod extract;
 pub mod laser;
 pub mod measure;
 pub mod simulate;
@@ -45,6 +46,8 @@ pub enum Command {
     Laser(laser::LaserArgs),
     /// Emulate the laser/trigger controller on a pseudo-terminal.
     LaserEmulator(laser::EmulatorArgs),
+    /// Extract the laser lines of any image (no rig or calibration needed).
+    Extract(extract::ExtractArgs),
     /// Calibration: capture, solve, verify.
     #[command(subcommand)]
     Calib(calib::CalibCommand),
@@ -64,6 +67,7 @@ pub fn main() -> ExitCode {
         Command::Run(a) => devices::run_rig(a),
         Command::Laser(a) => laser::run_laser(a),
         Command::LaserEmulator(a) => laser::run_emulator(a),
+        Command::Extract(a) => extract::run(a),
         Command::Calib(c) => calib::run(c),
     };
     match result {

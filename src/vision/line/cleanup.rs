@@ -294,6 +294,10 @@ pub(crate) struct Sparse {
     keep: Vec<bool>,
     gather: Vec<(u32, u32)>,
     merged: Vec<(u32, u32)>,
+    up: Vec<f32>,
+    down: Vec<f32>,
+    wide: Vec<f32>,
+    comp: Vec<(u32, u32)>,
 }
 
 /// Appends the runs of `row[i] > thr` (and mask non-zero) of region row j, skipping chunks
@@ -379,6 +383,98 @@ impl Sparse {
         self.laser.finish();
     }
 
+    /// Threshold pass by ridge contrast: runs of region pixels that exceed both neighbours
+    /// `d` pixels away, left and right or above and below, by more than `threshold` (after
+    /// background removal), inside the user mask. A step has one falling side and never passes;
+    /// a slowly varying background cancels.
+    pub fn threshold_ridge<T: Sample>(
+        &mut self,
+        src: &Src<'_, '_, T>,
+        region: &Region,
+        threshold: f32,
+        d: usize,
+    ) {
+        let (rw, rh) = (region.width, region.height);
+        self.laser.clear();
+        self.wide.resize(rw + 2 * d, 0.0);
+        self.up.resize(rw, 0.0);
+        self.down.resize(rw, 0.0);
+        self.row.resize(rw, 0.0);
+        for j in 0..rh {
+            self.laser.next_row();
+            let mask = region.mask.map(|m| &m[j * rw..(j + 1) * rw]);
+            let jj = j as isize;
+            src.fill(jj, -(d as isize), &mut self.wide);
+            src.fill(jj - d as isize, 0, &mut self.up);
+            src.fill(jj + d as isize, 0, &mut self.down);
+            let c = &self.wide[d..d + rw];
+            let (l, r) = (&self.wide[..rw], &self.wide[2 * d..2 * d + rw]);
+            for ((((o, &cv), (&lv, &rv)), &uv), &dv) in self
+                .row
+                .iter_mut()
+                .zip(c)
+                .zip(l.iter().zip(r))
+                .zip(&self.up)
+                .zip(&self.down)
+            {
+                let h = (cv - lv).min(cv - rv);
+                let v = (cv - uv).min(cv - dv);
+                *o = h.max(v);
+            }
+            scan_row(&self.row, threshold, mask, j as u32, &mut self.laser.runs);
+        }
+        self.laser.finish();
+    }
+
+    /// Work bound: if the kept components would give more than `max_px` filter pixels
+    /// (laser pixels dilated by `search_px`, estimated per component from its runs), keeps
+    /// the largest components that fit and returns true.
+    pub fn cap_work(&mut self, search_px: usize, max_px: usize) -> bool {
+        let runs = &self.laser.runs;
+        let s = search_px as u32;
+        // Filter pixels per component: each run widened by 2s, times (2s + 1) rows, bounds it.
+        let est = |r: &Run| (r.b - r.a + 2 * s) as usize * (2 * search_px + 1);
+        let total: usize = runs
+            .iter()
+            .zip(&self.keep)
+            .filter(|(_, k)| **k)
+            .map(|(r, _)| est(r))
+            .sum();
+        if total <= max_px {
+            return false;
+        }
+        // Components (root, estimated pixels), largest first.
+        self.comp.clear();
+        self.area.iter_mut().for_each(|a| *a = 0);
+        for (k, r) in runs.iter().enumerate() {
+            if self.keep[k] {
+                let root = self.parent[k] as usize;
+                self.area[root] += est(r) as u32;
+            }
+        }
+        for (k, &a) in self.area.iter().enumerate() {
+            if a > 0 {
+                self.comp.push((a, k as u32));
+            }
+        }
+        self.comp.sort_unstable_by(|x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)));
+        let mut used = 0usize;
+        for &(a, root) in &self.comp {
+            if used + a as usize <= max_px {
+                used += a as usize;
+            } else {
+                // Marked by zero area: dropped.
+                self.area[root as usize] = 0;
+            }
+        }
+        for k in 0..runs.len() {
+            if self.keep[k] && self.area[self.parent[k] as usize] == 0 {
+                self.keep[k] = false;
+            }
+        }
+        true
+    }
+
     /// Area filter: components of the laser runs as a dilation by `dilate_px` would join them
     /// (Chebyshev gap <= 2 dilate_px + 1), dropped if they hold fewer than `min_area` laser
     /// pixels. Returns (kept, dropped) component counts; marks the kept runs.
@@ -391,9 +487,20 @@ impl Sparse {
         for k in 0..n {
             let rk = runs[k];
             let jlo = rk.j.saturating_sub(gap);
-            let first = self.laser.start[jlo as usize] as usize;
-            for (q, rq) in runs.iter().enumerate().take(k).skip(first) {
-                if rq.a <= rk.b - 1 + gap && rk.a <= rq.b - 1 + gap {
+            // Rows jlo..=j: in each, the runs are sorted and disjoint, so the ones within the
+            // gap of rk are one contiguous span (found by binary search): O(log + matches).
+            for jq in jlo..=rk.j {
+                let (s0, s1) = (
+                    self.laser.start[jq as usize] as usize,
+                    self.laser.start[jq as usize + 1] as usize,
+                );
+                let row = &runs[s0..s1.min(k)];
+                let from = row.partition_point(|rq| rq.b - 1 + gap < rk.a);
+                for (q, rq) in row.iter().enumerate().skip(from) {
+                    if rq.a > rk.b - 1 + gap {
+                        break;
+                    }
+                    let q = s0 + q;
                     let (x, y) = (
                         find(&mut self.parent, k as u32),
                         find(&mut self.parent, q as u32),

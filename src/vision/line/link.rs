@@ -201,67 +201,228 @@ fn tangent_at_end(p: &[LinePoint], start: bool) -> (f64, f64) {
     (dx / l, dy / l)
 }
 
-/// Joins polylines whose ends face each other across a gap of at most `max_gap_px`
-/// (outward end tangents and the gap direction within ~30 deg); the emptied polylines go to
-/// `spare` (their buffers are reused).
-pub(crate) fn bridge_gaps(lines: &mut Vec<Polyline>, max_gap_px: f64, spare: &mut Vec<Polyline>) {
-    if max_gap_px <= 0.0 {
-        return;
+/// Profile sums of one line: points tested, points with two falling sides, contrast sum (DN).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct ProfileAcc {
+    /// Points whose profile was sampled.
+    pub n: usize,
+    /// Of those, points with two falling sides.
+    pub ridge_n: usize,
+    /// Sum of the points' contrast above the image beside the line, DN.
+    pub contrast_sum: f64,
+}
+
+impl ProfileAcc {
+    fn add(&mut self, o: &ProfileAcc) {
+        self.n += o.n;
+        self.ridge_n += o.ridge_n;
+        self.contrast_sum += o.contrast_sum;
     }
-    let cos_max = 30f64.to_radians().cos();
-    loop {
-        let mut best: Option<(f64, usize, bool, usize, bool)> = None;
-        for a in 0..lines.len() {
-            for b in 0..lines.len() {
-                if a == b || lines[a].points.len() < 2 || lines[b].points.len() < 2 {
-                    continue;
-                }
-                for ea in [false, true] {
-                    for eb in [false, true] {
-                        if a > b {
+}
+
+/// Largest number of join candidates kept per line end (the nearest ones): bounds the work.
+const MAX_CANDIDATES_PER_END: usize = 8;
+
+/// One line end: position, outward unit tangent, grid cell.
+#[derive(Debug, Clone, Copy)]
+struct End {
+    cell: (i32, i32),
+    u: f64,
+    v: f64,
+    t: (f64, f64),
+}
+
+/// Reusable buffers of the gap bridging: a grid of line ends (sorted by cell), join
+/// candidates, the chosen joins.
+#[derive(Debug, Default)]
+pub(crate) struct Bridger {
+    ends: Vec<End>,
+    order: Vec<u32>,
+    pairs: Vec<(f64, u32, u32)>,
+    near: Vec<(f64, u32)>,
+    parent: Vec<u32>,
+    link: Vec<u32>,
+    seen: Vec<bool>,
+    out: Vec<Polyline>,
+    out_acc: Vec<ProfileAcc>,
+}
+
+fn find(parent: &mut [u32], mut x: u32) -> u32 {
+    while parent[x as usize] != x {
+        let p = parent[parent[x as usize] as usize];
+        parent[x as usize] = p;
+        x = p;
+    }
+    x
+}
+
+impl Bridger {
+    /// Joins polylines whose ends face each other across a gap of at most `max_gap_px`, in
+    /// O(n log n): the ends sit in a grid of `max_gap_px` cells (sorted by cell, found by binary
+    /// search), each end keeps its nearest few partners that pass the facing test, and the
+    /// joins are taken shortest first, each end at most once, never closing a loop. Facing:
+    /// both outward end tangents within 30 deg of the gap direction; for gaps longer than
+    /// 8 px also each end within 1.5 px + 4 % of the gap of the other's tangent line (the
+    /// pieces of one line, broken by dark stretches). `acc` runs parallel to `lines` and is
+    /// merged with them; emptied polylines go to `spare`. Returns the number of joins.
+    pub fn bridge(
+        &mut self,
+        lines: &mut Vec<Polyline>,
+        acc: &mut Vec<ProfileAcc>,
+        max_gap_px: f64,
+        spare: &mut Vec<Polyline>,
+    ) -> usize {
+        let n = lines.len();
+        if max_gap_px <= 0.0 || n < 2 {
+            return 0;
+        }
+        let cos_max = 30f64.to_radians().cos();
+        let cell = max_gap_px;
+        self.ends.clear();
+        for l in lines.iter() {
+            for start in [true, false] {
+                let p = &l.points;
+                let q = if start { p[0] } else { p[p.len() - 1] };
+                self.ends.push(End {
+                    cell: (
+                        (q.u / cell).floor() as i32,
+                        (q.v / cell).floor() as i32,
+                    ),
+                    u: q.u,
+                    v: q.v,
+                    t: tangent_at_end(p, start),
+                });
+            }
+        }
+        let ends = &self.ends;
+        self.order.clear();
+        self.order.extend(0..ends.len() as u32);
+        self.order.sort_unstable_by_key(|&e| ends[e as usize].cell);
+        self.pairs.clear();
+        for (ea, a) in ends.iter().enumerate() {
+            self.near.clear();
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let c = (a.cell.0 + dx, a.cell.1 + dy);
+                    let lo = self.order.partition_point(|&e| ends[e as usize].cell < c);
+                    for &eb in self.order[lo..].iter() {
+                        let b = &ends[eb as usize];
+                        if b.cell != c {
+                            break;
+                        }
+                        // Each pair once (a < b), never a line with itself.
+                        if eb as usize <= ea || eb as usize / 2 == ea / 2 {
                             continue;
                         }
-                        let pa = &lines[a].points;
-                        let pb = &lines[b].points;
-                        let qa = if ea { pa[0] } else { pa[pa.len() - 1] };
-                        let qb = if eb { pb[0] } else { pb[pb.len() - 1] };
-                        let (gx, gy) = (qb.u - qa.u, qb.v - qa.v);
+                        let (gx, gy) = (b.u - a.u, b.v - a.v);
                         let gap = (gx * gx + gy * gy).sqrt();
                         if gap > max_gap_px || gap < 1e-9 {
                             continue;
                         }
-                        let (ta, tb) = (tangent_at_end(pa, ea), tangent_at_end(pb, eb));
                         let (ux, uy) = (gx / gap, gy / gap);
-                        if ta.0 * ux + ta.1 * uy < cos_max || -(tb.0 * ux + tb.1 * uy) < cos_max {
+                        if a.t.0 * ux + a.t.1 * uy < cos_max || -(b.t.0 * ux + b.t.1 * uy) < cos_max
+                        {
                             continue;
                         }
-                        if best.is_none_or(|bb| gap < bb.0) {
-                            best = Some((gap, a, ea, b, eb));
+                        if gap > 8.0 {
+                            let tol = 1.5 + 0.04 * gap;
+                            let off_a = (a.t.0 * gy - a.t.1 * gx).abs();
+                            let off_b = (b.t.0 * gy - b.t.1 * gx).abs();
+                            if off_a > tol || off_b > tol {
+                                continue;
+                            }
                         }
+                        self.near.push((gap, eb));
                     }
                 }
             }
+            if self.near.len() > MAX_CANDIDATES_PER_END {
+                self.near
+                    .select_nth_unstable_by(MAX_CANDIDATES_PER_END, |x, y| x.0.total_cmp(&y.0));
+                self.near.truncate(MAX_CANDIDATES_PER_END);
+            }
+            self.pairs
+                .extend(self.near.iter().map(|&(g, eb)| (g, ea as u32, eb)));
         }
-        let Some((_, a, ea, b, eb)) = best else {
-            return;
-        };
-        let mut lb = lines.swap_remove(b);
-        let la = &mut lines[a];
-        // Make a end at its joined end and b start at its joined end.
-        if ea {
-            la.points.reverse();
+        self.pairs
+            .sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+        // Greedy joins, shortest first: each end once, no loops (union-find over lines).
+        self.parent.clear();
+        self.parent.extend(0..n as u32);
+        self.link.clear();
+        self.link.resize(2 * n, u32::MAX);
+        let mut joins = 0;
+        for &(_, ea, eb) in &self.pairs {
+            if self.link[ea as usize] != u32::MAX || self.link[eb as usize] != u32::MAX {
+                continue;
+            }
+            let (ra, rb) = (find(&mut self.parent, ea / 2), find(&mut self.parent, eb / 2));
+            if ra == rb {
+                continue;
+            }
+            self.parent[ra.max(rb) as usize] = ra.min(rb);
+            self.link[ea as usize] = eb;
+            self.link[eb as usize] = ea;
+            joins += 1;
         }
-        if !eb {
-            lb.points.reverse();
+        if joins == 0 {
+            return 0;
         }
-        la.points.extend_from_slice(&lb.points);
-        spare.push(lb);
+        // Walk each chain of joined lines from a free end, in the order of the lines.
+        self.seen.clear();
+        self.seen.resize(n, false);
+        self.out.clear();
+        self.out_acc.clear();
+        for k in 0..n {
+            if self.seen[k] {
+                continue;
+            }
+            // A free end of this line: start (end id 2k) or end (2k + 1); every chain has two.
+            let (s, e) = (2 * k, 2 * k + 1);
+            let first = if self.link[s] == u32::MAX {
+                s
+            } else if self.link[e] == u32::MAX {
+                e
+            } else {
+                continue; // inside a chain: reached from the chain's free end
+            };
+            let mut joined = spare.pop().unwrap_or_default();
+            joined.points.clear();
+            let mut a = ProfileAcc::default();
+            let mut entry = first;
+            loop {
+                let line = entry / 2;
+                self.seen[line] = true;
+                let pts = &lines[line].points;
+                if entry % 2 == 0 {
+                    joined.points.extend_from_slice(pts);
+                } else {
+                    joined.points.extend(pts.iter().rev());
+                }
+                a.add(&acc[line]);
+                let exit = entry ^ 1;
+                let next = self.link[exit];
+                if next == u32::MAX {
+                    break;
+                }
+                entry = next as usize;
+            }
+            self.out.push(joined);
+            self.out_acc.push(a);
+        }
+        // Lines inside chains are all reached from a chain end (no loops), so every line is
+        // seen; hand the old ones to `spare`, the joined ones in their place.
+        spare.append(lines);
+        std::mem::swap(lines, &mut self.out);
+        std::mem::swap(acc, &mut self.out_acc);
+        joins
     }
 }
 
 /// Orients each polyline along its dominant direction (increasing u if it runs more
-/// horizontally, else increasing v) and sorts by first point (v, then u), stably.
-pub(crate) fn orient_and_sort(lines: &mut [Polyline]) {
+/// horizontally, else increasing v) and sorts by first point (v, then u), stably; `info`
+/// (parallel to `lines`) is sorted with them.
+pub(crate) fn orient_and_sort(lines: &mut [Polyline], info: &mut [super::LineInfo]) {
     for l in lines.iter_mut() {
         let (Some(a), Some(b)) = (l.points.first(), l.points.last()) else {
             continue;
@@ -280,6 +441,9 @@ pub(crate) fn orient_and_sort(lines: &mut [Polyline]) {
         let mut j = i;
         while j > 0 && after(&lines[j - 1], &lines[j]) {
             lines.swap(j - 1, j);
+            if j < info.len() {
+                info.swap(j - 1, j);
+            }
             j -= 1;
         }
     }

@@ -171,6 +171,19 @@ pub struct ExtractParams {
     pub max_turn_deg: f64,
     /// Correct the curvature bias of the smoothed centreline (needed for sub-0.05 px accuracy).
     pub bias_correction: bool,
+    /// Clean-up by ridge contrast: a pixel is laser if it exceeds both its neighbours this many
+    /// pixels away (left and right, or above and below) by `binarise_dn`, so a step (one falling
+    /// side) never passes and no background model is needed; `None` = plain threshold.
+    pub ridge_px: Option<usize>,
+    /// Profile test: a point is a ridge point if the smaller of its two side falls (centre minus
+    /// the image 3 S beside the line, S the profile's sigma) is at least this fraction of the
+    /// larger; a chain with fewer than half ridge points is an edge and dropped (0 = no test).
+    pub min_side_ratio: f64,
+    /// Chains shorter than this are dropped before gap bridging, pixels.
+    pub min_piece_px: f64,
+    /// Per-frame work bound: at most this many pixels are filtered (the largest clean-up
+    /// components first); hitting it is reported in [`ExtractStats::work_capped`].
+    pub max_work_px: usize,
 }
 
 impl Default for ExtractParams {
@@ -196,6 +209,38 @@ impl ExtractParams {
             max_gap_px: 0.0,
             max_turn_deg: 40.0,
             bias_correction: true,
+            ridge_px: None,
+            min_side_ratio: 0.0,
+            min_piece_px: 0.0,
+            max_work_px: 4_000_000,
+        }
+    }
+
+    /// The rig family: the probe's own frames (dark ground, one bright line per region, the
+    /// regions from the calibration). The same as [`ExtractParams::for_width`].
+    pub fn rig(line_width_px: f64) -> Self {
+        Self::for_width(line_width_px)
+    }
+
+    /// The photograph family: any image of a laser line (uneven light, texture, printed
+    /// patterns, faint or broken stretches), 8-bit scale. Clean-up by ridge contrast (5 DN
+    /// above both sides), low hysteresis (4/12 DN), edges rejected by their one-sided profile,
+    /// pieces of 8 px kept for bridging gaps up to 12 line widths (min 24 px) along the line,
+    /// lines of 10 line widths (min 40 px) reported.
+    pub fn photo(line_width_px: f64) -> Self {
+        let w = line_width_px;
+        Self {
+            binarise_dn: 5.0,
+            min_area_px: 8,
+            low_contrast_dn: 4.0,
+            high_contrast_dn: 12.0,
+            min_length_px: (10.0 * w).max(40.0),
+            max_gap_px: (12.0 * w).max(24.0),
+            ridge_px: Some((0.75 * w).ceil() as usize + 1),
+            min_side_ratio: 0.35,
+            min_piece_px: 8.0,
+            max_work_px: 150_000,
+            ..Self::for_width(w)
         }
     }
 
@@ -263,6 +308,21 @@ impl ExtractParams {
             self.max_gap_px >= 0.0,
             ">= 0",
         )?;
+        check(
+            "min_side_ratio",
+            self.min_side_ratio,
+            (0.0..=1.0).contains(&self.min_side_ratio),
+            "0 <= ratio <= 1",
+        )?;
+        check(
+            "min_piece_px",
+            self.min_piece_px,
+            self.min_piece_px >= 0.0,
+            ">= 0",
+        )?;
+        if let Some(r) = self.ridge_px {
+            check("ridge_px", r as f64, (1..=64).contains(&r), "1..=64 px")?;
+        }
         Ok(())
     }
 
@@ -294,6 +354,23 @@ pub struct ExtractStats {
     pub candidates: usize,
     /// Components dropped by the area filter.
     pub dropped_components: usize,
+    /// Chains dropped by the profile test (edges: one falling side).
+    pub dropped_edges: usize,
+    /// Gaps bridged.
+    pub bridges: usize,
+    /// The work bound (`max_work_px`) was hit: the smallest clean-up components were left out.
+    pub work_capped: bool,
+}
+
+/// What a polyline is, beyond its points: its width and contrast along it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LineInfo {
+    /// Median estimated width (FWHM) of its points, pixels.
+    pub width_px: f64,
+    /// Mean contrast of its points above the image beside the line (3 S either side), DN.
+    pub contrast_dn: f64,
+    /// Fraction of its points whose profile has two falling sides (see `min_side_ratio`).
+    pub ridge_fraction: f64,
 }
 
 /// A reusable laser-line extractor: parameters, kernels and scratch buffers.
@@ -313,6 +390,12 @@ pub struct LineExtractor {
     bias: BiasScratch,
     /// Polylines not handed out, kept with their point buffers for the next lines.
     spare: Vec<Polyline>,
+    /// Profile sums of the lines being built, parallel to them.
+    acc: Vec<link::ProfileAcc>,
+    /// What each of the last lines is, parallel to them.
+    info: Vec<LineInfo>,
+    widths: Vec<f64>,
+    bridge: link::Bridger,
     stats: ExtractStats,
 }
 
@@ -335,6 +418,10 @@ impl LineExtractor {
             chains: Default::default(),
             bias: Default::default(),
             spare: Vec::new(),
+            acc: Vec::new(),
+            info: Vec::new(),
+            widths: Vec::new(),
+            bridge: Default::default(),
             stats: Default::default(),
         })
     }
@@ -342,6 +429,11 @@ impl LineExtractor {
     /// The parameters in use.
     pub fn params(&self) -> &ExtractParams {
         &self.params
+    }
+
+    /// Width, contrast and profile of each line of the last extraction, in the lines' order.
+    pub fn line_info(&self) -> &[LineInfo] {
+        &self.info
     }
 
     /// Timings and counts of the last call to [`LineExtractor::extract`].
@@ -375,6 +467,7 @@ impl LineExtractor {
     ) -> Result<(), ExtractError> {
         if let Err(e) = Self::check_inputs(img, region, background) {
             self.spare.append(lines);
+            self.info.clear();
             return Err(e);
         }
         let p = &self.params;
@@ -399,9 +492,15 @@ impl LineExtractor {
                 y0: region.y,
             }
         };
-        self.sparse.threshold(&src, region, p.binarise_dn as f32);
+        match p.ridge_px {
+            Some(d) => self
+                .sparse
+                .threshold_ridge(&src, region, p.binarise_dn as f32, d),
+            None => self.sparse.threshold(&src, region, p.binarise_dn as f32),
+        }
         let dil_r = p.dilate_px.unwrap_or(p.line_width_px.ceil() as usize + 1);
         let (_, dropped) = self.sparse.area_filter(dil_r, p.min_area_px);
+        let work_capped = self.sparse.cap_work(p.search_px, p.max_work_px);
         self.sparse.filter_set(p.search_px, region);
         let t1 = Instant::now();
         let low = p.contrast_to_strength(p.low_contrast_dn) as f32;
@@ -432,21 +531,28 @@ impl LineExtractor {
         let t3 = Instant::now();
         // Refine chain after chain into lines[kept], reusing the polylines already there
         // (last frame's) and then the spares; a rejected one is overwritten by the next chain.
+        // The length and profile filters run here, before any gap bridging.
+        let min_piece = p.min_piece_px.max(0.5 * p.min_length_px.min(4.0));
         let mut kept = 0;
+        let mut dropped_edges = 0;
+        self.acc.clear();
         for k in 0..self.chains.len() {
             let chain = self.chains.chain(k);
-            if chain.len() < 2 {
+            // Candidates sit about one per pixel of line: a chain of fewer than half the piece
+            // length cannot make a piece, and is not refined.
+            if chain.len() < 2 || (chain.len() as f64) < 0.8 * p.min_piece_px {
                 continue;
             }
             if kept == lines.len() {
                 lines.push(self.spare.pop().unwrap_or_default());
             }
             let pl = &mut lines[kept];
-            refine_chain(
+            let acc = refine_chain(
                 &src,
                 &self.cands,
                 &self.kernels,
                 p.bias_correction,
+                p.min_side_ratio,
                 chain,
                 region,
                 margin,
@@ -454,16 +560,24 @@ impl LineExtractor {
                 &mut self.bias,
                 &mut pl.points,
             );
-            if pl.points.len() >= 2 && pl.length_px() >= 0.5 * p.min_length_px.min(4.0) {
-                kept += 1;
+            if pl.points.len() < 2 || pl.length_px() < min_piece {
+                continue;
             }
+            if p.min_side_ratio > 0.0 && 2 * acc.ridge_n < acc.n {
+                dropped_edges += 1;
+                continue;
+            }
+            self.acc.push(acc);
+            kept += 1;
         }
         self.spare.extend(lines.drain(kept..));
         // Back to all-empty for the next call.
         for c in &self.cands {
             self.index[c.j as usize * rw + c.i as usize] = u32::MAX;
         }
-        link::bridge_gaps(lines, p.max_gap_px, &mut self.spare);
+        let bridges = self
+            .bridge
+            .bridge(lines, &mut self.acc, p.max_gap_px, &mut self.spare);
         // Drop the short ones in order (as `retain`), keeping their buffers.
         let mut i = 0;
         while i < lines.len() {
@@ -471,9 +585,30 @@ impl LineExtractor {
                 i += 1;
             } else {
                 self.spare.push(lines.remove(i));
+                self.acc.remove(i);
             }
         }
-        link::orient_and_sort(lines);
+        self.info.clear();
+        for (l, a) in lines.iter().zip(&self.acc) {
+            self.widths.clear();
+            self.widths
+                .extend(l.points.iter().map(|q| q.width_px).filter(|w| *w > 0.0));
+            let width_px = if self.widths.is_empty() {
+                0.0
+            } else {
+                let m = self.widths.len() / 2;
+                *self
+                    .widths
+                    .select_nth_unstable_by(m, |a, b| a.total_cmp(b))
+                    .1
+            };
+            self.info.push(LineInfo {
+                width_px,
+                contrast_dn: a.contrast_sum / a.n.max(1) as f64,
+                ridge_fraction: a.ridge_n as f64 / a.n.max(1) as f64,
+            });
+        }
+        link::orient_and_sort(lines, &mut self.info);
         let t4 = Instant::now();
         let us = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e6;
         self.stats = ExtractStats {
@@ -485,6 +620,9 @@ impl LineExtractor {
             filter_runs: self.sparse.filter.runs.len(),
             candidates: self.cands.len(),
             dropped_components: dropped,
+            dropped_edges,
+            bridges,
+            work_capped,
         };
         Ok(())
     }
@@ -520,20 +658,22 @@ struct BiasScratch {
 }
 
 /// Exact Newton refinement of each chain point, width, strength, curvature-bias correction;
-/// replaces `out`'s content with the image-coordinate points.
+/// replaces `out`'s content with the image-coordinate points. Returns the chain's profile
+/// sums (contrast, points with two falling sides by `side_ratio`).
 #[allow(clippy::too_many_arguments)]
 fn refine_chain<T: Sample>(
     src: &cleanup::Src<'_, '_, T>,
     cands: &[steger::Candidate],
     kernels: &steger::Kernels,
     bias_correction: bool,
+    side_ratio: f64,
     chain: &[u32],
     region: &Region,
     margin: usize,
     patch: &mut Vec<f32>,
     bias: &mut BiasScratch,
     out: &mut Vec<LinePoint>,
-) {
+) -> link::ProfileAcc {
     let sigma = kernels.sigma;
     let r = kernels.r;
     let (rw, rh) = (region.width, region.height);
@@ -549,6 +689,7 @@ fn refine_chain<T: Sample>(
         Some(patch[0] as f64)
     };
     out.clear();
+    let mut acc = link::ProfileAcc::default();
     for &ci in chain {
         let c = cands[ci as usize];
         let (mut px, mut py) = (c.x as f64, c.y as f64);
@@ -586,6 +727,21 @@ fn refine_chain<T: Sample>(
             (Some(a), None) | (None, Some(a)) => a,
             (None, None) => 0.0,
         };
+        if let Some(c) = sample(px, py, patch) {
+            // Two falling sides (a ridge), not one (an edge): the smaller fall at least
+            // `side_ratio` of the larger.
+            let falls = [b1.map(|v| c - v), b2.map(|v| c - v)];
+            let (lo, hi) = match falls {
+                [Some(a), Some(b)] => (a.min(b), a.max(b)),
+                [Some(a), None] | [None, Some(a)] => (a, a),
+                [None, None] => (0.0, 0.0),
+            };
+            acc.n += 1;
+            acc.contrast_sum += c - b;
+            if lo > 0.0 && lo >= side_ratio * hi {
+                acc.ridge_n += 1;
+            }
+        }
         let s2 = -(j[0] - b) / lambda - sigma * sigma;
         let width_px = if s2 > 0.0 {
             2.354_820_045 * s2.sqrt()
@@ -603,6 +759,7 @@ fn refine_chain<T: Sample>(
     if bias_correction {
         correct_curvature_bias(out, sigma, bias);
     }
+    acc
 }
 
 /// Curvature-bias correction. Smoothing a line of curvature kappa with a Gaussian of sigma
