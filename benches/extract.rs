@@ -5,9 +5,9 @@
 //! (benches/peer/extract_opencv.py) to target/extract-bench/.
 //! Run: cargo bench --bench extract
 
+mod common;
 #[path = "../tests/extract_support/mod.rs"]
 mod extract_support;
-mod common;
 
 use extract_support::{render_u8, Curve, Render};
 use std::time::Instant;
@@ -242,7 +242,9 @@ fn laser_real() {
         .filter(|n| n.ends_with(".png") || n.ends_with(".jpg"))
         .collect();
     names.sort();
-    println!("laser-real, `extract` workflow (auto channel and width, photo family), microseconds:");
+    println!(
+        "laser-real, `extract` workflow (auto channel and width, photo family), microseconds:"
+    );
     for name in names {
         let path = dir.join(&name);
         let img = common::or_exit(load_image(&path), "image");

@@ -219,7 +219,11 @@ pub fn extract_loaded(
         }
     }
     let [rx, ry, rw, rh] = opts.roi.unwrap_or([0, 0, w, h]);
-    if rw == 0 || rh == 0 || rx.checked_add(rw).is_none_or(|e| e > w) || ry.checked_add(rh).is_none_or(|e| e > h) {
+    if rw == 0
+        || rh == 0
+        || rx.checked_add(rw).is_none_or(|e| e > w)
+        || ry.checked_add(rh).is_none_or(|e| e > h)
+    {
         return Err(ExtractAppError::Roi {
             x: rx,
             y: ry,
@@ -264,15 +268,16 @@ pub fn extract_loaded(
     let view = ImageView::new(&plane, w, h, w).map_err(err)?;
     let region = Region::rect(rx, ry, rw, rh);
     let family = opts.family;
-    let run = |lw: f64| -> Result<(LineExtractor, Vec<crate::vision::line::Polyline>), ExtractAppError> {
-        let params = match family {
-            Family::Photo => ExtractParams::photo(lw),
-            Family::Rig => ExtractParams::rig(lw),
+    let run =
+        |lw: f64| -> Result<(LineExtractor, Vec<crate::vision::line::Polyline>), ExtractAppError> {
+            let params = match family {
+                Family::Photo => ExtractParams::photo(lw),
+                Family::Rig => ExtractParams::rig(lw),
+            };
+            let mut ex = LineExtractor::new(params).map_err(err)?;
+            let lines = ex.extract(&view, &region, None).map_err(err)?;
+            Ok((ex, lines))
         };
-        let mut ex = LineExtractor::new(params).map_err(err)?;
-        let lines = ex.extract(&view, &region, None).map_err(err)?;
-        Ok((ex, lines))
-    };
     let (ex, lines) = run(line_width_px)?;
     let extract = t0.elapsed().as_secs_f64() * 1e6;
     let lines = lines
@@ -316,7 +321,9 @@ pub fn channel_plane(rgb: &RgbImage, c: Channel) -> Vec<u8> {
         Channel::G => px.map(|p| p[1]).collect(),
         Channel::B => px.map(|p| p[2]).collect(),
         Channel::Luma => px
-            .map(|p| ((299 * p[0] as u32 + 587 * p[1] as u32 + 114 * p[2] as u32 + 500) / 1000) as u8)
+            .map(|p| {
+                ((299 * p[0] as u32 + 587 * p[1] as u32 + 114 * p[2] as u32 + 500) / 1000) as u8
+            })
             .collect(),
     }
 }
@@ -357,13 +364,23 @@ fn ridge_survey(rgb: &RgbImage, c: usize, roi: [usize; 4], peaks: bool) -> Surve
         for y in (y0..y0 + rh).step_by(SURVEY_STEP) {
             for x in x0 + d..x0 + rw - d {
                 let v = at(x, y);
-                f(x, y, (v - at(x - d, y)).min(v - at(x + d, y)).clamp(0, 255) as u8, true);
+                f(
+                    x,
+                    y,
+                    (v - at(x - d, y)).min(v - at(x + d, y)).clamp(0, 255) as u8,
+                    true,
+                );
             }
         }
         for x in (x0..x0 + rw).step_by(SURVEY_STEP) {
             for y in y0 + d..y0 + rh - d {
                 let v = at(x, y);
-                f(x, y, (v - at(x, y - d)).min(v - at(x, y + d)).clamp(0, 255) as u8, false);
+                f(
+                    x,
+                    y,
+                    (v - at(x, y - d)).min(v - at(x, y + d)).clamp(0, 255) as u8,
+                    false,
+                );
             }
         }
     };
@@ -541,7 +558,12 @@ pub fn write_overlay(
             let steps = ((b[0] - a[0]).abs().max((b[1] - a[1]).abs()).ceil() as usize).max(1);
             for s in 0..=steps {
                 let f = s as f64 / steps as f64;
-                put(&mut o, a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), c);
+                put(
+                    &mut o,
+                    a[0] + f * (b[0] - a[0]),
+                    a[1] + f * (b[1] - a[1]),
+                    c,
+                );
             }
         }
         if let Some(p) = l.points.first() {
@@ -552,11 +574,14 @@ pub fn write_overlay(
         }
     }
     let mut bytes = Vec::new();
-    o.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .map_err(|e| ExtractAppError::OverlayWrite {
-            path: out.to_path_buf(),
-            reason: e.to_string(),
-        })?;
+    o.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| ExtractAppError::OverlayWrite {
+        path: out.to_path_buf(),
+        reason: e.to_string(),
+    })?;
     crate::base::write_atomic(out, &bytes).map_err(|e| ExtractAppError::OverlayWrite {
         path: out.to_path_buf(),
         reason: e.to_string(),

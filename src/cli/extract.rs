@@ -42,7 +42,10 @@ fn parse_roi(s: &str) -> anyhow::Result<[usize; 4]> {
         .with_context(|| format!("--roi {s:?}: expected X,Y,W,H in whole pixels"))?;
     match v.as_slice() {
         [x, y, w, h] => Ok([*x, *y, *w, *h]),
-        _ => bail!("--roi {s:?}: expected four numbers X,Y,W,H, got {}", v.len()),
+        _ => bail!(
+            "--roi {s:?}: expected four numbers X,Y,W,H, got {}",
+            v.len()
+        ),
     }
 }
 

@@ -457,7 +457,8 @@ impl Sparse {
                 self.comp.push((a, k as u32));
             }
         }
-        self.comp.sort_unstable_by(|x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)));
+        self.comp
+            .sort_unstable_by(|x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)));
         let mut used = 0usize;
         for &(a, root) in &self.comp {
             if used + a as usize <= max_px {

@@ -284,10 +284,7 @@ impl Bridger {
                 let p = &l.points;
                 let q = if start { p[0] } else { p[p.len() - 1] };
                 self.ends.push(End {
-                    cell: (
-                        (q.u / cell).floor() as i32,
-                        (q.v / cell).floor() as i32,
-                    ),
+                    cell: ((q.u / cell).floor() as i32, (q.v / cell).floor() as i32),
                     u: q.u,
                     v: q.v,
                     t: tangent_at_end(p, start),
@@ -356,7 +353,10 @@ impl Bridger {
             if self.link[ea as usize] != u32::MAX || self.link[eb as usize] != u32::MAX {
                 continue;
             }
-            let (ra, rb) = (find(&mut self.parent, ea / 2), find(&mut self.parent, eb / 2));
+            let (ra, rb) = (
+                find(&mut self.parent, ea / 2),
+                find(&mut self.parent, eb / 2),
+            );
             if ra == rb {
                 continue;
             }

@@ -181,6 +181,9 @@ pub struct ExtractParams {
     pub min_side_ratio: f64,
     /// Chains shorter than this are dropped before gap bridging, pixels.
     pub min_piece_px: f64,
+    /// Lines whose median width lies outside [w / ratio, w * ratio] (w = `line_width_px`) are
+    /// dropped: a ridge much wider or narrower than the laser is something else (0 = no test).
+    pub max_width_ratio: f64,
     /// Per-frame work bound: at most this many pixels are filtered (the largest clean-up
     /// components first); hitting it is reported in [`ExtractStats::work_capped`].
     pub max_work_px: usize,
@@ -212,6 +215,7 @@ impl ExtractParams {
             ridge_px: None,
             min_side_ratio: 0.0,
             min_piece_px: 0.0,
+            max_width_ratio: 0.0,
             max_work_px: 4_000_000,
         }
     }
@@ -226,7 +230,8 @@ impl ExtractParams {
     /// patterns, faint or broken stretches), 8-bit scale. Clean-up by ridge contrast (5 DN
     /// above both sides), low hysteresis (4/12 DN), edges rejected by their one-sided profile,
     /// pieces of 8 px kept for bridging gaps up to 12 line widths (min 24 px) along the line,
-    /// lines of 10 line widths (min 40 px) reported.
+    /// lines of 10 line widths (min 40 px) and of 1/1.8 to 1.8 times the line width reported;
+    /// at most 50 000 filtered pixels per pixel of line width (min 150 000) per frame.
     pub fn photo(line_width_px: f64) -> Self {
         let w = line_width_px;
         Self {
@@ -239,7 +244,8 @@ impl ExtractParams {
             ridge_px: Some((0.75 * w).ceil() as usize + 1),
             min_side_ratio: 0.35,
             min_piece_px: 8.0,
-            max_work_px: 150_000,
+            max_width_ratio: 1.8,
+            max_work_px: (50_000.0 * w.max(3.0)) as usize,
             ..Self::for_width(w)
         }
     }
@@ -315,6 +321,12 @@ impl ExtractParams {
             "0 <= ratio <= 1",
         )?;
         check(
+            "max_width_ratio",
+            self.max_width_ratio,
+            self.max_width_ratio == 0.0 || self.max_width_ratio >= 1.0,
+            "0 (off) or >= 1",
+        )?;
+        check(
             "min_piece_px",
             self.min_piece_px,
             self.min_piece_px >= 0.0,
@@ -356,6 +368,8 @@ pub struct ExtractStats {
     pub dropped_components: usize,
     /// Chains dropped by the profile test (edges: one falling side).
     pub dropped_edges: usize,
+    /// Lines dropped for their width (see `max_width_ratio`).
+    pub dropped_width: usize,
     /// Gaps bridged.
     pub bridges: usize,
     /// The work bound (`max_work_px`) was hit: the smallest clean-up components were left out.
@@ -578,18 +592,22 @@ impl LineExtractor {
         let bridges = self
             .bridge
             .bridge(lines, &mut self.acc, p.max_gap_px, &mut self.spare);
-        // Drop the short ones in order (as `retain`), keeping their buffers.
+        // Drop the short ones and those of the wrong width in order (as `retain`), keeping
+        // their buffers.
+        self.info.clear();
+        let (w_lo, w_hi) = if p.max_width_ratio > 0.0 {
+            (
+                p.line_width_px / p.max_width_ratio,
+                p.line_width_px * p.max_width_ratio,
+            )
+        } else {
+            (0.0, f64::INFINITY)
+        };
+        let mut dropped_width = 0;
         let mut i = 0;
         while i < lines.len() {
-            if lines[i].length_px() >= p.min_length_px {
-                i += 1;
-            } else {
-                self.spare.push(lines.remove(i));
-                self.acc.remove(i);
-            }
-        }
-        self.info.clear();
-        for (l, a) in lines.iter().zip(&self.acc) {
+            let l = &lines[i];
+            let a = self.acc[i];
             self.widths.clear();
             self.widths
                 .extend(l.points.iter().map(|q| q.width_px).filter(|w| *w > 0.0));
@@ -602,11 +620,20 @@ impl LineExtractor {
                     .select_nth_unstable_by(m, |a, b| a.total_cmp(b))
                     .1
             };
-            self.info.push(LineInfo {
-                width_px,
-                contrast_dn: a.contrast_sum / a.n.max(1) as f64,
-                ridge_fraction: a.ridge_n as f64 / a.n.max(1) as f64,
-            });
+            let long = l.length_px() >= p.min_length_px;
+            let width_ok = (w_lo..=w_hi).contains(&width_px);
+            if long && width_ok {
+                self.info.push(LineInfo {
+                    width_px,
+                    contrast_dn: a.contrast_sum / a.n.max(1) as f64,
+                    ridge_fraction: a.ridge_n as f64 / a.n.max(1) as f64,
+                });
+                i += 1;
+            } else {
+                dropped_width += (long && !width_ok) as usize;
+                self.spare.push(lines.remove(i));
+                self.acc.remove(i);
+            }
         }
         link::orient_and_sort(lines, &mut self.info);
         let t4 = Instant::now();
@@ -621,6 +648,7 @@ impl LineExtractor {
             candidates: self.cands.len(),
             dropped_components: dropped,
             dropped_edges,
+            dropped_width,
             bridges,
             work_capped,
         };
