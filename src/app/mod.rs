@@ -6,6 +6,7 @@ pub mod cameras;
 pub mod demo;
 pub mod design;
 pub mod error;
+pub mod extract;
 pub mod faces;
 pub mod frame_report;
 pub mod laser;
