@@ -283,7 +283,7 @@ fn run_and_record_json_read_back_into_the_app_types() {
         .map(|l| serde_json::from_str(l).expect("a RunFrame per line"))
         .collect();
     assert_eq!(frames.len(), 1);
-    assert_eq!(frames[0].format_version, 1);
+    assert_eq!(frames[0].format_version(), 1);
     assert!(matches!(&frames[0].result, RunFrameResult::Measured(r) if r.pitch_mm.is_some()));
 
     let src = tmp.path().join("src");
@@ -317,10 +317,10 @@ fn run_and_record_json_read_back_into_the_app_types() {
 #[test]
 fn dark_frames_and_laser_replies_keep_their_json_shape() {
     let dark = RunFrame {
-        format_version: 1,
         laser: LaserState::Off,
         latency_us: 12.5,
         result: RunFrameResult::Background {
+            format_version: 1,
             frame: 3,
             background: true,
         },

@@ -277,15 +277,37 @@ pub struct FrameReport {
     /// Replay with `--truth`: measured minus true value of each element.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<Elements>,
-    /// `run`: the laser state of the frame (`on`, `off`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub laser: Option<String>,
 }
 
 /// The result of `measure` (one frame).
 pub type MeasureReport = FrameReport;
 
 impl FrameReport {
+    /// The one-line text of the result, then a line per failed face.
+    pub fn text(&self) -> String {
+        let mut s = match (self.elements(), self.lead_error_per_inch_mm) {
+            (Some(e), Some(lead)) => format!(
+                "frame {}: pitch {:.4} mm (lead error {:+.4} mm/in, {} teeth), height {:.4} mm, taper {:.2} mm/m: {} ({:.0} us)",
+                self.frame,
+                e.pitch_mm,
+                lead,
+                self.teeth,
+                e.thread_height_mm,
+                e.taper_mm_per_m,
+                self.verdict,
+                self.timing_us.total
+            ),
+            _ => format!("frame {}: no section measured", self.frame),
+        };
+        for f in &self.failures {
+            s.push_str(&format!(
+                "\n  face {} failed at {:?}: {}",
+                f.face, f.stage, f.reason
+            ));
+        }
+        s
+    }
+
     /// The report of a frame's pipeline result; `decode_us` is the time taken to read it.
     pub fn new(frame: u64, res: &FrameResult, decode_us: f64) -> FrameReport {
         let t = &res.timing;
@@ -319,7 +341,6 @@ impl FrameReport {
             },
             background_frame: None,
             error: None,
-            laser: None,
         }
     }
 

@@ -8,7 +8,6 @@ pub mod design;
 pub mod error;
 pub mod extract;
 pub mod faces;
-pub mod frame_report;
 pub mod laser;
 pub mod measure;
 pub mod output;

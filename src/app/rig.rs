@@ -4,8 +4,8 @@
 //! requested. Also the camera list.
 
 use crate::acquire::{AcqEvent, AcquireConfig, FramePath, Processed, StatsReport, TriggerHook};
-use crate::app::frame_report::FrameReport;
 use crate::app::laser::{EmulatorWiring, LaserSession, LaserSessionError, EMULATOR_PORT};
+use crate::app::measure::FrameReport;
 use crate::app::output::OUTPUT_FORMAT_VERSION;
 use crate::app::processor::{MeasureProcessor, Measured};
 use crate::base::LaserState;
@@ -183,6 +183,8 @@ pub struct RunOptions {
 pub enum RunFrameResult {
     /// A laser-off frame, now the background subtracted from the frames after it.
     Background {
+        /// Output format version.
+        format_version: u32,
         /// Frame sequence number.
         frame: u64,
         /// Always true.
@@ -195,8 +197,6 @@ pub enum RunFrameResult {
 /// One frame of the rig loop (one JSON line of `run --json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunFrame {
-    /// Output format version.
-    pub format_version: u32,
     /// The laser during the exposure.
     pub laser: LaserState,
     /// Host latency from frame receipt to result, µs.
@@ -207,6 +207,14 @@ pub struct RunFrame {
 }
 
 impl RunFrame {
+    /// Output format version of the line.
+    pub fn format_version(&self) -> u32 {
+        match &self.result {
+            RunFrameResult::Background { format_version, .. } => *format_version,
+            RunFrameResult::Measured(r) => r.format_version,
+        }
+    }
+
     /// Frame sequence number.
     pub fn frame(&self) -> u64 {
         match &self.result {
@@ -519,6 +527,7 @@ pub fn run(
             Measured::Background(Ok(())) => {
                 stats.backgrounds += 1;
                 RunFrameResult::Background {
+                    format_version: OUTPUT_FORMAT_VERSION,
                     frame: r.meta.seq,
                     background: true,
                 }
@@ -533,7 +542,6 @@ pub fn run(
             }
         };
         let f = RunFrame {
-            format_version: OUTPUT_FORMAT_VERSION,
             laser: r.meta.laser,
             latency_us,
             result,

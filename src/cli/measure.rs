@@ -2,7 +2,7 @@
 //! `app::measure` and `app::replay`.
 
 use super::progress::Progress;
-use crate::app::measure::{self, FrameReport, MeasureOptions, Pipeline, Setup};
+use crate::app::measure::{self, MeasureOptions, Pipeline, Setup};
 use crate::app::output::Elements;
 use crate::app::replay::{self, ReplayFrame, ReplayOptions, ReplaySummary};
 use clap::Args;
@@ -82,31 +82,6 @@ pub struct ReplayArgs {
     pub no_background: bool,
 }
 
-/// Text of a frame report: one line, then a line per failed face.
-pub fn report_text(r: &FrameReport) -> String {
-    let mut s = match (r.elements(), r.lead_error_per_inch_mm) {
-        (Some(e), Some(lead)) => format!(
-            "frame {}: pitch {:.4} mm (lead error {:+.4} mm/in, {} teeth), height {:.4} mm, taper {:.2} mm/m: {} ({:.0} us)",
-            r.frame,
-            e.pitch_mm,
-            lead,
-            r.teeth,
-            e.thread_height_mm,
-            e.taper_mm_per_m,
-            r.verdict,
-            r.timing_us.total
-        ),
-        _ => format!("frame {}: no section measured", r.frame),
-    };
-    for f in &r.failures {
-        s.push_str(&format!(
-            "\n  face {} failed at {:?}: {}",
-            f.face, f.stage, f.reason
-        ));
-    }
-    s
-}
-
 /// Runs `measure`.
 pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
     let opts = MeasureOptions {
@@ -119,7 +94,7 @@ pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
-        println!("{}", report_text(&r));
+        println!("{}", r.text());
         if let Some(m) = &r.margins {
             print_margins(m);
         }
@@ -157,7 +132,7 @@ fn frame_line(f: &ReplayFrame, json: bool) -> anyhow::Result<String> {
     }
     Ok(match f {
         ReplayFrame::Measured(r) => {
-            let mut s = report_text(r);
+            let mut s = r.text();
             if let Some(e) = &r.error {
                 s.push_str(&format!("\n  {}", error_text(e)));
             }
