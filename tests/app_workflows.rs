@@ -264,6 +264,10 @@ fn design_report_and_sweep_of_the_reference_rig() {
     let v: serde_json::Value = serde_json::to_value(&r).expect("json");
     assert_eq!(v["baseline_mm"]["agrees"], false);
     assert_eq!(v["inputs"]["beta_deg"], 52.0);
+    // The report reads back as the same value (the store and the station read this type).
+    let text = serde_json::to_string(&r).expect("json");
+    let back: design::DesignReport = serde_json::from_str(&text).expect("design report back");
+    assert_eq!(back, r);
     let bad = DesignOptions {
         set: vec![("zeta".into(), 3.0)],
         ..opts.clone()
@@ -336,6 +340,9 @@ fn faces_from_a_one_frame_ring_capture() {
     assert!(r.points_used > 100, "{}", r.points_used);
     assert!(r.residual_rms_mm <= r.start_residual_rms_mm, "{r:?}");
     assert!(out.is_file());
+    let text = serde_json::to_string(&r).expect("json");
+    let back: faces::FacesReport = serde_json::from_str(&text).expect("faces report back");
+    assert_eq!(back, r);
     let e = faces::solve(&opts).expect_err("exists");
     assert!(e.to_string().contains("--force"), "{e}");
 }

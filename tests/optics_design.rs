@@ -269,3 +269,39 @@ fn optimize_writes_a_valid_rig_and_never_overwrites() {
     assert!(String::from_utf8_lossy(&second.stderr).contains("refusing to overwrite"));
     assert!(run(true).status.success());
 }
+
+#[test]
+fn a_closed_stdout_ends_the_command_quietly() {
+    // `threadgauge design sweep ... | head -1`: the reader goes away after the first line.
+    use std::io::{BufRead, BufReader};
+    let mut child = bin()
+        .args([
+            "design",
+            "sweep",
+            "--rig",
+            &rig("reference.toml"),
+            "--param",
+            "beta",
+            "--from",
+            "40",
+            "--to",
+            "60",
+            "--steps",
+            "4000",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run threadgauge");
+    let stdout = child.stdout.take().expect("piped stdout");
+    let mut first = String::new();
+    BufReader::new(stdout)
+        .read_line(&mut first)
+        .expect("first line");
+    assert!(first.contains("beta"), "CSV header: {first}");
+    // The reader (and with it the pipe's read end) is dropped here.
+    let out = child.wait_with_output().expect("wait");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(out.status.success(), "{:?}: {err}", out.status);
+}

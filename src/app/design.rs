@@ -46,7 +46,7 @@ impl DesignOptions {
 }
 
 /// One imaging parameter: the paper's closed form against the ray trace.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct QuantityReport {
     /// snake_case key with unit suffix (the field name in [`DesignReport`]).
     #[serde(skip)]
@@ -66,7 +66,7 @@ pub struct QuantityReport {
     /// Whether the printed form agrees with the ray trace within [`AGREE_REL`].
     pub agrees: bool,
     /// Why it disagrees (empty when it agrees).
-    #[serde(skip_serializing_if = "String::is_empty")]
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub note: String,
 }
 
@@ -114,7 +114,7 @@ pub struct FaceView {
 }
 
 /// The result of `design` (no subcommand).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DesignReport {
     /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
     pub format_version: u32,
@@ -123,7 +123,11 @@ pub struct DesignReport {
     /// The structural parameters evaluated.
     pub inputs: DesignInput,
     /// Every imaging parameter, one field per key (`baseline_mm`, `fov_m_mm`, ...).
-    #[serde(flatten, serialize_with = "quantity_map")]
+    #[serde(
+        flatten,
+        serialize_with = "quantity_map",
+        deserialize_with = "quantity_list"
+    )]
     pub quantities: Vec<QuantityReport>,
     /// Centre of the right virtual camera, mm.
     pub virtual_camera_right_center_mm: [f64; 3],
@@ -137,6 +141,29 @@ pub struct DesignReport {
 
 fn quantity_map<S: serde::Serializer>(qs: &[QuantityReport], s: S) -> Result<S::Ok, S::Error> {
     s.collect_map(qs.iter().map(|q| (q.key.as_str(), q)))
+}
+
+/// The quantities back from their map (each key into its report), in the map's order.
+fn quantity_list<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<QuantityReport>, D::Error> {
+    struct Quantities;
+    impl<'de> serde::de::Visitor<'de> for Quantities {
+        type Value = Vec<QuantityReport>;
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("imaging quantities keyed by name")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(
+            self,
+            mut m: A,
+        ) -> Result<Self::Value, A::Error> {
+            let mut out = Vec::new();
+            while let Some((key, mut q)) = m.next_entry::<String, QuantityReport>()? {
+                q.key = key;
+                out.push(q);
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_map(Quantities)
 }
 
 /// Evaluates the design: every imaging parameter and what each face sees.

@@ -6,7 +6,7 @@ use crate::app::output::format_version;
 use crate::app::ring::solve_capture;
 use crate::base::Calibration;
 use crate::calib::faces::{FaceResult, FaceSolveOptions, RingPoseResult};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 /// Options of `calib faces`.
@@ -31,7 +31,7 @@ pub struct FacesOptions {
 }
 
 /// The result of `calib faces`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FacesReport {
     /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
     pub format_version: u32,

@@ -116,7 +116,7 @@ pub struct RingObservation {
 }
 
 /// One face's result.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FaceResult {
     /// The face plane in the stereo frame.
     pub plane: Plane,
@@ -136,7 +136,7 @@ pub struct FaceResult {
 }
 
 /// The ring axis found in one frame, probe frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RingPoseResult {
     /// Frame sequence number.
     pub seq: u64,

@@ -179,50 +179,64 @@ fn solve_request(a: &SolveArgs) -> anyhow::Result<SolveRequest> {
 fn run_solve(a: SolveArgs) -> anyhow::Result<()> {
     let rep = app_calib::solve(&solve_request(&a)?)?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&rep)?);
+        outln!("{}", serde_json::to_string_pretty(&rep)?);
         return Ok(());
     }
     match &rep {
         CalibSolveReport::Camera(c) => {
-            println!(
+            outln!(
                 "camera calibration from {} of {} images ({:?})",
-                c.images_used, c.images_total, c.target
+                c.images_used,
+                c.images_total,
+                c.target
             );
-            println!(
+            outln!(
                 "  fx {:.3} fy {:.3} cx {:.3} cy {:.3} skew {:.4}",
-                c.fx, c.fy, c.cx, c.cy, c.skew
+                c.fx,
+                c.fy,
+                c.cx,
+                c.cy,
+                c.skew
             );
-            println!("  dist [k1 k2 p1 p2 k3] {:?}", c.dist);
-            println!("  std  {:?}", c.std_devs_in_order());
-            println!(
+            outln!("  dist [k1 k2 p1 p2 k3] {:?}", c.dist);
+            outln!("  std  {:?}", c.std_devs_in_order());
+            outln!(
                 "  rms {:.4} px; outlier images: {:?}",
-                c.rms_px, c.outlier_images
+                c.rms_px,
+                c.outlier_images
             );
             for r in &c.rejected {
-                println!("  rejected {}: {}", r.image, r.reason);
+                outln!("  rejected {}: {}", r.image, r.reason);
             }
-            println!("wrote {}", c.out.display());
+            outln!("wrote {}", c.out.display());
         }
         CalibSolveReport::Stereo(st) => {
-            println!("stereo calibration from {} views", st.images_used);
+            outln!("stereo calibration from {} views", st.images_used);
             for (n, k) in [("left ", st.left), ("right", st.right)] {
-                println!(
+                outln!(
                     "  {n} fx {:.3} fy {:.3} cx {:.3} cy {:.3} dist {:?}",
-                    k.fx, k.fy, k.cx, k.cy, k.dist
+                    k.fx,
+                    k.fy,
+                    k.cx,
+                    k.cy,
+                    k.dist
                 );
             }
-            println!(
+            outln!(
                 "  R (rotation vector, rad) {:?}  T (mm) {:?}",
-                st.rotation_vector, st.translation
+                st.rotation_vector,
+                st.translation
             );
-            println!(
+            outln!(
                 "  baseline {:.4} mm; rms {:.4} px; outlier views: {:?}",
-                st.baseline, st.rms_px, st.outlier_images
+                st.baseline,
+                st.rms_px,
+                st.outlier_images
             );
             for r in &st.rejected {
-                println!("  rejected {}: {}", r.image, r.reason);
+                outln!("  rejected {}: {}", r.image, r.reason);
             }
-            println!("wrote {}", st.out.display());
+            outln!("wrote {}", st.out.display());
         }
     }
     Ok(())
@@ -236,19 +250,21 @@ fn run_verify(a: VerifyArgs) -> anyhow::Result<()> {
         plot: a.plot.clone(),
     })?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&rep)?);
+        outln!("{}", serde_json::to_string_pretty(&rep)?);
     } else {
-        println!(
+        outln!(
             "dot-target check of {} on {} images: {} distances",
             rep.calib.display(),
             rep.images_used.len(),
             rep.distances
         );
-        println!(
+        outln!(
             "  max {:.2} um, mean {:.2} um, rms {:.2} um",
-            rep.max_error_um, rep.mean_error_um, rep.rms_error_um
+            rep.max_error_um,
+            rep.mean_error_um,
+            rep.rms_error_um
         );
-        println!("  histogram: {}", rep.histogram.display());
+        outln!("  histogram: {}", rep.histogram.display());
     }
     Ok(())
 }
@@ -312,7 +328,7 @@ fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
 
 fn print_capture(rep: &CaptureReport, json: bool, live: bool) -> anyhow::Result<()> {
     if json {
-        println!("{}", serde_json::to_string(rep)?);
+        outln!("{}", serde_json::to_string(rep)?);
         return Ok(());
     }
     if live {
@@ -321,7 +337,7 @@ fn print_capture(rep: &CaptureReport, json: bool, live: bool) -> anyhow::Result<
             eprintln!("{l}");
         }
     }
-    println!(
+    outln!(
         "{}: target found in {} of {} frames, {} views kept in {}{}",
         rep.ended_by,
         rep.target_found,

@@ -50,10 +50,10 @@ pub fn run(a: FacesArgs) -> anyhow::Result<()> {
         force: a.force,
     })?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        outln!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(());
     }
-    println!(
+    outln!(
         "setting ring D={:.3} mm: {} frames, {} points ({} rejected), residual RMS {:.2} um \
          (design faces {:.2} um)",
         s.diameter_mm,
@@ -64,7 +64,7 @@ pub fn run(a: FacesArgs) -> anyhow::Result<()> {
         s.start_residual_rms_mm * 1e3
     );
     for (k, f) in s.faces.iter().enumerate() {
-        println!(
+        outln!(
             "face {k}: normal moved {:.4} deg, offset {:+.4} mm; sigma tilt {:.4}/{:.4} deg, \
              offset {:.4} mm (x prior: {:.2} {:.2} {:.2}); rms {:.2} um over {} points",
             f.angle_change_deg,
@@ -79,11 +79,12 @@ pub fn run(a: FacesArgs) -> anyhow::Result<()> {
             f.points
         );
     }
-    println!(
+    outln!(
         "observability: {} of 12 face directions not determined by the ring data, {} held \
          mainly by the design prior",
-        s.unobservable_directions, s.prior_dominated_directions
+        s.unobservable_directions,
+        s.prior_dominated_directions
     );
-    println!("wrote {}", s.out);
+    outln!("wrote {}", s.out);
     Ok(())
 }

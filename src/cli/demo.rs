@@ -28,56 +28,61 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         seed: args.seed,
     };
     if !args.json {
-        println!("threadgauge demo: rendering one frame of the reference probe in a 2-7/8 in API 10-round box");
+        outln!("threadgauge demo: rendering one frame of the reference probe in a 2-7/8 in API 10-round box");
     }
     let spinner = Progress::spinner("rendering and measuring", args.json);
     let r = demo::run(&opts)?;
     spinner.finish();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        outln!("{}", serde_json::to_string_pretty(&r)?);
     } else {
-        print_text(&r);
+        print_text(&r)?;
     }
     Ok(())
 }
 
-fn print_text(r: &DemoReport) {
-    println!("rendered in {:.1} s; wrote:", r.render_s);
-    println!(
+fn print_text(r: &DemoReport) -> std::io::Result<()> {
+    outln!("rendered in {:.1} s; wrote:", r.render_s);
+    outln!(
         "  {}  the rig (camera, mirrors, prism, laser, placement)",
         r.rig_file
     );
-    println!(
+    outln!(
         "  {}/manifest.json  frames, camera settings, laser state",
         r.capture
     );
-    println!(
+    outln!(
         "  {}  the camera frame: 4 laser tooth profiles per sensor half",
         r.frame_file
     );
-    println!(
+    outln!(
         "  {}/truth.json  true pitch, height, taper, 3D profiles and image centrelines",
         r.capture
     );
-    println!(
+    outln!(
         "  {}/calib.json  the exact calibration of this rig",
         r.capture
     );
     let t = &r.truth;
-    println!(
+    outln!(
         "truth: pitch {:.4} mm, thread height {:.4} mm, taper {:.2} mm/m",
-        t.pitch_mm, t.thread_height_mm, t.taper_mm_per_m
+        t.pitch_mm,
+        t.thread_height_mm,
+        t.taper_mm_per_m
     );
     let m = &r.measured;
     match m.elements() {
         Some(e) => {
-            println!(
+            outln!(
                 "measured from the frame ({:.1} ms):",
                 m.timing_us.total / 1000.0
             );
-            println!(
+            outln!(
                 "  {:<14} {:>10} {:>10} {:>10}",
-                "", "measured", "truth", "error"
+                "",
+                "measured",
+                "truth",
+                "error"
             );
             for (name, m, tr, unit) in [
                 ("pitch", e.pitch_mm, t.pitch_mm, "mm"),
@@ -89,27 +94,28 @@ fn print_text(r: &DemoReport) {
                 ),
                 ("taper", e.taper_mm_per_m, t.taper_mm_per_m, "mm/m"),
             ] {
-                println!("  {name:<14} {m:>10.4} {tr:>10.4} {:>+10.4} {unit}", m - tr);
+                outln!("  {name:<14} {m:>10.4} {tr:>10.4} {:>+10.4} {unit}", m - tr);
             }
-            println!(
+            outln!(
                 "  verdict: {} (lead error {:+.4} mm/in, {} teeth)",
                 m.verdict,
                 m.lead_error_per_inch_mm.unwrap_or(f64::NAN),
                 m.teeth
             );
         }
-        None => println!("the frame could not be measured"),
+        None => outln!("the frame could not be measured"),
     }
     for f in &m.failures {
-        println!("  face {} failed at {:?}: {}", f.face, f.stage, f.reason);
+        outln!("  face {} failed at {:?}: {}", f.face, f.stage, f.reason);
     }
-    println!(
+    outln!(
         "measure it yourself:  threadgauge replay {} --truth",
         r.capture
     );
-    println!(
+    outln!(
         "look at the frame with any image viewer, e.g.  xdg-open {}",
         r.frame_file
     );
-    println!("render your own:  threadgauge simulate --rig {} --thread api-8rd --frames 8 --rotate-deg-per-frame 5 --out DIR", r.rig_file);
+    outln!("render your own:  threadgauge simulate --rig {} --thread api-8rd --frames 8 --rotate-deg-per-frame 5 --out DIR", r.rig_file);
+    Ok(())
 }

@@ -113,9 +113,9 @@ pub fn run(args: DesignArgs) -> anyhow::Result<()> {
         None => {
             let r = design::report(&opts)?;
             if args.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                outln!("{}", serde_json::to_string_pretty(&r)?);
             } else {
-                print_design(&r);
+                print_design(&r)?;
             }
         }
         Some(DesignAction::Sweep(s)) => {
@@ -127,9 +127,9 @@ pub fn run(args: DesignArgs) -> anyhow::Result<()> {
             };
             let r = design::sweep(&opts, &sweep)?;
             if args.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                outln!("{}", serde_json::to_string_pretty(&r)?);
             } else {
-                print_sweep_csv(&r);
+                print_sweep_csv(&r)?;
             }
         }
         Some(DesignAction::Optimize(o)) => {
@@ -142,30 +142,34 @@ pub fn run(args: DesignArgs) -> anyhow::Result<()> {
             };
             let r = design::optimize_rig(&opts, &oo)?;
             if args.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                outln!("{}", serde_json::to_string_pretty(&r)?);
             } else {
-                println!("{}", r.summary);
-                println!("wrote {}", r.out);
+                outln!("{}", r.summary);
+                outln!("wrote {}", r.out);
             }
         }
     }
     Ok(())
 }
 
-fn print_design(r: &DesignReport) {
+fn print_design(r: &DesignReport) -> std::io::Result<()> {
     let inp = &r.inputs;
-    println!(
+    outln!(
         "rig `{}`: alpha {} beta {} d {} L {} | Sx {:.3} Sy {:.3} f {} | l {} h {} gamma {} theta {} | R {} delta {:.3}",
         r.rig, inp.alpha_deg, inp.beta_deg, inp.d_mm, inp.l_mm, inp.sx_mm, inp.sy_mm, inp.f_mm,
         inp.base_mm, inp.h_mm, inp.gamma_deg, inp.theta_deg, inp.r_mm, inp.delta_deg
     );
-    println!(
+    outln!(
         "{:<16} {:<34} {:>14} {:>14} {:>12}  note",
-        "symbol", "key", "closed form", "ray traced", "difference"
+        "symbol",
+        "key",
+        "closed form",
+        "ray traced",
+        "difference"
     );
     let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.6}"));
     for q in &r.quantities {
-        println!(
+        outln!(
             "{:<16} {:<34} {:>14} {:>14} {:>12}  {}",
             format!("{} [{}]", q.symbol, q.unit),
             q.key,
@@ -177,14 +181,14 @@ fn print_design(r: &DesignReport) {
     }
     for v in &r.face_views {
         match (v.z_mm, v.teeth_10tpi) {
-            (Some([z0, z1]), Some(teeth)) => println!(
+            (Some([z0, z1]), Some(teeth)) => outln!(
                 "face {}: lit line on a {:.1} mm bore seen by both views for z = {z0:.2}..{z1:.2} mm: {:.2} mm = {:.1} teeth of 10 TPI (rig optics with distortion, smooth bore)",
                 v.face,
                 v.bore_diameter_mm,
                 z1 - z0,
                 teeth
             ),
-            _ => println!(
+            _ => outln!(
                 "face {}: lit line on a {:.1} mm bore is not seen by both views",
                 v.face, v.bore_diameter_mm
             ),
@@ -192,25 +196,26 @@ fn print_design(r: &DesignReport) {
     }
     let [rx, ry, rz] = r.virtual_camera_right_center_mm;
     let [lx, ly, lz] = r.virtual_camera_left_center_mm;
-    println!(
+    outln!(
         "virtual camera centres: O_r = ({rx:.4}, {ry:.4}, {rz:.4}) mm, O_l = ({lx:.4}, {ly:.4}, {lz:.4}) mm"
     );
-    println!(
+    outln!(
         "{} of {} printed closed forms disagree with the ray trace (> {AGREE_REL} relative); the ray-traced value is the truth (docs/optics.md)",
         r.disagreements.len(),
         r.quantities.len()
     );
+    Ok(())
 }
 
 /// The sweep as CSV: the parameter, then each key's value and rate, and a last row of the mean
 /// absolute rates.
-fn print_sweep_csv(r: &SweepReport) {
+fn print_sweep_csv(r: &SweepReport) -> std::io::Result<()> {
     let mut header = vec![r.param.clone()];
     for k in &r.keys {
         header.push(k.clone());
         header.push(format!("d_{k}_per_{}", r.param));
     }
-    println!("{}", header.join(","));
+    outln!("{}", header.join(","));
     let cell = |x: &Option<f64>| x.map_or(String::new(), |x| format!("{x:.6}"));
     for row in &r.rows {
         let mut line = vec![format!("{:.6}", row.value)];
@@ -218,12 +223,13 @@ fn print_sweep_csv(r: &SweepReport) {
             line.push(cell(v));
             line.push(cell(rate));
         }
-        println!("{}", line.join(","));
+        outln!("{}", line.join(","));
     }
     let mut line = vec!["mean_abs_rate".to_string()];
     for m in &r.mean_abs_rate {
         line.push(String::new());
         line.push(cell(m));
     }
-    println!("{}", line.join(","));
+    outln!("{}", line.join(","));
+    Ok(())
 }

@@ -164,11 +164,15 @@ pub fn run_cameras(args: CamerasArgs) -> anyhow::Result<()> {
     let list = rig::list_cameras(args.fake).context("enumerating cameras")?;
     for d in &list.cameras {
         if args.json {
-            println!("{}", serde_json::to_string(d)?);
+            outln!("{}", serde_json::to_string(d)?);
         } else {
-            println!(
+            outln!(
                 "{:<40} {:<8} {:<20} {:<24} {}",
-                d.id, d.backend, d.vendor, d.model, d.serial
+                d.id,
+                d.backend,
+                d.vendor,
+                d.model,
+                d.serial
             );
         }
     }
@@ -207,9 +211,9 @@ fn print_record(s: &RecordSummary, json: bool) -> anyhow::Result<()> {
         tracing::warn!("write error: {e}");
     }
     if json {
-        println!("{}", serde_json::to_string(s)?);
+        outln!("{}", serde_json::to_string(s)?);
     } else {
-        println!(
+        outln!(
             "recorded {} frames to {} ({} could not be written)",
             s.frames_recorded,
             s.out.display(),
@@ -269,6 +273,8 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             };
             let written = line.and_then(|l| bar.suspend(|| writeln_flush(&mut out, &l)));
             if let (Err(e), None) = (written, &write_err) {
+                // Nobody reads the results any more (e.g. `| head`): stop the run cleanly.
+                stop.store(true, std::sync::atomic::Ordering::SeqCst);
                 write_err = Some(e);
             }
             bar.inc(1);

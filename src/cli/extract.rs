@@ -67,9 +67,9 @@ pub fn run(a: ExtractArgs) -> anyhow::Result<()> {
         write_overlay(&img, &report, out, a.force)?;
     }
     if a.json {
-        println!("{}", serde_json::to_string(&report)?);
+        outln!("{}", serde_json::to_string(&report)?);
     } else {
-        println!(
+        outln!(
             "{}: {}x{}, channel {:?}{}, line width {:.2} px{}, {} lines, extract {:.1} ms (auto {:.1}, stages {:.1?}){}",
             report.image,
             report.image_size[0],
@@ -92,7 +92,7 @@ pub fn run(a: ExtractArgs) -> anyhow::Result<()> {
             let (Some(p0), Some(p1)) = (l.points.first(), l.points.last()) else {
                 continue;
             };
-            println!(
+            outln!(
                 "  line {k}: {} points, ({:.1}, {:.1}) to ({:.1}, {:.1}), width {:.2} px, contrast {:.1} DN",
                 l.points.len(),
                 p0[0],

@@ -3,6 +3,7 @@
 use crate::app::laser::{
     self as app_laser, EmulatorNote, LaserCommand, LaserReply, OnOff, DEFAULT_LASER_PORT,
 };
+use crate::cli::write_line;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::io::BufRead;
@@ -144,13 +145,16 @@ pub fn run_laser(args: LaserArgs) -> anyhow::Result<()> {
     };
     // Ctrl-C during a hold: the controller's own signal handler switches the laser off.
     let stop = AtomicBool::new(false);
-    let mut failed: Option<serde_json::Error> = None;
+    let mut failed: Option<anyhow::Error> = None;
     app_laser::run_command(&laser, cmd, &stop, &mut |r| {
+        if failed.is_some() {
+            return;
+        }
         if args.json {
-            match serde_json::to_string(&r) {
-                Ok(l) => println!("{l}"),
-                Err(e) => failed = Some(e),
-            }
+            let written = serde_json::to_string(&r)
+                .map_err(anyhow::Error::from)
+                .and_then(|l| Ok(write_line(format_args!("{l}"))?));
+            failed = written.err();
             return;
         }
         let mut text = app_laser::reply_text(&r);
@@ -163,10 +167,10 @@ pub fn run_laser(args: LaserArgs) -> anyhow::Result<()> {
         {
             text.push_str(&format!(" for {s} s"));
         }
-        println!("{text}");
+        failed = write_line(format_args!("{text}")).err().map(Into::into);
     })?;
     if let Some(e) = failed {
-        return Err(e.into());
+        return Err(e);
     }
     Ok(())
 }
@@ -211,26 +215,39 @@ pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
             }
         })
         .context("spawning the stdin reader")?;
+    let mut failed: Option<std::io::Error> = None;
     app_laser::emulate(&opts, &cmd_rx, &stop, &mut |n| {
-        match n {
-        EmulatorNote::Started { pty } if !args.json => println!(
-            "laser emulator on {}{} (stdin: 'interlock open|closed', 'temperature C', 'reenumerate', 'quit')",
-            pty.display(),
-            args.link
-                .as_ref()
-                .map(|l| format!(", link {}", l.display()))
-                .unwrap_or_default()
-        ),
-        EmulatorNote::Started { .. } => {}
-        EmulatorNote::Event { pty: Some(p), .. } if !args.json => println!("pty {}", p.display()),
-        EmulatorNote::Event { json, .. } => println!("{json}"),
-        EmulatorNote::BadCommand(m) => tracing::warn!("{m}"),
-        EmulatorNote::Stopped { laser_was_on } => {
-            if laser_was_on && !args.json {
-                println!("emulator stopped: laser off");
+        let written = match n {
+            EmulatorNote::Started { pty } if !args.json => write_line(format_args!(
+                "laser emulator on {}{} (stdin: 'interlock open|closed', 'temperature C', 'reenumerate', 'quit')",
+                pty.display(),
+                args.link
+                    .as_ref()
+                    .map(|l| format!(", link {}", l.display()))
+                    .unwrap_or_default()
+            )),
+            EmulatorNote::Started { .. } => Ok(()),
+            EmulatorNote::Event { pty: Some(p), .. } if !args.json => {
+                write_line(format_args!("pty {}", p.display()))
             }
+            EmulatorNote::Event { json, .. } => write_line(format_args!("{json}")),
+            EmulatorNote::BadCommand(m) => {
+                tracing::warn!("{m}");
+                Ok(())
+            }
+            EmulatorNote::Stopped { laser_was_on } if laser_was_on && !args.json => {
+                write_line(format_args!("emulator stopped: laser off"))
+            }
+            EmulatorNote::Stopped { .. } => Ok(()),
+        };
+        // Nobody reads stdout any more: the emulator keeps serving the port (its job); the
+        // first error is reported at the end.
+        if let (Err(e), None) = (written, &failed) {
+            failed = Some(e);
         }
-    }
     })?;
+    if let Some(e) = failed {
+        return Err(e.into());
+    }
     Ok(())
 }

@@ -92,23 +92,23 @@ pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
     };
     let r = measure::measure(&opts)?;
     if args.json {
-        println!("{}", serde_json::to_string(&r)?);
+        outln!("{}", serde_json::to_string(&r)?);
     } else {
-        println!("{}", r.text());
+        outln!("{}", r.text());
         if let Some(m) = &r.margins {
-            print_margins(m);
+            print_margins(m)?;
         }
     }
     Ok(())
 }
 
-fn print_margins(v: &crate::app::measure::Margins) {
+fn print_margins(v: &crate::app::measure::Margins) -> std::io::Result<()> {
     for (name, e, unit) in [
         ("lead per inch", &v.lead, "mm"),
         ("thread height", &v.height, "mm"),
         ("taper", &v.taper, "mm/m"),
     ] {
-        println!(
+        outln!(
             "  {name}: deviation {:+.4} {unit}, margin to low limit {:.4}, to high limit {:.4}: {}",
             e.deviation,
             e.margin_low,
@@ -116,6 +116,7 @@ fn print_margins(v: &crate::app::measure::Margins) {
             if e.pass { "pass" } else { "FAIL" }
         );
     }
+    Ok(())
 }
 
 fn error_text(e: &Elements) -> String {
@@ -158,7 +159,11 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     let report = replay::replay(&opts, |done, n, f| {
         let b = bar.get_or_insert_with(|| Progress::bar(n as u64, "frames", args.json));
         match frame_line(f, args.json) {
-            Ok(line) => b.println(&line),
+            Ok(line) => {
+                if let Err(e) = b.println(&line) {
+                    print_error.get_or_insert(e.into());
+                }
+            }
             Err(e) => {
                 print_error.get_or_insert(e);
             }
@@ -172,9 +177,9 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
         return Err(e);
     }
     if args.json {
-        println!("{}", serde_json::to_string(&report.summary_line())?);
+        outln!("{}", serde_json::to_string(&report.summary_line())?);
     } else {
-        print_summary(&report.summary);
+        print_summary(&report.summary)?;
     }
     if report.summary.combined.is_none() {
         anyhow::bail!("no frame of {} could be measured", args.dir.display());
@@ -182,12 +187,12 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn print_summary(s: &ReplaySummary) {
+fn print_summary(s: &ReplaySummary) -> std::io::Result<()> {
     let Some(c) = &s.combined else {
-        println!("summary: no frame measured");
-        return;
+        outln!("summary: no frame measured");
+        return Ok(());
     };
-    println!(
+    outln!(
         "summary over {} of {} frames ({} measured): pitch {:.4} mm (u {:.4}, SD {:.4}), thread height {:.4} mm (u {:.4}, SD {:.4}), taper {:.2} mm/m (u {:.2}, SD {:.2}): {}",
         c.frames_used,
         s.frames,
@@ -204,10 +209,11 @@ fn print_summary(s: &ReplaySummary) {
         s.verdict
     );
     for r in &c.rejected {
-        println!("  frame {} rejected: {}", r.frame, r.reason);
+        outln!("  frame {} rejected: {}", r.frame, r.reason);
     }
-    print_margins(&c.margins);
+    print_margins(&c.margins)?;
     if let Some(e) = &s.error {
-        println!("  {}", error_text(e));
+        outln!("  {}", error_text(e));
     }
+    Ok(())
 }

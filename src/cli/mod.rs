@@ -2,7 +2,17 @@
 //! Uses `anyhow` for errors; everything below it returns typed errors.
 
 use clap::{Parser, Subcommand};
+use std::io::Write;
 use std::process::ExitCode;
+
+/// Writes one line of the command's output to stdout and returns from the calling function
+/// with the error if stdout is gone (e.g. `| head` closed it): no panic, and `main` ends
+/// quietly on a closed pipe.
+macro_rules! outln {
+    ($($t:tt)*) => {
+        $crate::cli::write_line(format_args!($($t)*))?
+    };
+}
 
 pub mod calib;
 pub mod calib_faces;
@@ -73,11 +83,29 @@ pub fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of stdout went away: nothing to tell it, and not this program's failure.
+        Err(e) if is_closed_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// One line of the command's output on stdout, flushed (so a closed pipe shows at once).
+pub(crate) fn write_line(args: std::fmt::Arguments<'_>) -> std::io::Result<()> {
+    let mut out = std::io::stdout().lock();
+    out.write_fmt(args)?;
+    out.write_all(b"\n")?;
+    out.flush()
+}
+
+/// True if `e` or one of its causes is a write to a closed pipe.
+fn is_closed_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 /// The error and its causes joined by ": ", leaving out a cause whose text the message before

@@ -46,8 +46,9 @@ impl Progress {
     }
 
     /// Prints a line of the command's output on stdout without tearing the bar.
-    pub fn println(&self, line: &str) {
-        self.bar.suspend(|| println!("{line}"));
+    pub fn println(&self, line: &str) -> std::io::Result<()> {
+        self.bar
+            .suspend(|| crate::cli::write_line(format_args!("{line}")))
     }
 
     /// Removes the bar or spinner.

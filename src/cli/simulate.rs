@@ -140,9 +140,9 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
     let report = simulate::simulate(&opts, |done, _| bar.set(done))?;
     bar.finish();
     if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+        outln!("{}", serde_json::to_string(&report)?);
     } else {
-        println!("{}", report_text(&report));
+        outln!("{}", report_text(&report));
     }
     Ok(())
 }

@@ -14,7 +14,7 @@ use crate::base::{Plane, Ray};
 use nalgebra::{Point3, Vector3};
 
 /// Structural parameters of one design (mm, degrees).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DesignInput {
     /// Inner mirror angle alpha, degrees.
     pub alpha_deg: f64,

@@ -118,6 +118,11 @@ impl Drop for HeldBuffer {
     }
 }
 
+/// How long a GigE Vision stream waits for a frame's missing packets after its last one, µs
+/// (Aravis' default is 100 ms; 0.3 s spans a few frame intervals at the rig's 10-30 fps and
+/// stays below the time the pool's buffers cover).
+const GV_FRAME_RETENTION_US: u32 = 300_000;
+
 fn device_err(id: &str, what: impl Into<String>, e: glib::Error) -> CameraError {
     CameraError::Device {
         id: id.to_string(),
@@ -382,6 +387,11 @@ impl GenicamCamera {
         let stream = c
             .create_stream()
             .map_err(|e| device_err(&self.id, "create stream", e))?;
+        if let Some(gv) = glib::prelude::Cast::downcast_ref::<aravis::GvStream>(&stream) {
+            // A busy host can be late to read the socket: wait longer for a frame's last
+            // packets (and their resends) before giving the frame up as incomplete.
+            gv.set_frame_retention(GV_FRAME_RETENTION_US);
+        }
         let payload = c
             .payload()
             .map_err(|e| device_err(&self.id, "read PayloadSize", e))?;
