@@ -235,30 +235,15 @@ pub fn extract_loaded(
         });
     }
     let roi = [rx, ry, rw, rh];
-    let idx = |c: Channel| match c {
-        Channel::R => 0,
-        Channel::G => 1,
-        Channel::B => 2,
-        Channel::Luma => 3,
-    };
     let channel = match opts.channel {
         Some(c) => c,
         None if img.grey => Channel::Luma,
-        None => {
-            let mut best = (f64::NEG_INFINITY, Channel::Luma);
-            for c in [Channel::R, Channel::G, Channel::B, Channel::Luma] {
-                let s = ridge_survey(&img.rgb, idx(c), roi, false).score;
-                if s > best.0 {
-                    best = (s, c);
-                }
-            }
-            best.1
-        }
+        None => choose_channel(&img.rgb, roi),
     };
     let plane = channel_plane(&img.rgb, channel);
     let line_width_px = match opts.line_width_px {
         Some(lw) => lw,
-        None => estimate_line_width(&img.rgb, idx(channel), &plane, roi),
+        None => estimate_line_width(&plane, w, h, roi),
     };
     let auto = t0.elapsed().as_secs_f64() * 1e6;
     let err = |source| ExtractAppError::Extract {
@@ -328,64 +313,47 @@ pub fn channel_plane(rgb: &RgbImage, c: Channel) -> Vec<u8> {
     }
 }
 
-/// Ridge survey of one channel: every 8th row and column scanned for pixels above both
-/// neighbours 3 px away (thin lines stand out, plateaus wider than ~5 px do not).
-struct Survey {
-    /// How much lines stand out: mean contrast of the strongest 0.05 % of the scanned pixels
-    /// minus that of the 1-5 % band below (texture), DN.
-    score: f64,
-    /// The strongest peaks (x, y, found along a row), about 400.
-    peaks: Vec<(usize, usize, bool)>,
-}
-
 const SURVEY_STEP: usize = 8;
 const SURVEY_D: usize = 3;
 const SURVEY_PEAKS: u64 = 400;
 
-/// Surveys channel `c` of `rgb` (0..3 = r, g, b; 3 = luma) in `roi`; peaks only if `peaks`.
-fn ridge_survey(rgb: &RgbImage, c: usize, roi: [usize; 4], peaks: bool) -> Survey {
-    let raw = rgb.as_raw();
-    let w = rgb.width() as usize;
-    let at = |x: usize, y: usize| -> i32 {
-        let i = 3 * (y * w + x);
-        if c < 3 {
-            raw[i + c] as i32
-        } else {
-            (299 * raw[i] as i32 + 587 * raw[i + 1] as i32 + 114 * raw[i + 2] as i32 + 500) / 1000
-        }
-    };
+/// Ridge survey: every `SURVEY_STEP`th row and column of `roi` scanned for pixels above both
+/// neighbours `d` px away along the scan (thin lines stand out, plateaus wider than about
+/// 2 d - 1 px do not). `at(x, y)` gives the N channel values of a pixel; `f(x, y, contrast,
+/// along_row)` is called at every surveyed pixel, the rows first, then the columns (walked row
+/// by row, so the image is read in memory order). Generic, so the per-pixel work inlines.
+fn survey<const N: usize>(
+    at: impl Fn(usize, usize) -> [i32; N],
+    roi: [usize; 4],
+    d: usize,
+    mut f: impl FnMut(usize, usize, [u8; N], bool),
+) {
     let [x0, y0, rw, rh] = roi;
-    let d = SURVEY_D;
-    // Calls f(x, y, contrast) at every surveyed pixel.
-    let each = |f: &mut dyn FnMut(usize, usize, u8, bool)| {
-        if rw <= 2 * d || rh <= 2 * d {
-            return;
+    if rw <= 2 * d || rh <= 2 * d {
+        return;
+    }
+    let contrast = |c: [i32; N], a: [i32; N], b: [i32; N]| {
+        let mut o = [0u8; N];
+        for k in 0..N {
+            o[k] = (c[k] - a[k]).min(c[k] - b[k]).clamp(0, 255) as u8;
         }
-        for y in (y0..y0 + rh).step_by(SURVEY_STEP) {
-            for x in x0 + d..x0 + rw - d {
-                let v = at(x, y);
-                f(
-                    x,
-                    y,
-                    (v - at(x - d, y)).min(v - at(x + d, y)).clamp(0, 255) as u8,
-                    true,
-                );
-            }
-        }
-        for x in (x0..x0 + rw).step_by(SURVEY_STEP) {
-            for y in y0 + d..y0 + rh - d {
-                let v = at(x, y);
-                f(
-                    x,
-                    y,
-                    (v - at(x, y - d)).min(v - at(x, y + d)).clamp(0, 255) as u8,
-                    false,
-                );
-            }
-        }
+        o
     };
-    let mut hist = [0u64; 256];
-    each(&mut |_, _, v, _| hist[v as usize] += 1);
+    for y in (y0..y0 + rh).step_by(SURVEY_STEP) {
+        for x in x0 + d..x0 + rw - d {
+            f(x, y, contrast(at(x, y), at(x - d, y), at(x + d, y)), true);
+        }
+    }
+    for y in y0 + d..y0 + rh - d {
+        for x in (x0..x0 + rw).step_by(SURVEY_STEP) {
+            f(x, y, contrast(at(x, y), at(x, y - d), at(x, y + d)), false);
+        }
+    }
+}
+
+/// How much lines stand out in a survey histogram: the mean contrast of the strongest 0.05 %
+/// of the surveyed pixels minus that of the 1-5 % band below (texture), DN.
+fn survey_score(hist: &[u64; 256]) -> f64 {
     let total: u64 = hist.iter().sum();
     // Mean of the values ranked top_lo .. top_hi (fractions from the top).
     let band = |top_lo: f64, top_hi: f64| -> f64 {
@@ -412,32 +380,74 @@ fn ridge_survey(rgb: &RgbImage, c: usize, roi: [usize; 4], peaks: bool) -> Surve
             sum / n as f64
         }
     };
-    let score = band(0.0, 0.0005) - band(0.01, 0.05);
-    let mut out = Vec::new();
-    if peaks {
-        // The contrast above which about SURVEY_PEAKS pixels lie (at least 4 DN).
-        let mut seen = 0;
-        let mut thr = 255u8;
-        for v in (4..256).rev() {
-            seen += hist[v];
-            thr = v as u8;
-            if seen >= SURVEY_PEAKS {
-                break;
-            }
+    band(0.0, 0.0005) - band(0.01, 0.05)
+}
+
+/// The channel of a colour image where a line stands out most (the highest
+/// [`survey_score`] of r, g, b and luma), all four surveyed in one pass over the image.
+fn choose_channel(rgb: &RgbImage, roi: [usize; 4]) -> Channel {
+    let raw = rgb.as_raw();
+    let w = rgb.width() as usize;
+    let at = |x: usize, y: usize| -> [i32; 4] {
+        let i = 3 * (y * w + x);
+        let (r, g, b) = (raw[i] as i32, raw[i + 1] as i32, raw[i + 2] as i32);
+        [r, g, b, (299 * r + 587 * g + 114 * b + 500) / 1000]
+    };
+    let mut hist = [[0u64; 256]; 4];
+    survey(at, roi, SURVEY_D, |_, _, v, _| {
+        for k in 0..4 {
+            hist[k][v[k] as usize] += 1;
         }
-        each(&mut |x, y, v, row| {
-            if v >= thr && out.len() < 4 * SURVEY_PEAKS as usize {
-                out.push((x, y, row));
-            }
-        });
+    });
+    let mut best = (f64::NEG_INFINITY, Channel::Luma);
+    for (k, c) in [Channel::R, Channel::G, Channel::B, Channel::Luma]
+        .into_iter()
+        .enumerate()
+    {
+        let s = survey_score(&hist[k]);
+        if s > best.0 {
+            best = (s, c);
+        }
     }
-    Survey { score, peaks: out }
+    best.1
+}
+
+/// The strongest ridge peaks (x, y, found along a row) of a plane's survey at scale `d`:
+/// about `SURVEY_PEAKS` of them (contrast at least 4 DN), at most 4 times that.
+fn survey_peaks(p: &[u8], w: usize, roi: [usize; 4], d: usize) -> Vec<(usize, usize, bool)> {
+    let at = |x: usize, y: usize| [p[y * w + x] as i32];
+    let mut hist = [0u64; 256];
+    survey(at, roi, d, |_, _, v, _| hist[v[0] as usize] += 1);
+    // The contrast above which about SURVEY_PEAKS pixels lie (at least 4 DN).
+    let mut seen = 0;
+    let mut thr = 255u8;
+    for v in (4..256).rev() {
+        seen += hist[v];
+        thr = v as u8;
+        if seen >= SURVEY_PEAKS {
+            break;
+        }
+    }
+    let mut out = Vec::new();
+    survey(at, roi, d, |x, y, v, row| {
+        if v[0] >= thr && out.len() < 4 * SURVEY_PEAKS as usize {
+            out.push((x, y, row));
+        }
+    });
+    out
 }
 
 /// Full width at half maximum of the profile through (x, y) along a row (`along_row`) or a
 /// column: from the profile's maximum, half way down to the higher of the two side minima
-/// (within 16 px), linearly interpolated.
-fn fwhm_at(p: &[u8], w: usize, h: usize, x: usize, y: usize, along_row: bool) -> Option<f64> {
+/// (within 16 px), linearly interpolated; with the maximum (DN).
+fn fwhm_at(
+    p: &[u8],
+    w: usize,
+    h: usize,
+    x: usize,
+    y: usize,
+    along_row: bool,
+) -> Option<(f64, f64)> {
     let n = if along_row { w } else { h };
     let k0 = if along_row { x } else { y };
     let at = |k: usize| -> f64 {
@@ -492,34 +502,61 @@ fn fwhm_at(p: &[u8], w: usize, h: usize, x: usize, y: usize, along_row: bool) ->
         }
         None
     };
-    Some(cross(-1)? + cross(1)?)
+    Some((cross(-1)? + cross(1)?, c))
 }
 
-/// Line width (FWHM, pixels) estimated from the image: the median half-maximum width at the
-/// strongest ridge peaks, along the scan that found each (or across it if narrower but
-/// consistent); within 1.5-20 px, 3 px if no peak is measurable.
-fn estimate_line_width(rgb: &RgbImage, c: usize, p: &[u8], roi: [usize; 4]) -> f64 {
-    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let s = ridge_survey(rgb, c, roi, true);
-    let mut widths: Vec<f64> = s
-        .peaks
+/// Median half-maximum width (pixels) at the given survey peaks, along the scan that found
+/// each (or across it if narrower but consistent: a line crossing the scan obliquely is wider
+/// along it), and the fraction of them whose maximum is clipped (>= 250 DN); `None` if fewer
+/// than 5 are measurable.
+fn median_fwhm(p: &[u8], w: usize, h: usize, peaks: &[(usize, usize, bool)]) -> Option<(f64, f64)> {
+    let mut clipped = 0usize;
+    let mut widths: Vec<f64> = peaks
         .iter()
         .filter_map(|&(x, y, row)| {
-            // Along the scan that found the peak; across it too if that is narrower but
-            // consistent (a line crossing the scan obliquely is wider along it).
-            let a = fwhm_at(p, w, h, x, y, row)?;
+            let (a, c) = fwhm_at(p, w, h, x, y, row)?;
+            clipped += (c >= 250.0) as usize;
             match fwhm_at(p, w, h, x, y, !row) {
-                Some(b) if b < a && b >= 0.7 * a => Some(b),
+                Some((b, _)) if b < a && b >= 0.7 * a => Some(b),
                 _ => Some(a),
             }
         })
         .collect();
     if widths.len() < 5 {
-        return 3.0;
+        return None;
     }
-    let m = widths.len() / 2;
+    let n = widths.len();
+    let m = n / 2;
     let med = *widths.select_nth_unstable_by(m, |a, b| a.total_cmp(b)).1;
-    med.clamp(1.5, 20.0)
+    Some((med, clipped as f64 / n as f64))
+}
+
+/// Line width (FWHM, pixels) estimated from the image plane `p` (w x h): the median
+/// half-maximum width at the strongest ridge peaks of a survey at 3 px. A survey at 3 px
+/// cannot see a plateau wider than ~5 px, so when the line clips (a quarter or more of those
+/// peaks at >= 250 DN: a saturated stripe is a plateau) the survey is repeated at the ridge
+/// scale the width calls for (the photo family's `ridge_px`, ceil(0.75 w) + 1) while that
+/// finds consistently wider ridges (by 25 % or more; at most 3 times). Within 1.5-20 px,
+/// 3 px if no peak is measurable.
+fn estimate_line_width(p: &[u8], w: usize, h: usize, roi: [usize; 4]) -> f64 {
+    let Some((mut est, clipped)) = median_fwhm(p, w, h, &survey_peaks(p, w, roi, SURVEY_D)) else {
+        return 3.0;
+    };
+    if clipped >= 0.25 {
+        let mut d = SURVEY_D;
+        for _ in 0..3 {
+            let nd = (0.75 * est.clamp(1.5, 20.0)).ceil() as usize + 1;
+            if nd <= d {
+                break;
+            }
+            d = nd;
+            match median_fwhm(p, w, h, &survey_peaks(p, w, roi, d)) {
+                Some((next, _)) if next >= 1.25 * est => est = next,
+                _ => break,
+            }
+        }
+    }
+    est.clamp(1.5, 20.0)
 }
 
 /// Draws the report's lines over a dimmed copy of the image (each line its colour, its start

@@ -298,6 +298,10 @@ pub(crate) struct Sparse {
     down: Vec<f32>,
     wide: Vec<f32>,
     comp: Vec<(u32, u32)>,
+    /// Groups of runs (row, a, b, first run) joined within a row, row by row.
+    groups: Vec<(u32, u32, u32, u32)>,
+    /// Index of each row's first group; one more entry than rows.
+    gstart: Vec<u32>,
 }
 
 /// Appends the runs of `row[i] > thr` (and mask non-zero) of region row j, skipping chunks
@@ -485,27 +489,48 @@ impl Sparse {
         let gap = 2 * dilate_px as u32 + 1;
         self.parent.clear();
         self.parent.extend(0..n as u32);
-        for k in 0..n {
-            let rk = runs[k];
-            let jlo = rk.j.saturating_sub(gap);
-            // Rows jlo..=j: in each, the runs are sorted and disjoint, so the ones within the
-            // gap of rk are one contiguous span (found by binary search): O(log + matches).
-            for jq in jlo..=rk.j {
+        // Groups: within a row, runs closer than the gap are one component; a group's span
+        // is [first run's a, last run's b). Two groups in rows within the gap join exactly
+        // when their spans do (every pixel of a span is within gap / 2 of one of its runs), so
+        // rows are compared group by group, not run by run: on texture, far fewer.
+        let groups = &mut self.groups;
+        groups.clear();
+        self.gstart.clear();
+        for jr in 0..self.laser.rows() {
+            self.gstart.push(groups.len() as u32);
+            let (s0, s1) = (
+                self.laser.start[jr] as usize,
+                self.laser.start[jr + 1] as usize,
+            );
+            for (k, &rk) in runs.iter().enumerate().take(s1).skip(s0) {
+                match groups.last_mut() {
+                    Some(g) if k > s0 && rk.a < g.2 - 1 + gap + 1 => {
+                        g.2 = rk.b;
+                        // Runs of a row are joined in order: the group's root is its first run.
+                        self.parent[k] = g.3;
+                    }
+                    _ => groups.push((rk.j, rk.a, rk.b, k as u32)),
+                }
+            }
+        }
+        self.gstart.push(groups.len() as u32);
+        for k in 0..groups.len() {
+            let gk = groups[k];
+            let jlo = gk.0.saturating_sub(gap);
+            // Rows jlo..j: in each, the groups are sorted and disjoint, so the ones within
+            // the gap of gk are one contiguous span (found by binary search).
+            for jq in jlo..gk.0 {
                 let (s0, s1) = (
-                    self.laser.start[jq as usize] as usize,
-                    self.laser.start[jq as usize + 1] as usize,
+                    self.gstart[jq as usize] as usize,
+                    self.gstart[jq as usize + 1] as usize,
                 );
-                let row = &runs[s0..s1.min(k)];
-                let from = row.partition_point(|rq| rq.b - 1 + gap < rk.a);
-                for (q, rq) in row.iter().enumerate().skip(from) {
-                    if rq.a > rk.b - 1 + gap {
+                let row = &groups[s0..s1];
+                let from = row.partition_point(|gq| gq.2 - 1 + gap < gk.1);
+                for gq in &row[from..] {
+                    if gq.1 > gk.2 - 1 + gap {
                         break;
                     }
-                    let q = s0 + q;
-                    let (x, y) = (
-                        find(&mut self.parent, k as u32),
-                        find(&mut self.parent, q as u32),
-                    );
+                    let (x, y) = (find(&mut self.parent, gk.3), find(&mut self.parent, gq.3));
                     if x != y {
                         let (lo, hi) = if x < y { (x, y) } else { (y, x) };
                         self.parent[hi as usize] = lo;
