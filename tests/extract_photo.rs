@@ -1,14 +1,21 @@
-//! The `extract` workflow (app::extract, the photo parameter family, automatic channel and
-//! line width) on every real photograph in `../shared/reference-data/laser-real` (read in
-//! place, never copied), checked against what the images show (that folder's README and a
-//! person looking at them; recorded per test); and the `threadgauge extract` command: its
-//! `--json` schema and its errors. No test depends on timing.
+//! Real photographs of laser lines (`../shared/reference-data/laser-real`, read in place,
+//! never copied; no ground-truth centrelines), one test per image, checked against what the
+//! images show (that folder's README and a person looking at them; recorded per test):
+//! - the `extract` workflow (app::extract, the photo parameter family, automatic channel and
+//!   line width; issue 9 part 5), whose overlay is saved under `target/overlays/` (path
+//!   printed) for a person to look at;
+//! - the extractor with per-image-kind parameters on the red channel (issue 3, "Real sensor
+//!   data": the state before the photo family), on the same image in the same test;
+//!
+//! and the `threadgauge extract` command: its `--json` schema and its errors. No test depends
+//! on timing.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use threadgauge::app::extract::{
-    extract_image, Channel, ExtractOptions, ExtractReport, ReportLine,
+    extract_image, write_overlay, Channel, ExtractOptions, ExtractReport, LoadedImage, ReportLine,
 };
+use threadgauge::vision::line::{ExtractParams, ImageView, LineExtractor, Polyline, Region};
 
 const DATA: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -25,8 +32,10 @@ fn path(name: &str) -> PathBuf {
     p
 }
 
-fn run(name: &str, opts: &ExtractOptions) -> ExtractReport {
-    let (r, _) = extract_image(&path(name), opts)
+/// The `extract` workflow on `name` with `opts`; with the default options (the automatic
+/// choices) its overlay is saved as `target/overlays/<name>.png`.
+fn run_with_image(name: &str, opts: &ExtractOptions) -> (ExtractReport, LoadedImage) {
+    let (r, img) = extract_image(&path(name), opts)
         .unwrap_or_else(|e| panic!("{name}: extraction failed: {e}"));
     let lens: Vec<String> = r.lines.iter().map(|l| format!("{:.0}", len(l))).collect();
     println!(
@@ -36,7 +45,89 @@ fn run(name: &str, opts: &ExtractOptions) -> ExtractReport {
         r.lines.len(),
         lens.join(", ")
     );
-    r
+    if opts.channel.is_none() && opts.line_width_px.is_none() && opts.roi.is_none() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/overlays");
+        std::fs::create_dir_all(&dir).expect("create target/overlays");
+        let out = dir.join(format!(
+            "{}.png",
+            name.rsplit_once('.').map_or(name, |s| s.0)
+        ));
+        write_overlay(&img, &r, &out, true).expect("write overlay");
+        println!("overlay: {}", out.display());
+    }
+    (r, img)
+}
+
+fn run(name: &str, opts: &ExtractOptions) -> ExtractReport {
+    run_with_image(name, opts).0
+}
+
+/// The extractor with the given (per-image-kind) parameters on the red channel, as points.
+fn per_kind(name: &str, img: &LoadedImage, params: ExtractParams) -> Vec<ReportLine> {
+    let (w, h) = (img.rgb.width() as usize, img.rgb.height() as usize);
+    let view = ImageView::with_pixel_stride(img.rgb.as_raw(), w, h, 3 * w, 3).expect("RGB view");
+    let lines: Vec<Polyline> = LineExtractor::new(params)
+        .expect("valid params")
+        .extract(&view, &Region::full(w, h), None)
+        .expect("extraction runs");
+    let lines: Vec<ReportLine> = lines
+        .iter()
+        .map(|l| ReportLine {
+            points: l.points.iter().map(|p| [p.u, p.v]).collect(),
+            width_px: 0.0,
+            contrast_dn: 0.0,
+        })
+        .collect();
+    let lens: Vec<String> = lines.iter().map(|l| format!("{:.0}", len(l))).collect();
+    println!(
+        "{name}, per-kind parameters: {} lines, total {:.0} px [{}], {} branch ends",
+        lines.len(),
+        total(&lines),
+        lens.join(", "),
+        branches(&lines)
+    );
+    lines
+}
+
+/// The number of lines and their total length lie in the given ranges (per-kind results).
+fn check_count_total(
+    name: &str,
+    lines: &[ReportLine],
+    count: std::ops::RangeInclusive<usize>,
+    length_px: std::ops::RangeInclusive<f64>,
+) {
+    assert!(
+        count.contains(&lines.len()),
+        "{name}, per-kind: {} lines, expected {count:?}",
+        lines.len()
+    );
+    assert!(
+        length_px.contains(&total(lines)),
+        "{name}, per-kind: total length {:.0} px, expected {length_px:?}",
+        total(lines)
+    );
+}
+
+fn total(lines: &[ReportLine]) -> f64 {
+    lines.iter().map(len).sum()
+}
+
+/// Ends of lines that touch the interior of another line (T-junctions: branches).
+fn branches(lines: &[ReportLine]) -> usize {
+    let mut n = 0;
+    for (a, la) in lines.iter().enumerate() {
+        for end in [la.points.first(), la.points.last()].into_iter().flatten() {
+            let touches = lines.iter().enumerate().any(|(b, lb)| {
+                b != a
+                    && lb.points.len() > 12
+                    && lb.points[6..lb.points.len() - 6]
+                        .iter()
+                        .any(|p| (p[0] - end[0]).hypot(p[1] - end[1]) < 3.0)
+            });
+            n += touches as usize;
+        }
+    }
+    n
 }
 
 fn len(l: &ReportLine) -> f64 {
@@ -46,8 +137,8 @@ fn len(l: &ReportLine) -> f64 {
         .sum()
 }
 
-fn longest(r: &ExtractReport) -> &ReportLine {
-    r.lines
+fn longest(lines: &[ReportLine]) -> &ReportLine {
+    lines
         .iter()
         .max_by(|a, b| len(a).total_cmp(&len(b)))
         .expect("at least one line")
@@ -57,9 +148,12 @@ fn longest(r: &ExtractReport) -> &ReportLine {
 /// shadows it at the bottom, fainter at the top, a small glint on the probe in the centre.
 /// Expected: the red channel chosen, a width of 2-5 px estimated, the ring found along its
 /// length as one polyline (at most one more short piece) covering at least 34 of 36 10-degree
-/// sectors around its centre (the faint top included), nothing near the centre.
+/// sectors around its centre (the faint top included), no branches, nothing near the centre.
+/// With the per-kind parameters (`pipe_params`): 1-3 polylines (the gap at the bottom, maybe
+/// a faint stretch), total length 850-1550 px, no branches, nothing near the centre.
 fn check_ring(name: &str) {
-    let r = run(name, &ExtractOptions::default());
+    let (r, img) = run_with_image(name, &ExtractOptions::default());
+    assert_eq!(branches(&r.lines), 0, "{name}: spurious branches");
     assert_eq!(r.channel, Channel::R, "{name}: the red laser's channel");
     assert!(
         (2.0..=5.0).contains(&r.line_width_px),
@@ -71,7 +165,7 @@ fn check_ring(name: &str) {
         "{name}: {} lines, expected the ring (and at most one short piece)",
         r.lines.len()
     );
-    let ring = longest(&r);
+    let ring = longest(&r.lines);
     let l = len(ring);
     assert!(
         (1200.0..=1700.0).contains(&l),
@@ -111,6 +205,52 @@ fn check_ring(name: &str) {
             line.contrast_dn
         );
     }
+    let lines = per_kind(name, &img, pipe_params());
+    // 1-3: one ring, open at the bottom.
+    check_count_total(name, &lines, 1..=3, 850.0..=1550.0);
+    assert_eq!(branches(&lines), 0, "{name}, per-kind: spurious branches");
+    // Nothing near the centre (the probe's glint): every point is on the ring, far from it.
+    let (w, h) = (img.rgb.width() as f64, img.rgb.height() as f64);
+    for l in &lines {
+        for p in &l.points {
+            let r = (p[0] - 0.45 * w).hypot(p[1] - 0.5 * h);
+            assert!(
+                r > 120.0,
+                "{name}, per-kind: point ({:.0}, {:.0}) near the image centre, not on the ring",
+                p[0],
+                p[1]
+            );
+        }
+    }
+}
+
+/// Per-kind parameters (issue 3): FWHM `w`, top-hat radius, threshold, low and high
+/// hysteresis (DN), minimum length and largest gap (px), area filter (px).
+fn kind_params(
+    w: f64,
+    top_hat: Option<usize>,
+    dn: [f64; 3],
+    len_gap: [f64; 2],
+    area: usize,
+) -> ExtractParams {
+    ExtractParams {
+        top_hat_px: top_hat,
+        binarise_dn: dn[0],
+        low_contrast_dn: dn[1],
+        high_contrast_dn: dn[2],
+        min_length_px: len_gap[0],
+        max_gap_px: len_gap[1],
+        min_area_px: area,
+        ..ExtractParams::for_width(w)
+    }
+}
+
+/// Per-kind parameters for the red ring laser in the pipe photographs (thin line, dark
+/// scene), also used unchanged for the laser-off negative case. Minimum length 200 px: the
+/// red wire on the probe's cable in pipe-interior-v2.png is a real thin red line of ~170 px;
+/// only its length tells it from the ring's arcs (>= 400 px each).
+fn pipe_params() -> ExtractParams {
+    kind_params(3.0, Some(6), [15.0, 8.0, 22.0], [200.0, 12.0], 40)
 }
 
 #[test]
@@ -144,10 +284,18 @@ fn pipe_ring_95() {
 }
 
 /// pipe-interior-v2: the laser is off (LED-lit rusty wall, the probe, its cable with a red
-/// wire, four LED glints). Expected: no line, or only a few short ones (none over 150 px).
+/// wire, four LED glints). Expected: no line, or only a few short ones (none over 150 px);
+/// with the per-kind parameters no line at all.
 #[test]
 fn pipe_interior_laser_off_reports_no_laser() {
-    let r = run("pipe-interior-v2.png", &ExtractOptions::default());
+    let name = "pipe-interior-v2.png";
+    let (r, img) = run_with_image(name, &ExtractOptions::default());
+    let kind = per_kind(name, &img, pipe_params());
+    assert!(
+        kind.is_empty(),
+        "{name}, per-kind: {} lines with the laser off",
+        kind.len()
+    );
     assert!(
         r.lines.len() <= 2,
         "{} lines with the laser off",
@@ -167,7 +315,7 @@ fn pipe_interior_laser_off_reports_no_laser() {
 /// Expected: the laser found as one or two near-vertical lines (steeper than 3:1) over the board's height, within the
 /// given x range; no other line inside the board's printed-square area (edges of squares are
 /// steps or wide strips, not the laser); the other lines (board, tape and table edges outside
-/// it) at most `others`.
+/// it) at most `others`. With the per-kind parameters: see [`check_plane_kind`].
 fn check_plane(
     name: &str,
     span_v: (f64, f64),
@@ -175,7 +323,8 @@ fn check_plane(
     squares: [f64; 4],
     others: usize,
 ) {
-    let r = run(name, &ExtractOptions::default());
+    let (r, img) = run_with_image(name, &ExtractOptions::default());
+    check_plane_kind(name, &img, 500.0..=720.0, 380.0..=520.0);
     assert_eq!(
         r.channel,
         Channel::Luma,
@@ -228,6 +377,41 @@ fn check_plane(
     assert!(rest.len() <= others, "{name}: {} other lines", rest.len());
 }
 
+/// The per-kind parameters on a laser-plane image: the longest polyline is the laser line
+/// (near vertical, steeper than 4:1, of the given length, starting in the given x range); a
+/// few other thin bright ridges (board and tape edges, the table rim) may be reported: at
+/// most 8 lines in all.
+fn check_plane_kind(
+    name: &str,
+    img: &LoadedImage,
+    laser_len_px: std::ops::RangeInclusive<f64>,
+    laser_x_px: std::ops::RangeInclusive<f64>,
+) {
+    let p = kind_params(3.0, Some(5), [12.0, 6.0, 14.0], [150.0, 12.0], 40);
+    let lines = per_kind(name, img, p);
+    let l = longest(&lines);
+    let (a, b) = (l.points[0], l.points[l.points.len() - 1]);
+    assert!(
+        laser_len_px.contains(&len(l)),
+        "{name}, per-kind: laser line {:.0} px",
+        len(l)
+    );
+    assert!(
+        (b[1] - a[1]).abs() > 4.0 * (b[0] - a[0]).abs(),
+        "{name}, per-kind: the longest line is not the vertical laser"
+    );
+    assert!(
+        laser_x_px.contains(&a[0]),
+        "{name}, per-kind: laser line at x = {:.0}",
+        a[0]
+    );
+    assert!(
+        lines.len() <= 8,
+        "{name}, per-kind: {} lines, expected the laser and at most a few edge ridges",
+        lines.len()
+    );
+}
+
 #[test]
 fn laser_plane_001() {
     // Squares of the upright board: x 195-1030, y 110-625; the laser at x ~405-425.
@@ -256,8 +440,11 @@ fn laser_plane_005() {
 /// Expected: the laser over the upright board; the other lines few and short (<= 100 px).
 #[test]
 fn laser_plane_010() {
-    let r = run("laser-plane-010.png", &ExtractOptions::default());
-    let l = longest(&r);
+    let name = "laser-plane-010.png";
+    let (r, img) = run_with_image(name, &ExtractOptions::default());
+    // The upright board is smaller in view here: the line runs y = 0..~400.
+    check_plane_kind(name, &img, 350.0..=450.0, 600.0..=760.0);
+    let l = longest(&r.lines);
     let (a, b) = (l.points[0], l.points[l.points.len() - 1]);
     assert!(
         a[1] <= 10.0 && b[1] >= 380.0,
@@ -279,20 +466,40 @@ fn laser_plane_010() {
 }
 
 /// rail-multiline: ~30 saturated laser stripes on a rail wheelset, the long ones on the right
-/// bent into a V (~350-420 px). Expected: the red channel; at least 20 lines, the longest at
-/// least 350 px, a total over 4000 px.
+/// bent into a V (~350-420 px), short ones on the left (~50-150 px), one bright diagonal smear
+/// lower left. Widths read off the image (pixels at or above half the stripe's maximum, across
+/// the stripe): columns x = 300/400/450 cross the near-horizontal stripes at 10, 9, 8, 7, 6, 8,
+/// 8 / 10, 9, 10, 8, 7, 7 / 10, 9, 7, 6, 6, 6 px; rows y = 300/450 cross the steep right-hand
+/// ones (obliquely, so wider than across) at 6-7 px: 5-10 px, median about 7-8.
+/// Expected: the red channel; the width estimated within 5.5-10 px (that spread; the survey at
+/// 3 px alone read 4.6 px); at least 20 lines, the longest at least 350 px, a total over
+/// 4000 px. With the per-kind parameters (FWHM 8): 30-60 polylines (some stripes split at
+/// their sharp bend), total 7000-10000 px, the longest >= 380 px.
 #[test]
 fn rail_multiline() {
-    let r = run("rail-multiline.jpg", &ExtractOptions::default());
+    let name = "rail-multiline.jpg";
+    let (r, img) = run_with_image(name, &ExtractOptions::default());
     assert_eq!(r.channel, Channel::R);
-    let total: f64 = r.lines.iter().map(len).sum();
+    assert!(
+        (5.5..=10.0).contains(&r.line_width_px),
+        "estimated width {:.2} px",
+        r.line_width_px
+    );
     assert!(r.lines.len() >= 20, "{} lines", r.lines.len());
     assert!(
-        len(longest(&r)) >= 350.0,
+        len(longest(&r.lines)) >= 350.0,
         "longest {:.0} px",
-        len(longest(&r))
+        len(longest(&r.lines))
     );
-    assert!(total >= 4000.0, "total {total:.0} px");
+    assert!(total(&r.lines) >= 4000.0, "total {:.0} px", total(&r.lines));
+    let p = kind_params(8.0, None, [100.0, 30.0, 80.0], [30.0, 10.0], 150);
+    let lines = per_kind(name, &img, p);
+    check_count_total(name, &lines, 30..=60, 7000.0..=10000.0);
+    assert!(
+        len(longest(&lines)) >= 380.0,
+        "per-kind: longest {:.0} px",
+        len(longest(&lines))
+    );
 }
 
 /// Given channel, width and ROI are used as given, and the lines stay inside the ROI.
