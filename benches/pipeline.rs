@@ -213,7 +213,39 @@ fn main() {
         20_000,
         &|_| LaserState::On,
     );
-    for (label, realtime) in [("run (plain threads)", false), ("run --realtime", true)] {
+    // What each half of --realtime buys: the cores pinned with normal scheduling, and
+    // SCHED_FIFO without pinning (diagnostics of the plain-thread figure).
+    let pinned_only = |c: AcquireConfig| {
+        let rt = c.clone().realtime();
+        AcquireConfig {
+            pin_core: rt.pin_core,
+            worker_core: rt.worker_core,
+            ..c
+        }
+    };
+    let fifo_only = |c: AcquireConfig| {
+        let rt = c.clone().realtime();
+        AcquireConfig {
+            fifo_priority: rt.fifo_priority,
+            worker_fifo_priority: rt.worker_fifo_priority,
+            ..c
+        }
+    };
+    type Mode = fn(AcquireConfig) -> AcquireConfig;
+    let modes: [(&str, &dyn Fn(AcquireConfig) -> AcquireConfig); 4] = [
+        ("run (plain threads)", &(std::convert::identity as Mode)),
+        ("run --realtime", &(AcquireConfig::realtime as Mode)),
+        ("pinned, normal scheduling", &pinned_only),
+        ("SCHED_FIFO, not pinned", &fifo_only),
+    ];
+    // PIPELINE_BENCH_MODES=0,2 runs only those of the modes above (e.g. under `perf sched`).
+    let only: Option<Vec<usize>> = std::env::var("PIPELINE_BENCH_MODES")
+        .ok()
+        .map(|v| v.split(',').filter_map(|k| k.trim().parse().ok()).collect());
+    for (k, (label, mode)) in modes.into_iter().enumerate() {
+        if only.as_ref().is_some_and(|o| !o.contains(&k)) {
+            continue;
+        }
         let pipe = match Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default()) {
             Ok(p) => p,
             Err(e) => {
@@ -227,7 +259,7 @@ fn main() {
             progress_every: None,
             ..AcquireConfig::default()
         };
-        let cfg = if realtime { base.realtime() } else { base };
+        let cfg = mode(base);
         let threads_before = threads_now();
         // 25 fps: each frame is measured alone (no queueing behind the previous one).
         let path = match FramePath::start(
