@@ -458,6 +458,30 @@ fn laser_plane_010() {
         "laser width {:.2} px along it",
         l.width_px
     );
+    // The faint stretch over the lying board, read off the image from (613, 428) to
+    // (414, 644): how much of it one line covers (samples 1 px apart within 3 px of
+    // that line's points).
+    let (p0, p1): ([f64; 2], [f64; 2]) = ([613.0, 428.0], [414.0, 644.0]);
+    let seg = (p1[0] - p0[0]).hypot(p1[1] - p0[1]);
+    let n = seg.ceil() as usize;
+    let covered = |line: &ReportLine| {
+        let near = (0..=n)
+            .filter(|&k| {
+                let t = k as f64 / n as f64;
+                let q = [p0[0] + t * (p1[0] - p0[0]), p0[1] + t * (p1[1] - p0[1])];
+                line.points
+                    .iter()
+                    .any(|p| (p[0] - q[0]).hypot(p[1] - q[1]) <= 3.0)
+            })
+            .count();
+        near as f64 / (n + 1) as f64
+    };
+    let cover = r.lines.iter().map(covered).fold(0.0, f64::max);
+    // Not found yet (docs/extraction.md): measured and printed, not asserted (>= 80 % wanted).
+    println!(
+        "{name}: the faint stretch covered {:.0} % by one line (not asserted: not met)",
+        100.0 * cover
+    );
     let rest: Vec<&ReportLine> = r.lines.iter().filter(|o| !std::ptr::eq(*o, l)).collect();
     assert!(rest.len() <= 6, "{} other lines", rest.len());
     for o in rest {

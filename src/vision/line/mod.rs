@@ -184,6 +184,9 @@ pub struct ExtractParams {
     /// Lines whose median width lies outside [w / ratio, w * ratio] (w = `line_width_px`) are
     /// dropped: a ridge much wider or narrower than the laser is something else (0 = no test).
     pub max_width_ratio: f64,
+    /// Half-size of the sampled derivative kernels, in sigmas (3.5 keeps the sub-0.05 px
+    /// accuracy; 3 is enough for photographs and filters ~20 % faster).
+    pub kernel_sigmas: f64,
     /// Per-frame work bound: at most this many pixels are filtered (the largest clean-up
     /// components first); hitting it is reported in [`ExtractStats::work_capped`].
     pub max_work_px: usize,
@@ -217,6 +220,7 @@ impl ExtractParams {
             min_piece_px: 0.0,
             max_width_ratio: 0.0,
             max_work_px: 4_000_000,
+            kernel_sigmas: 3.5,
         }
     }
 
@@ -246,6 +250,7 @@ impl ExtractParams {
             min_piece_px: 8.0,
             max_width_ratio: 1.8,
             max_work_px: (50_000.0 * w.max(3.0)) as usize,
+            kernel_sigmas: 3.0,
             ..Self::for_width(w)
         }
     }
@@ -332,6 +337,12 @@ impl ExtractParams {
             self.min_piece_px >= 0.0,
             ">= 0",
         )?;
+        check(
+            "kernel_sigmas",
+            self.kernel_sigmas,
+            (2.5..=5.0).contains(&self.kernel_sigmas),
+            "2.5 <= kernel half-size <= 5 sigma",
+        )?;
         if let Some(r) = self.ridge_px {
             check("ridge_px", r as f64, (1..=64).contains(&r), "1..=64 px")?;
         }
@@ -417,7 +428,7 @@ impl LineExtractor {
     /// An extractor with checked parameters.
     pub fn new(params: ExtractParams) -> Result<Self, ExtractError> {
         params.validate()?;
-        let kernels = steger::Kernels::new(params.sigma());
+        let kernels = steger::Kernels::new(params.sigma(), params.kernel_sigmas);
         Ok(Self {
             params,
             kernels,

@@ -22,9 +22,9 @@ pub(crate) struct Kernels {
 }
 
 impl Kernels {
-    /// Kernels for `sigma` (pixels), half-size ceil(3.5 sigma).
-    pub fn new(sigma: f64) -> Self {
-        let r = (3.5 * sigma).ceil() as usize;
+    /// Kernels for `sigma` (pixels), half-size ceil(`reach` sigma).
+    pub fn new(sigma: f64, reach: f64) -> Self {
+        let r = (reach * sigma).ceil() as usize;
         let n = 2 * r + 1;
         let s2 = sigma * sigma;
         let mut g = vec![0f64; n];
@@ -167,14 +167,15 @@ pub(crate) fn candidates<T: Sample>(
     let offsets = &s.offsets;
     // Packed offset of column a in need row q (the run there contains [a, b) by construction).
     let locate = |q: usize, a: u32| -> usize {
+        // The row's runs are sorted and disjoint: binary search (a linear scan was quadratic
+        // on textured images, with many short runs per row).
         let lo = need.start[q] as usize;
         let hi = need.start[q + 1] as usize;
-        for (nr, &off) in need.runs[lo..hi].iter().zip(&offsets[lo..hi]) {
-            if nr.a <= a && a < nr.b {
-                return off as usize + (a - nr.a) as usize;
-            }
+        let k = lo + need.runs[lo..hi].partition_point(|nr| nr.b <= a);
+        match need.runs.get(k) {
+            Some(nr) if k < hi && nr.a <= a => offsets[k] as usize + (a - nr.a) as usize,
+            _ => usize::MAX,
         }
-        usize::MAX
     };
     let (h0, h1, h2) = (&s.h0, &s.h1, &s.h2);
     for run in &filter.runs {
@@ -185,6 +186,14 @@ pub(crate) fn candidates<T: Sample>(
             acc.resize(len, 0.0);
         }
         let [rx, ry, rxx, rxy, ryy] = &mut s.acc;
+        // Exact-length slices: no bounds checks in the loops below, which then vectorise.
+        let (rx, ry, rxx, rxy, ryy) = (
+            &mut rx[..len],
+            &mut ry[..len],
+            &mut rxx[..len],
+            &mut rxy[..len],
+            &mut ryy[..len],
+        );
         let c = locate(j + r, run.a);
         if c == usize::MAX {
             continue;
@@ -273,6 +282,18 @@ fn point_in_pixel(
     ryy: f32,
     min_strength: f32,
 ) -> Option<(f32, f32, f32, f32, f32)> {
+    // Cheap f32 rejection of the clearly weak (most pixels of a textured filter set), before
+    // the f64 eigen decomposition: -lambda = root - mean < min_strength with root^2 =
+    // diff^2 + rxy^2, tested without the square root, with a 1e-3 relative margin and a
+    // slack for f32 rounding, so that only pixels the f64 test rejects too are left out (the
+    // results are unchanged).
+    let mean = 0.5 * (rxx + ryy);
+    let diff = 0.5 * (rxx - ryy);
+    let need = min_strength + mean;
+    let slack = 1e-6 * (rxx * rxx + ryy * ryy + rxy * rxy);
+    if need > 0.0 && (diff * diff + rxy * rxy) + slack < 0.998 * need * need {
+        return None;
+    }
     let (lambda, nx, ny) = eig_min(rxx as f64, rxy as f64, ryy as f64);
     if -lambda < min_strength as f64 || lambda >= 0.0 {
         return None;
