@@ -95,6 +95,7 @@ pub(crate) struct FilterScratch {
     h1: Vec<f32>,
     h2: Vec<f32>,
     acc: [Vec<f32>; 5],
+    cursor: Vec<usize>,
 }
 
 /// Computes the Steger candidates at the pixels of the filter set (region coordinates).
@@ -166,12 +167,26 @@ pub(crate) fn candidates<T: Sample>(
     let need = &s.need;
     let offsets = &s.offsets;
     // Packed offset of column a in need row q (the run there contains [a, b) by construction).
-    let locate = |q: usize, a: u32| -> usize {
-        // The row's runs are sorted and disjoint: binary search (a linear scan was quadratic
-        // on textured images, with many short runs per row).
+    // The rows' runs are sorted and disjoint, and the filter runs of a row come in column
+    // order: one cursor per need row of the kernel window (dq = q - j, 0..=2r) walks forward
+    // (a linear scan from the row start was quadratic on textured images, with many short
+    // runs per row); it restarts at the row start on a new filter row or a step back.
+    let cursor = &mut s.cursor;
+    cursor.clear();
+    cursor.resize(2 * r + 1, usize::MAX);
+    let mut cursor_row = usize::MAX;
+    let locate = |cursor: &mut [usize], j: usize, dq: usize, a: u32| -> usize {
+        let q = j + dq;
         let lo = need.start[q] as usize;
         let hi = need.start[q + 1] as usize;
-        let k = lo + need.runs[lo..hi].partition_point(|nr| nr.b <= a);
+        let mut k = cursor[dq];
+        if k < lo || k > hi || (k < hi && need.runs[k].a > a) {
+            k = lo;
+        }
+        while k < hi && need.runs[k].b <= a {
+            k += 1;
+        }
+        cursor[dq] = k;
         match need.runs.get(k) {
             Some(nr) if k < hi && nr.a <= a => offsets[k] as usize + (a - nr.a) as usize,
             _ => usize::MAX,
@@ -180,6 +195,10 @@ pub(crate) fn candidates<T: Sample>(
     let (h0, h1, h2) = (&s.h0, &s.h1, &s.h2);
     for run in &filter.runs {
         let (j, a, b) = (run.j as usize, run.a as usize, run.b as usize);
+        if j != cursor_row {
+            cursor_row = j;
+            cursor.fill(usize::MAX);
+        }
         let len = b - a;
         filtered += len;
         for acc in s.acc.iter_mut() {
@@ -194,7 +213,7 @@ pub(crate) fn candidates<T: Sample>(
             &mut rxy[..len],
             &mut ryy[..len],
         );
-        let c = locate(j + r, run.a);
+        let c = locate(cursor, j, r, run.a);
         if c == usize::MAX {
             continue;
         }
@@ -210,8 +229,8 @@ pub(crate) fn candidates<T: Sample>(
         }
         let mut ok = true;
         for t in 1..=r {
-            let lq = locate(j + r - t, run.a);
-            let hq = locate(j + r + t, run.a);
+            let lq = locate(cursor, j, r - t, run.a);
+            let hq = locate(cursor, j, r + t, run.a);
             if lq == usize::MAX || hq == usize::MAX {
                 ok = false;
                 break;
