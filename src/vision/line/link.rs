@@ -37,7 +37,7 @@ pub(crate) struct Chains {
     /// Candidate states (FREE, SUPPRESSED, IN_CHAIN).
     used: Vec<u8>,
     /// Seed candidates, strongest first.
-    seeds: Vec<u32>,
+    seeds: Vec<u64>,
     /// The two halves grown from a seed (forward, backward).
     halves: [Vec<u32>; 2],
 }
@@ -78,14 +78,14 @@ pub(crate) fn link(
     used.clear();
     used.resize(cands.len(), FREE);
     seeds.clear();
-    seeds.extend((0..cands.len() as u32).filter(|&c| cands[c as usize].strength >= high));
-    // Strongest first, ties in index order (what a stable sort gives, without its buffer).
-    seeds.sort_unstable_by(|&a, &b| {
-        cands[b as usize]
-            .strength
-            .total_cmp(&cands[a as usize].strength)
-            .then(a.cmp(&b))
-    });
+    // Strongest first, ties in index order (what a stable sort gives, without its buffer), as
+    // one u64 key per seed: a seed's strength is positive (>= high > 0), so its bit pattern
+    // orders as the value; the key is (u32::MAX - bits, index), sorted ascending.
+    seeds.extend((0..cands.len() as u32).filter_map(|c| {
+        let st = cands[c as usize].strength;
+        (st >= high).then(|| (((u32::MAX - st.to_bits()) as u64) << 32) | c as u64)
+    }));
+    seeds.sort_unstable();
     let at = |i: i32, j: i32| -> Option<u32> {
         if i < 0 || j < 0 || i as usize >= rw || j as usize >= rh {
             return None;
@@ -93,7 +93,8 @@ pub(crate) fn link(
         let v = index[j as usize * rw + i as usize];
         (v != u32::MAX).then_some(v)
     };
-    for &seed in seeds.iter() {
+    for &key in seeds.iter() {
+        let seed = key as u32;
         if used[seed as usize] != FREE {
             continue;
         }
