@@ -22,9 +22,9 @@ pub(crate) struct Kernels {
 }
 
 impl Kernels {
-    /// Kernels for `sigma` (pixels), half-size ceil(3.5 sigma).
-    pub fn new(sigma: f64) -> Self {
-        let r = (3.5 * sigma).ceil() as usize;
+    /// Kernels for `sigma` (pixels), half-size ceil(`reach` sigma).
+    pub fn new(sigma: f64, reach: f64) -> Self {
+        let r = (reach * sigma).ceil() as usize;
         let n = 2 * r + 1;
         let s2 = sigma * sigma;
         let mut g = vec![0f64; n];
@@ -95,6 +95,7 @@ pub(crate) struct FilterScratch {
     h1: Vec<f32>,
     h2: Vec<f32>,
     acc: [Vec<f32>; 5],
+    cursor: Vec<usize>,
 }
 
 /// Computes the Steger candidates at the pixels of the filter set (region coordinates).
@@ -166,26 +167,53 @@ pub(crate) fn candidates<T: Sample>(
     let need = &s.need;
     let offsets = &s.offsets;
     // Packed offset of column a in need row q (the run there contains [a, b) by construction).
-    let locate = |q: usize, a: u32| -> usize {
+    // The rows' runs are sorted and disjoint, and the filter runs of a row come in column
+    // order: one cursor per need row of the kernel window (dq = q - j, 0..=2r) walks forward
+    // (a linear scan from the row start was quadratic on textured images, with many short
+    // runs per row); it restarts at the row start on a new filter row or a step back.
+    let cursor = &mut s.cursor;
+    cursor.clear();
+    cursor.resize(2 * r + 1, usize::MAX);
+    let mut cursor_row = usize::MAX;
+    let locate = |cursor: &mut [usize], j: usize, dq: usize, a: u32| -> usize {
+        let q = j + dq;
         let lo = need.start[q] as usize;
         let hi = need.start[q + 1] as usize;
-        for (nr, &off) in need.runs[lo..hi].iter().zip(&offsets[lo..hi]) {
-            if nr.a <= a && a < nr.b {
-                return off as usize + (a - nr.a) as usize;
-            }
+        let mut k = cursor[dq];
+        if k < lo || k > hi || (k < hi && need.runs[k].a > a) {
+            k = lo;
         }
-        usize::MAX
+        while k < hi && need.runs[k].b <= a {
+            k += 1;
+        }
+        cursor[dq] = k;
+        match need.runs.get(k) {
+            Some(nr) if k < hi && nr.a <= a => offsets[k] as usize + (a - nr.a) as usize,
+            _ => usize::MAX,
+        }
     };
     let (h0, h1, h2) = (&s.h0, &s.h1, &s.h2);
     for run in &filter.runs {
         let (j, a, b) = (run.j as usize, run.a as usize, run.b as usize);
+        if j != cursor_row {
+            cursor_row = j;
+            cursor.fill(usize::MAX);
+        }
         let len = b - a;
         filtered += len;
         for acc in s.acc.iter_mut() {
             acc.resize(len, 0.0);
         }
         let [rx, ry, rxx, rxy, ryy] = &mut s.acc;
-        let c = locate(j + r, run.a);
+        // Exact-length slices: no bounds checks in the loops below, which then vectorise.
+        let (rx, ry, rxx, rxy, ryy) = (
+            &mut rx[..len],
+            &mut ry[..len],
+            &mut rxx[..len],
+            &mut rxy[..len],
+            &mut ryy[..len],
+        );
+        let c = locate(cursor, j, r, run.a);
         if c == usize::MAX {
             continue;
         }
@@ -201,8 +229,8 @@ pub(crate) fn candidates<T: Sample>(
         }
         let mut ok = true;
         for t in 1..=r {
-            let lq = locate(j + r - t, run.a);
-            let hq = locate(j + r + t, run.a);
+            let lq = locate(cursor, j, r - t, run.a);
+            let hq = locate(cursor, j, r + t, run.a);
             if lq == usize::MAX || hq == usize::MAX {
                 ok = false;
                 break;
@@ -273,6 +301,18 @@ fn point_in_pixel(
     ryy: f32,
     min_strength: f32,
 ) -> Option<(f32, f32, f32, f32, f32)> {
+    // Cheap f32 rejection of the clearly weak (most pixels of a textured filter set), before
+    // the f64 eigen decomposition: -lambda = root - mean < min_strength with root^2 =
+    // diff^2 + rxy^2, tested without the square root, with a 1e-3 relative margin and a
+    // slack for f32 rounding, so that only pixels the f64 test rejects too are left out (the
+    // results are unchanged).
+    let mean = 0.5 * (rxx + ryy);
+    let diff = 0.5 * (rxx - ryy);
+    let need = min_strength + mean;
+    let slack = 1e-6 * (rxx * rxx + ryy * ryy + rxy * rxy);
+    if need > 0.0 && (diff * diff + rxy * rxy) + slack < 0.998 * need * need {
+        return None;
+    }
     let (lambda, nx, ny) = eig_min(rxx as f64, rxy as f64, ryy as f64);
     if -lambda < min_strength as f64 || lambda >= 0.0 {
         return None;
