@@ -9,6 +9,7 @@
 
 #[path = "../tests/acquire_support/mod.rs"]
 mod acquire_support;
+mod common;
 
 use acquire_support::replay;
 use std::time::Duration;
@@ -19,12 +20,6 @@ use threadgauge::driver::camera::replay::Pacing;
 
 const W: u32 = 1440;
 const H: u32 = 1080;
-
-fn loadavg() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "?".into())
-}
 
 fn main() {
     let ncpu = std::thread::available_parallelism()
@@ -71,7 +66,7 @@ fn main() {
         ),
     ] {
         let n = 10_000;
-        let load_before = loadavg();
+        let load_before = common::loadavg();
         let path = FramePath::start(
             replay(&dir, Pacing::AsFastAsPossible, 32),
             NoopProcessor,
@@ -104,7 +99,7 @@ fn main() {
             r.handoff.max_us,
             r.handoff_parked.count,
             r.send.p99_us,
-            loadavg(),
+            common::loadavg(),
         );
     }
 
@@ -114,7 +109,9 @@ fn main() {
     let mut first = Some(acquire_support::twin_capture(&twin, 2));
     let n = 600;
     for (label, realtime) in [("plain threads", false), ("realtime", true)] {
-        let pipeline = first.take().unwrap_or_else(reference_pipeline);
+        let pipeline = first
+            .take()
+            .unwrap_or_else(acquire_support::reference_pipeline);
         let base = AcquireConfig {
             max_frames: Some(n),
             channel_capacity: 4,
@@ -140,28 +137,12 @@ fn main() {
             r.dropped(),
             r.acquired == r.processed + r.dropped(),
             r.process.p50_us / 1000.0,
-            loadavg(),
+            common::loadavg(),
         );
     }
 
     #[cfg(feature = "genicam")]
     genicam_trigger_latency();
-}
-
-/// The pipeline of `acquire_support::twin_capture` (reference rig, true calibration, API
-/// 10-round).
-fn reference_pipeline() -> threadgauge::vision::pipeline::Pipeline {
-    use threadgauge::thread::spec::ThreadForm;
-    let rig = threadgauge::optics::reference_rig().expect("the built-in reference rig");
-    let calib = threadgauge::optics::true_calibration(&rig);
-    let nominal = threadgauge::thread::params::ThreadNominal::from_spec(ThreadForm::Api10Rd.spec());
-    threadgauge::vision::pipeline::Pipeline::new(
-        &calib,
-        &rig,
-        &nominal,
-        threadgauge::vision::pipeline::PipelineOptions::default(),
-    )
-    .expect("pipeline for the reference rig")
 }
 
 #[cfg(feature = "genicam")]

@@ -151,39 +151,16 @@ fn main() {
     println!("frame and ROIs for the peer: {}", out.display());
 }
 
-/// CPU time of this thread, microseconds (robust to other processes on the machine).
-fn thread_cpu_us() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return f64::NAN;
-    }
-    ts.tv_sec as f64 * 1e6 + ts.tv_nsec as f64 * 1e-3
-}
-
 /// The reference twin frame (reference rig, api-10rd, seed 5 as in benches/pipeline.rs)
 /// through the pipeline's 8 regions in turn, with the pipeline's own parameters.
 fn twin_frame() {
     use threadgauge::base::FrameImage;
     use threadgauge::optics::true_calibration;
-    use threadgauge::sim::SimOptions;
     use threadgauge::thread::params::ThreadNominal;
-    use threadgauge::thread::spec::{ThreadErrors, ThreadForm};
+    use threadgauge::thread::spec::ThreadForm;
     use threadgauge::vision::pipeline::{Pipeline, PipelineOptions};
     let rig = common::reference_rig();
-    let sim = common::simulator(
-        &rig,
-        ThreadForm::Api10Rd,
-        ThreadErrors::default(),
-        SimOptions {
-            seed: 5,
-            ..SimOptions::default()
-        },
-    );
+    let sim = common::reference_simulator(&rig);
     let (img, _) = sim.render_frame(0, true);
     let calib = true_calibration(&rig);
     let nominal = ThreadNominal::from_spec(ThreadForm::Api10Rd.spec());
@@ -203,7 +180,7 @@ fn twin_frame() {
     let mut points = 0;
     for it in 0..60 {
         let t = Instant::now();
-        let c0 = thread_cpu_us();
+        let c0 = common::thread_cpu_us();
         let mut n = 0;
         for vi in 0..2 {
             for reg in &regs.regions[vi] {
@@ -217,7 +194,7 @@ fn twin_frame() {
         }
         if it >= 10 {
             wall.push(t.elapsed().as_secs_f64() * 1e6);
-            cpu.push(thread_cpu_us() - c0);
+            cpu.push(common::thread_cpu_us() - c0);
             points = n;
         }
     }
@@ -252,9 +229,9 @@ fn laser_real() {
         let (mut wall, mut cpu) = (Vec::new(), Vec::new());
         let mut last = None;
         for _ in 0..7 {
-            let c0 = thread_cpu_us();
+            let c0 = common::thread_cpu_us();
             let r = common::or_exit(extract_loaded(&img, &path, &opts), "extract");
-            cpu.push(thread_cpu_us() - c0);
+            cpu.push(common::thread_cpu_us() - c0);
             wall.push(r.timing_us.extract);
             last = Some(r);
         }

@@ -15,36 +15,15 @@ use threadgauge::app::processor::{MeasureProcessor, Measured};
 use threadgauge::base::LaserState;
 use threadgauge::driver::camera::replay::Pacing;
 use threadgauge::optics::true_calibration;
-use threadgauge::sim::SimOptions;
 use threadgauge::thread::params::ThreadNominal;
-use threadgauge::thread::spec::{ThreadErrors, ThreadForm};
+use threadgauge::thread::spec::ThreadForm;
 use threadgauge::vision::pipeline::{Pipeline, PipelineOptions, StageTimings};
-
-/// CPU time of this thread, microseconds (robust to other processes on the machine).
-fn thread_cpu_us() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return f64::NAN;
-    }
-    ts.tv_sec as f64 * 1e6 + ts.tv_nsec as f64 * 1e-3
-}
 
 /// Threads of this process now (/proc/self/task).
 fn threads_now() -> usize {
     std::fs::read_dir("/proc/self/task")
         .map(|d| d.count())
         .unwrap_or(0)
-}
-
-fn loadavg() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "?".into())
 }
 
 /// Prints median and p90 per stage (and the frame path's own processing time and real-time
@@ -100,15 +79,7 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 
 fn main() {
     let rig = common::reference_rig();
-    let sim = common::simulator(
-        &rig,
-        ThreadForm::Api10Rd,
-        ThreadErrors::default(),
-        SimOptions {
-            seed: 5,
-            ..SimOptions::default()
-        },
-    );
+    let sim = common::reference_simulator(&rig);
     let t = Instant::now();
     let (img, _) = sim.render_frame(0, true);
     eprintln!(
@@ -232,11 +203,11 @@ fn main() {
         }
     };
     type Mode = fn(AcquireConfig) -> AcquireConfig;
-    let modes: [(&str, &dyn Fn(AcquireConfig) -> AcquireConfig); 4] = [
-        ("run (plain threads)", &(std::convert::identity as Mode)),
-        ("run --realtime", &(AcquireConfig::realtime as Mode)),
-        ("pinned, normal scheduling", &pinned_only),
-        ("SCHED_FIFO, not pinned", &fifo_only),
+    let modes: [(&str, Mode); 4] = [
+        ("run (plain threads)", std::convert::identity),
+        ("run --realtime", AcquireConfig::realtime),
+        ("pinned, normal scheduling", pinned_only),
+        ("SCHED_FIFO, not pinned", fifo_only),
     ];
     // PIPELINE_BENCH_MODES=0,2 runs only those of the modes above (e.g. under `perf sched`).
     let only: Option<Vec<usize>> = std::env::var("PIPELINE_BENCH_MODES")
@@ -305,7 +276,7 @@ fn main() {
             Some(&report),
         );
     }
-    println!("machine load (1/5/15 min): {}", loadavg());
+    println!("machine load (1/5/15 min): {}", common::loadavg());
     extract_detail(&pipe, &img);
 }
 
@@ -419,7 +390,7 @@ fn extract_detail(pipe: &Pipeline, img: &threadgauge::base::FrameImage) {
     let mut cpu = Vec::new();
     for _ in 0..runs {
         let t = Instant::now();
-        let c0 = thread_cpu_us();
+        let c0 = common::thread_cpu_us();
         for vi in 0..2 {
             for reg in &regs.regions[vi] {
                 if reg.area_px == 0 {
@@ -440,7 +411,7 @@ fn extract_detail(pipe: &Pipeline, img: &threadgauge::base::FrameImage) {
             }
         }
         seq.push(t.elapsed().as_secs_f64() * 1e6);
-        cpu.push(thread_cpu_us() - c0);
+        cpu.push(common::thread_cpu_us() - c0);
     }
     let min = seq.iter().copied().fold(f64::INFINITY, f64::min);
     let cpu_min = cpu.iter().copied().fold(f64::INFINITY, f64::min);
@@ -456,12 +427,12 @@ fn extract_detail(pipe: &Pipeline, img: &threadgauge::base::FrameImage) {
     let (mut fr, mut fc) = (Vec::new(), Vec::new());
     for _ in 0..10 {
         let t = Instant::now();
-        let c0 = thread_cpu_us();
+        let c0 = common::thread_cpu_us();
         if let Ok(l) = ex.extract(&view, &full, None) {
             std::hint::black_box(l);
         }
         fr.push(t.elapsed().as_secs_f64() * 1e6);
-        fc.push(thread_cpu_us() - c0);
+        fc.push(common::thread_cpu_us() - c0);
     }
     let fmin = fr.iter().copied().fold(f64::INFINITY, f64::min);
     let (fm, _) = stats(fr);

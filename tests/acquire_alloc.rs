@@ -7,9 +7,10 @@
 //! One test only, so no other test's allocations fall into the counted window.
 
 mod acquire_support;
+mod alloc_support;
 
 use acquire_support::{quiet, replay, twin_capture};
-use std::alloc::{GlobalAlloc, Layout, System};
+use alloc_support::allocations;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use threadgauge::acquire::rt::RtStatus;
@@ -22,33 +23,6 @@ use threadgauge::driver::camera::Frame;
 use threadgauge::thread::params::ThreadNominal;
 use threadgauge::thread::spec::ThreadForm;
 use threadgauge::vision::pipeline::{FrameView, Pipeline, PipelineOptions, StageCounts};
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-struct Counting;
-
-// SAFETY: every call is forwarded unchanged to the system allocator; the counter is an atomic
-// and allocates nothing.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        System.alloc(layout)
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        System.alloc_zeroed(layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        System.realloc(ptr, layout, new_size)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 /// What a counted run saw between the `warm_up`-th and the last processed frame.
 #[derive(Debug, Default)]
@@ -80,17 +54,17 @@ impl<P: Processor> Processor for Counted<P> {
     }
     fn process(&mut self, frame: &Frame) -> P::Output {
         if self.k == self.warm_up {
-            self.opened_at = ALLOCATIONS.load(Ordering::SeqCst);
+            self.opened_at = allocations();
         }
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let before = allocations();
         let out = self.inner.process(frame);
-        let inside = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        let inside = allocations() - before;
         if self.k >= self.warm_up && self.k < self.warm_up + self.frames {
             self.in_processor += inside;
         }
         self.k += 1;
         if self.k == self.warm_up + self.frames {
-            let now = ALLOCATIONS.load(Ordering::SeqCst);
+            let now = allocations();
             self.window.frames.store(self.frames, Ordering::SeqCst);
             self.window
                 .total
@@ -245,10 +219,6 @@ const PARAMS_BOUND: u64 = 2;
 const PIPELINE_BOUND: u64 = PARAMS_BOUND + JOIN_ALLOCS;
 
 /// Allocation counter read by the pipeline at its stage boundaries.
-fn allocations() -> u64 {
-    ALLOCATIONS.load(Ordering::SeqCst)
-}
-
 /// What [`stage_split`] counted.
 struct Split {
     /// Most allocations per frame by stage, no background.

@@ -4,44 +4,14 @@
 //! (`combine_sections`) again and again with one caller-owned scratch per section.
 //! One test only, so no other test's allocations fall into the counted window.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
+mod alloc_support;
+
+use alloc_support::allocations;
 use threadgauge::thread::params::{
     combine_sections, fit_section, SectionParams, SectionScratch, ThreadNominal,
 };
 use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
 use threadgauge::vision::pipeline::{Pipeline, PipelineOptions};
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-struct Counting;
-
-// SAFETY: every call is forwarded unchanged to the system allocator; the counter is an atomic
-// and allocates nothing.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        System.alloc(layout)
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        System.alloc_zeroed(layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        System.realloc(ptr, layout, new_size)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> u64 {
-    ALLOCATIONS.load(Ordering::SeqCst)
-}
 
 /// One frame's four walls as the pipeline forms them: (z, distance from the probe axis along
 /// the wall's mean azimuth), from the pipeline's 3D profiles.

@@ -36,3 +36,38 @@ pub fn simulator(rig: &Rig, form: ThreadForm, errors: ThreadErrors, opts: SimOpt
     );
     or_exit(Simulator::new(rig, thread, opts), "simulator")
 }
+
+/// The twin of the benchmarks' reference frame: `rig` in an API 10-round box, no thread
+/// errors, default options with seed 5.
+pub fn reference_simulator(rig: &Rig) -> Simulator {
+    simulator(
+        rig,
+        ThreadForm::Api10Rd,
+        ThreadErrors::default(),
+        SimOptions {
+            seed: 5,
+            ..SimOptions::default()
+        },
+    )
+}
+
+/// CPU time of this thread, microseconds (robust to other processes on the machine).
+pub fn thread_cpu_us() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 * 1e6 + ts.tv_nsec as f64 * 1e-3
+}
+
+/// The machine's load averages over 1, 5 and 15 minutes ("?" where unreadable).
+pub fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "?".into())
+}

@@ -262,7 +262,6 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     let opts = run_options(&args)?;
     let stop = ctrl_c_flag();
     let bar = live_bar(args.json, args.frames);
-    let mut out = std::io::stdout().lock();
     let mut write_err: Option<std::io::Error> = None;
     let summary = rig::run(&opts, pipeline, &stop, &mut |ev| match ev {
         RunEvent::Frame(f) => {
@@ -271,7 +270,8 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             } else {
                 Ok(f.text())
             };
-            let written = line.and_then(|l| bar.suspend(|| writeln_flush(&mut out, &l)));
+            let written =
+                line.and_then(|l| bar.suspend(|| crate::cli::write_line(format_args!("{l}"))));
             if let (Err(e), None) = (written, &write_err) {
                 // Nobody reads the results any more (e.g. `| head`): stop the run cleanly.
                 stop.store(true, std::sync::atomic::Ordering::SeqCst);
@@ -302,9 +302,4 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     // The frame path's report (frame accounting, latencies) goes to stderr, after the results.
     eprintln!("{}", summary.report);
     Ok(())
-}
-
-fn writeln_flush(out: &mut impl std::io::Write, line: &str) -> std::io::Result<()> {
-    writeln!(out, "{line}")?;
-    out.flush()
 }

@@ -149,8 +149,16 @@ pub fn twin_capture(out: &Path, n: u64) -> threadgauge::vision::pipeline::Pipeli
             .expect("simulator");
     let images: Vec<FrameImage> = (0..n).map(|seq| sim.render_frame(seq, true).0).collect();
     write_images(out, &images, 2000.0, 0.0, 5000, &|_| LaserState::On);
+    reference_pipeline()
+}
+
+/// The pipeline of [`twin_capture`]: reference rig, its true calibration, API 10-round.
+pub fn reference_pipeline() -> threadgauge::vision::pipeline::Pipeline {
+    let rig = threadgauge::optics::reference_rig().expect("the built-in reference rig");
     let calib = threadgauge::optics::true_calibration(&rig);
-    let nominal = threadgauge::thread::params::ThreadNominal::from_spec(form.spec());
+    let nominal = threadgauge::thread::params::ThreadNominal::from_spec(
+        threadgauge::thread::spec::ThreadForm::Api10Rd.spec(),
+    );
     threadgauge::vision::pipeline::Pipeline::new(
         &calib,
         &rig,
