@@ -9,7 +9,27 @@ const DEFAULT_FILTER: &str = "warn,threadgauge=info";
 
 fn main() -> std::process::ExitCode {
     init_tracing();
+    install_safety_hooks();
     threadgauge::cli::main()
+}
+
+/// SIGINT, SIGTERM and SIGHUP: the first switches every laser off and asks the command to stop
+/// and finish its files (`app::shutdown`); a second one while it does ends the process at once,
+/// with 128 + the signal number. A panic switches the lasers off.
+fn install_safety_hooks() {
+    use threadgauge::app::shutdown;
+    let stop = shutdown::stop_flag();
+    for sig in shutdown::SIGNALS {
+        // Registered before the stop flag's own handler: it sees the flag of an earlier signal.
+        if let Err(e) =
+            signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, stop.clone())
+        {
+            tracing::warn!("cannot install the second-signal exit: {e}");
+        }
+    }
+    if let Err(e) = shutdown::install() {
+        tracing::warn!("{e}");
+    }
 }
 
 /// Diagnostics through `tracing` to stderr, filtered by `RUST_LOG` (default

@@ -100,7 +100,6 @@ fn open(b: &Board) -> LaserController {
         PortTarget::Path(b.link.clone()),
         LaserConfig {
             banner_timeout: Duration::from_millis(1500),
-            exit_on_signal: false,
             ..LaserConfig::default()
         },
     )

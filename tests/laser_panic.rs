@@ -1,5 +1,6 @@
-//! Panics switch the laser off. In a binary of its own, because the panic hook acts on every
-//! controller of the process (it would switch off the lasers of concurrently running tests).
+//! Panics switch the laser off once the program's hooks are installed (`app::shutdown::install`,
+//! as main does). In a binary of its own, because the panic hook acts on every controller of the
+//! process (it would switch off the lasers of concurrently running tests).
 
 use std::time::{Duration, Instant};
 use threadgauge::driver::laser::protocol::Reason;
@@ -10,7 +11,6 @@ use threadgauge::driver::laser::{
 fn cfg() -> LaserConfig {
     LaserConfig {
         banner_timeout: Duration::from_millis(1000),
-        exit_on_signal: false,
         ..LaserConfig::default()
     }
 }
@@ -35,6 +35,7 @@ fn wait_off(emu: &Emulator, timeout: Duration) {
 
 #[test]
 fn panics_switch_the_laser_off() {
+    threadgauge::app::shutdown::install().expect("shutdown hooks");
     let emu = Emulator::start(EmulatorConfig::default()).expect("emulator");
 
     // 1. A panic while the controller is owned by the panicking code: unwinding drops it.
@@ -56,5 +57,14 @@ fn panics_switch_the_laser_off() {
     assert!(r.is_err());
     wait_off(&emu, Duration::from_millis(500));
     assert_eq!(last_laser_event(&emu), Some((false, Reason::Command)));
+    // The laser stays latched off, and the process is asked to stop.
+    let refused = laser.on().expect_err("ON after a panic must be refused");
+    assert!(refused.to_string().contains("latched off"), "{refused}");
+    assert!(!emu.laser_on());
+    assert_eq!(
+        threadgauge::app::shutdown::cause(),
+        Some(threadgauge::app::shutdown::Cause::Panic)
+    );
+    assert!(threadgauge::app::shutdown::stop_flag().load(std::sync::atomic::Ordering::SeqCst));
     drop(laser);
 }

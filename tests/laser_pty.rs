@@ -12,7 +12,6 @@ use threadgauge::driver::laser::{
 fn fast_cfg() -> LaserConfig {
     LaserConfig {
         banner_timeout: Duration::from_millis(1000),
-        exit_on_signal: false,
         ..LaserConfig::default()
     }
 }

@@ -247,9 +247,13 @@ impl SpinThenPark {
     }
 }
 
+/// The longest single wait for a frame, so that a stop request is seen within it.
+pub const STOP_SLICE: Duration = Duration::from_millis(100);
+
 /// A running frame path.
 pub struct FramePath<O> {
     stop: Arc<AtomicBool>,
+    abort: Arc<AtomicBool>,
     stats: Arc<FrameStats>,
     camera_counters: Arc<Mutex<crate::driver::camera::CameraCounters>>,
     rt_status: Arc<Mutex<Option<rt::RtStatus>>>,
@@ -276,6 +280,7 @@ impl<O: Send + 'static> FramePath<O> {
     {
         camera.start()?;
         let stop = Arc::new(AtomicBool::new(false));
+        let abort = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(FrameStats::default());
         let camera_counters = Arc::new(Mutex::new(camera.counters()));
         let rt_status = Arc::new(Mutex::new(None));
@@ -304,6 +309,7 @@ impl<O: Send + 'static> FramePath<O> {
                     let mut last_seq: Option<u64> = None;
                     let mut acquired = 0u64;
                     let mut trigger_at: Option<Instant> = None;
+                    let mut wait_started: Option<Instant> = None;
                     let mut publish_at = Instant::now();
                     let ev = |e: AcqEvent| {
                         let _ = ev_tx.try_send(e);
@@ -335,7 +341,23 @@ impl<O: Send + 'static> FramePath<O> {
                                 }
                             }
                         }
-                        match camera.next_frame(cfg.frame_timeout) {
+                        // Waited in slices, so a stop request is seen within STOP_SLICE.
+                        let waited = match wait_started {
+                            Some(t) => Instant::now().saturating_duration_since(t),
+                            None => {
+                                wait_started = Some(Instant::now());
+                                Duration::ZERO
+                            }
+                        };
+                        let slice = cfg.frame_timeout.saturating_sub(waited).min(STOP_SLICE);
+                        let got = camera.next_frame(slice);
+                        if matches!(got, Err(CameraError::Timeout { .. }))
+                            && waited + slice < cfg.frame_timeout
+                        {
+                            continue;
+                        }
+                        wait_started = None;
+                        match got {
                             Ok(frame) => {
                                 if let Some(t) = trigger_at.take() {
                                     stats.trigger_to_frame.record(t.elapsed());
@@ -448,6 +470,7 @@ impl<O: Send + 'static> FramePath<O> {
             let stats = stats.clone();
             let rt_status = rt_status.clone();
             let worker_rt = worker_rt_status.clone();
+            let abort = abort.clone();
             let cfg = config.clone();
             std::thread::Builder::new()
                 .name("tg-process".into())
@@ -467,6 +490,11 @@ impl<O: Send + 'static> FramePath<O> {
                     }
                     let mut waiter = SpinThenPark::new(cfg.spin_before_park);
                     while let Some((job, parked)) = waiter.recv(&job_rx) {
+                        if abort.load(Ordering::Relaxed) {
+                            // A shutdown: what is queued is returned to the pool unprocessed.
+                            stats.discarded_at_stop.fetch_add(1, Ordering::Relaxed);
+                            continue;
+                        }
                         let now = Instant::now();
                         stats.handoff.record(now - job.sent_at);
                         if parked {
@@ -530,6 +558,7 @@ impl<O: Send + 'static> FramePath<O> {
 
         Ok(FramePath {
             stop,
+            abort,
             stats,
             camera_counters,
             rt_status,
@@ -578,10 +607,26 @@ impl<O: Send + 'static> FramePath<O> {
         r
     }
 
-    /// Asks the acquisition thread to stop, waits for both threads, and gives back the camera.
+    /// Asks the acquisition thread to stop, waits for both threads (the processing thread
+    /// finishes the frames already queued), and gives back the camera.
     pub fn stop(mut self) -> (Option<Box<dyn Camera>>, StatsReport) {
+        let t0 = Instant::now();
         self.stop.store(true, Ordering::Relaxed);
-        self.join()
+        let (cam, mut r) = self.join();
+        r.stop_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
+        (cam, r)
+    }
+
+    /// Stops at once (a shutdown request): acquisition ends within [`STOP_SLICE`] plus the
+    /// frame in hand, frames still queued are discarded unprocessed (counted in
+    /// `discarded_at_stop`), and the camera is given back.
+    pub fn abort(mut self) -> (Option<Box<dyn Camera>>, StatsReport) {
+        let t0 = Instant::now();
+        self.abort.store(true, Ordering::Relaxed);
+        self.stop.store(true, Ordering::Relaxed);
+        let (cam, mut r) = self.join();
+        r.stop_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
+        (cam, r)
     }
 
     /// Waits until acquisition ends by itself (frame limit or end of stream), then stops.

@@ -140,6 +140,8 @@ pub struct FrameStats {
     pub reconnects: AtomicU64,
     /// Results the sink did not take in time (results channel full).
     pub results_dropped: AtomicU64,
+    /// Frames still queued when the path was aborted (a shutdown request), not processed.
+    pub discarded_at_stop: AtomicU64,
     /// Acquisition thread hand-off: send → processing thread receive.
     pub handoff: LatencyHistogram,
     /// The hand-offs of frames that found the processing thread parked (the others arrived
@@ -185,6 +187,10 @@ pub struct StatsReport {
     pub reconnects: u64,
     /// See [`FrameStats::results_dropped`].
     pub results_dropped: u64,
+    /// See [`FrameStats::discarded_at_stop`].
+    pub discarded_at_stop: u64,
+    /// Time from the stop request to both threads ended, ms (after a stop or abort).
+    pub stop_ms: Option<f64>,
     /// Hand-off latency.
     pub handoff: LatencySummary,
     /// Hand-off latency of the frames that found the processing thread parked.
@@ -240,6 +246,8 @@ impl FrameStats {
             device_lost: l(&self.device_lost),
             reconnects: l(&self.reconnects),
             results_dropped: l(&self.results_dropped),
+            discarded_at_stop: l(&self.discarded_at_stop),
+            stop_ms: None,
             handoff: self.handoff.summary(),
             handoff_parked: self.handoff_parked.summary(),
             send: self.send.summary(),
@@ -294,6 +302,13 @@ impl std::fmt::Display for StatsReport {
             self.timeouts,
             self.results_dropped
         )?;
+        if let Some(ms) = self.stop_ms {
+            writeln!(
+                f,
+                "stopped in {ms:.0} ms, {} queued frames discarded",
+                self.discarded_at_stop
+            )?;
+        }
         writeln!(f, "latency hand-off     {}", self.handoff)?;
         writeln!(f, "  of which parked    {}", self.handoff_parked)?;
         writeln!(f, "latency send         {}", self.send)?;

@@ -16,4 +16,5 @@ pub mod record;
 pub mod replay;
 pub mod rig;
 pub mod ring;
+pub mod shutdown;
 pub mod simulate;

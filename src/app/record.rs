@@ -258,6 +258,8 @@ fn record_frames(
     for ev in path.events().try_iter() {
         on_event(RecordEvent::Acquisition(ev));
     }
+    // Also on a stop request: acquisition ends within the frame path's stop slice, and the
+    // few frames already queued (8 at most) are written, not lost.
     let (_, report) = path.stop();
     progress(on_event);
     let mut g = writer

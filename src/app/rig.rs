@@ -566,18 +566,33 @@ pub fn run(
         }
     }
     let stopped = stop.load(Ordering::Relaxed);
-    // Frames already queued are still measured: drain until the processing thread goes quiet.
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while Instant::now() < deadline {
-        match path.results().recv_timeout(Duration::from_millis(500)) {
-            Ok(r) => take(r, &mut stats, on_event),
-            Err(_) => break,
+    if !stopped {
+        // The frame count or the camera's end: frames already queued are still measured; drain
+        // until the processing thread goes quiet (a stop request ends the wait).
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mut quiet_since = Instant::now();
+        while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
+            match path.results().recv_timeout(Duration::from_millis(100)) {
+                Ok(r) => {
+                    take(r, &mut stats, on_event);
+                    quiet_since = Instant::now();
+                }
+                Err(crossbeam_channel::RecvTimeoutError::Timeout)
+                    if quiet_since.elapsed() < Duration::from_millis(500) => {}
+                Err(_) => break,
+            }
         }
     }
-    // Stopping waits for the processing thread to finish the frames still queued: their
-    // results (and any late event) are read from the channels after it.
+    // A stop request (a signal): acquisition ends at once and queued frames are discarded,
+    // not measured (the laser is already off). Otherwise stopping waits for the processing
+    // thread to finish the frames still queued: their results (and any late event) are read
+    // from the channels after it.
     let (results, events) = (path.results().clone(), path.events().clone());
-    let (_, report) = path.stop();
+    let (_, report) = if stop.load(Ordering::Relaxed) {
+        path.abort()
+    } else {
+        path.stop()
+    };
     for r in results.try_iter() {
         take(r, &mut stats, on_event);
     }

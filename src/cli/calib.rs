@@ -288,7 +288,7 @@ fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
         tilt_deg: [t_lo, t_hi],
         seed: a.seed,
     };
-    let stop = super::devices::ctrl_c_flag();
+    let stop = super::devices::stop_flag();
     // On a terminal the coverage summary is redrawn in place; otherwise (and with --json) one
     // block of plain lines per frame goes to stderr.
     let bar = super::devices::live_bar(a.json, Some(a.max_frames));

@@ -150,13 +150,10 @@ pub(super) fn live_bar(json: bool, len: Option<u64>) -> ProgressBar {
     bar
 }
 
-/// A stop flag set by Ctrl-C.
-pub(super) fn ctrl_c_flag() -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    if let Err(e) = signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone()) {
-        tracing::warn!("cannot install the Ctrl-C handler: {e}");
-    }
-    stop
+/// The stop flag of the process: set by SIGINT, SIGTERM or SIGHUP (and a panic), which also
+/// switch the lasers off (`app::shutdown`, installed by main).
+pub(super) fn stop_flag() -> Arc<AtomicBool> {
+    crate::app::shutdown::stop_flag()
 }
 
 /// Runs `cameras`.
@@ -193,7 +190,7 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         fake: args.fake,
         emulator_json: args.emulator_json.clone(),
     };
-    let stop = ctrl_c_flag();
+    let stop = stop_flag();
     let bar = Progress::bar(args.frames, "frames written", args.json);
     let summary = record::record(&opts, &stop, &mut |ev| match ev {
         RecordEvent::Progress(p) => bar.set(p.written),
@@ -260,7 +257,7 @@ fn run_options(args: &RunArgs) -> anyhow::Result<RunOptions> {
 pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     let pipeline = args.setup.pipeline()?;
     let opts = run_options(&args)?;
-    let stop = ctrl_c_flag();
+    let stop = stop_flag();
     let bar = live_bar(args.json, args.frames);
     let mut write_err: Option<std::io::Error> = None;
     let summary = rig::run(&opts, pipeline, &stop, &mut |ev| match ev {
@@ -301,5 +298,9 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     }
     // The frame path's report (frame accounting, latencies) goes to stderr, after the results.
     eprintln!("{}", summary.report);
+    eprintln!(
+        "run ended: {} ({} results, {} measured, {} passed)",
+        summary.ended_by, summary.stats.results, summary.stats.measured, summary.stats.passed
+    );
     Ok(())
 }

@@ -8,8 +8,6 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::io::BufRead;
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Arguments of `laser`.
@@ -143,8 +141,8 @@ pub fn run_laser(args: LaserArgs) -> anyhow::Result<()> {
         ),
         LaserAction::Power { permille } => (LaserCommand::Power { permille }, None),
     };
-    // Ctrl-C during a hold: the controller's own signal handler switches the laser off.
-    let stop = AtomicBool::new(false);
+    // A signal during a hold: main's hook has switched the laser off; the hold ends.
+    let stop = super::devices::stop_flag();
     let mut failed: Option<anyhow::Error> = None;
     app_laser::run_command(&laser, cmd, &stop, &mut |r| {
         if failed.is_some() {
@@ -193,14 +191,7 @@ pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
             .duration_s
             .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0))),
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [
-        signal_hook::consts::SIGINT,
-        signal_hook::consts::SIGTERM,
-        signal_hook::consts::SIGHUP,
-    ] {
-        signal_hook::flag::register(sig, stop.clone()).context("installing signal handlers")?;
-    }
+    let stop = super::devices::stop_flag();
     // Commands on stdin drive the inputs a physical board would have.
     let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<String>();
     std::thread::Builder::new()

@@ -81,7 +81,7 @@ pub fn main() -> ExitCode {
         Command::Extract(a) => extract::run(a),
         Command::Calib(c) => calib::run(c),
     };
-    match result {
+    let status = match result {
         Ok(()) => ExitCode::SUCCESS,
         // The reader of stdout went away: nothing to tell it, and not this program's failure.
         Err(e) if is_closed_pipe(&e) => ExitCode::SUCCESS,
@@ -89,6 +89,15 @@ pub fn main() -> ExitCode {
             eprintln!("error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
+    };
+    // Stopped by a signal (or after a panic): the command finished its files and printed its
+    // summary; the status says why it ended (130 SIGINT, 143 SIGTERM, 129 SIGHUP, 101 panic).
+    match crate::app::shutdown::cause() {
+        Some(cause) => {
+            tracing::info!("stopped by {cause}");
+            ExitCode::from(cause.exit_status())
+        }
+        None => status,
     }
 }
 

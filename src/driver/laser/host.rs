@@ -1,6 +1,8 @@
 //! The host side of hw/PROTOCOL.md over `serialport`: request/response with timeouts and bounded
-//! retries (§4), banner wait after the Arduino-style reset on open (§6.1), a heartbeat thread (§8),
-//! reconnection after USB re-enumeration, and the laser switched off on drop, on signals and on panic.
+//! retries (§4), banner wait after the Arduino-style reset on open (§6.1), a heartbeat thread that
+//! follows the controller's watchdog (§8), reconnection after USB re-enumeration, the laser switched
+//! off on drop, and [`switch_all_off`] / [`emergency_off`] for the program's signal and panic hooks
+//! (which the binary installs; the driver never exits the process).
 
 use super::protocol::{
     kind, Event, Frame, FrameDecoder, HelloInfo, Request, StatusCode, StatusReport,
@@ -10,7 +12,7 @@ use serialport::{SerialPort, SerialPortType};
 use std::io::{ErrorKind, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, OnceLock, Weak};
+use std::sync::{Arc, Mutex, MutexGuard, Weak};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -29,13 +31,10 @@ pub struct LaserConfig {
     pub retries: u32,
     /// Time to wait for the HELLO banner after opening the port (§6.1); zero skips the wait.
     pub banner_timeout: Duration,
-    /// Heartbeat period (§8: at most watchdog_ms / 5).
+    /// Longest heartbeat period; the period in force is at most the HELLO's watchdog_ms / 5 (§8).
     pub heartbeat_period: Duration,
     /// How long to look for the board again after it vanished (USB re-enumeration).
     pub reconnect_timeout: Duration,
-    /// On SIGINT/SIGTERM/SIGHUP: switch the laser off, then exit the process with status 130.
-    /// Set false to only switch it off and poll [`shutdown_requested`] yourself.
-    pub exit_on_signal: bool,
 }
 
 impl Default for LaserConfig {
@@ -47,7 +46,6 @@ impl Default for LaserConfig {
             banner_timeout: Duration::from_millis(2500),
             heartbeat_period: Duration::from_millis(100),
             reconnect_timeout: Duration::from_secs(5),
-            exit_on_signal: true,
         }
     }
 }
@@ -167,9 +165,17 @@ pub enum LaserError {
         /// Time spent looking.
         waited_ms: u64,
     },
-    /// Signal handlers could not be installed.
-    #[error("laser controller: cannot install signal handlers: {0}")]
-    Signals(std::io::Error),
+    /// The laser was latched off by [`switch_all_off`] or [`emergency_off`] (the program is
+    /// shutting down or panicked): it is not switched on again.
+    #[error("laser controller on {port}: {command} refused: the laser is latched off ({why})")]
+    Latched {
+        /// The port.
+        port: String,
+        /// The command refused.
+        command: &'static str,
+        /// Why it was latched.
+        why: String,
+    },
     /// The heartbeat thread could not be spawned.
     #[error("laser controller: cannot spawn the heartbeat thread: {0}")]
     Thread(std::io::Error),
@@ -202,6 +208,63 @@ pub struct LinkStats {
     pub reconnects: u64,
     /// EVENT frames received.
     pub events: u64,
+    /// Requests answered (by any of their attempts).
+    pub answered: u64,
+    /// HEARTBEAT requests sent by the heartbeat thread.
+    pub heartbeats: u64,
+    /// Heartbeats that got no valid reply after all their attempts.
+    pub heartbeat_failures: u64,
+    /// Longest time between two answered requests while the laser was held on, microseconds
+    /// (the watchdog's margin: it trips when no good request arrives for watchdog_ms).
+    pub longest_ack_gap_us: u64,
+}
+
+/// The quality of the serial link and the watchdog budget, as the host saw it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LinkQuality {
+    /// The controller's watchdog time from HELLO, ms.
+    pub watchdog_ms: u64,
+    /// Heartbeat period in force, ms (at most watchdog_ms / 5).
+    pub heartbeat_period_ms: f64,
+    /// Timeout of one attempt in force, ms.
+    pub attempt_timeout_ms: f64,
+    /// Requests sent.
+    pub requests: u64,
+    /// Attempts sent (requests and retransmissions).
+    pub attempts: u64,
+    /// Fraction of attempts answered (1.0 on a clean link).
+    pub answer_rate: f64,
+    /// Bad frames received.
+    pub bad_frames: u64,
+    /// Heartbeats sent and how many went unanswered after all their attempts.
+    pub heartbeats: u64,
+    /// Heartbeats unanswered after all their attempts.
+    pub heartbeat_failures: u64,
+    /// Longest time between two answered requests while the laser was held on, ms.
+    pub longest_ack_gap_ms: f64,
+    /// Times the laser went off by itself while held on, each with its cause.
+    pub trips: Vec<Trip>,
+}
+
+/// The laser went off while the host held it on.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Trip {
+    /// The controller's reason (`watchdog`, `interlock`, `fault`, `boot` for a reset, ...).
+    pub reason: String,
+    /// Time from the first attempt of the last answered request to the moment the host learnt
+    /// of the trip, ms.
+    pub since_last_answer_ms: f64,
+    /// The watchdog budget, ms.
+    pub budget_ms: u64,
+    /// For a watchdog trip: no answered request within the budget, so the controller rightly
+    /// tripped (false would be a spurious trip).
+    pub budget_exceeded: bool,
+    /// Attempts sent within the budget before the host learnt of it.
+    pub attempts_in_budget: u64,
+    /// Bad frames received within the budget.
+    pub bad_frames_in_budget: u64,
+    /// One line naming the cause.
+    pub cause: String,
 }
 
 struct Link {
@@ -218,7 +281,23 @@ struct Inner {
     unseen_resets: u32,
     last_event: Option<Event>,
     port_name: String,
+    /// The laser state the host last learnt (LASER replies, heartbeats, events).
+    believed_on: bool,
+    /// When the last attempt of any request was written.
+    last_sent: Option<Instant>,
+    /// When the first attempt of the last answered request was written.
+    last_answered_sent: Option<Instant>,
+    /// The same for the answered request before it.
+    prev_answered_sent: Option<Instant>,
+    /// Recent attempts (send time) and bad frames (receive time), for trip reports.
+    recent_attempts: std::collections::VecDeque<Instant>,
+    recent_bad: std::collections::VecDeque<Instant>,
+    trips: Vec<Trip>,
+    unseen_trips: Vec<Trip>,
 }
+
+/// How many trips a controller keeps for [`LaserController::link_quality`].
+const MAX_TRIPS: usize = 64;
 
 struct Shared {
     target: PortTarget,
@@ -226,6 +305,12 @@ struct Shared {
     inner: Mutex<Inner>,
     stop: AtomicBool,
     heartbeat_error: Mutex<Option<String>>,
+    /// Set by [`switch_all_off`] / [`emergency_off`]: ON, PULSE and strobes are refused.
+    latched: Mutex<Option<String>>,
+    /// A second handle of the port, to write LASER OFF past a command that holds the link.
+    emergency: Mutex<Option<Box<dyn SerialPort>>>,
+    /// The SEQ of the request under way (mirrors `Inner::seq`).
+    seq_now: std::sync::atomic::AtomicU8,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -261,7 +346,6 @@ impl LaserController {
 
     /// Opens the controller at `target`: waits for the banner, checks HELLO, starts the heartbeat.
     pub fn open_with(target: PortTarget, cfg: LaserConfig) -> Result<LaserController, LaserError> {
-        install_safety_hooks()?;
         let shared = Arc::new(Shared {
             target,
             cfg,
@@ -273,9 +357,20 @@ impl LaserController {
                 unseen_resets: 0,
                 last_event: None,
                 port_name: String::new(),
+                believed_on: false,
+                last_sent: None,
+                last_answered_sent: None,
+                prev_answered_sent: None,
+                recent_attempts: Default::default(),
+                recent_bad: Default::default(),
+                trips: Vec::new(),
+                unseen_trips: Vec::new(),
             }),
             stop: AtomicBool::new(false),
             heartbeat_error: Mutex::new(None),
+            latched: Mutex::new(None),
+            emergency: Mutex::new(None),
+            seq_now: std::sync::atomic::AtomicU8::new(0),
         });
         {
             let mut inner = lock(&shared.inner);
@@ -304,8 +399,10 @@ impl LaserController {
         lock(&self.shared.inner).port_name.clone()
     }
 
-    /// Switches the laser on (refused while the interlock is open or a fault is set).
+    /// Switches the laser on (refused while the interlock is open or a fault is set, and once
+    /// the laser is latched off).
     pub fn on(&self) -> Result<(), LaserError> {
+        self.shared.refuse_if_latched("LASER ON")?;
         self.shared.command(Request::Laser(true)).map(|_| ())
     }
 
@@ -324,6 +421,7 @@ impl LaserController {
 
     /// Fires one laser pulse of `duration_us`.
     pub fn pulse(&self, duration_us: u32) -> Result<(), LaserError> {
+        self.shared.refuse_if_latched("PULSE")?;
         self.shared
             .command(Request::Pulse { duration_us })
             .map(|_| ())
@@ -332,6 +430,9 @@ impl LaserController {
     /// Fires a laser strobe of `strobe_us` and the camera trigger line `delay_us` after its start;
     /// returns the controller's trigger count.
     pub fn trigger(&self, delay_us: u32, strobe_us: u32) -> Result<u32, LaserError> {
+        if strobe_us > 0 {
+            self.shared.refuse_if_latched("TRIGGER")?;
+        }
         let req = Request::Trigger {
             delay_us,
             strobe_us,
@@ -377,6 +478,46 @@ impl LaserController {
     pub fn heartbeat_error(&self) -> Option<String> {
         lock(&self.shared.heartbeat_error).clone()
     }
+
+    /// Why the laser is latched off, if [`switch_all_off`] or [`emergency_off`] latched it.
+    pub fn latched(&self) -> Option<String> {
+        lock(&self.shared.latched).clone()
+    }
+
+    /// Whether the host believes the laser is on (its last LASER reply, heartbeat or event).
+    pub fn believed_on(&self) -> bool {
+        lock(&self.shared.inner).believed_on
+    }
+
+    /// Times the laser went off by itself since the last call, each with its cause.
+    pub fn take_trips(&self) -> Vec<Trip> {
+        std::mem::take(&mut lock(&self.shared.inner).unseen_trips)
+    }
+
+    /// The link's quality so far: answer rate, bad frames, heartbeats, the watchdog margin and
+    /// the trips with their causes.
+    pub fn link_quality(&self) -> LinkQuality {
+        let inner = lock(&self.shared.inner);
+        let st = inner.stats;
+        let attempts = st.requests + st.retries;
+        LinkQuality {
+            watchdog_ms: watchdog_ms(&inner),
+            heartbeat_period_ms: self.shared.heartbeat_period(&inner).as_secs_f64() * 1e3,
+            attempt_timeout_ms: self.shared.attempt_timeout(&inner).as_secs_f64() * 1e3,
+            requests: st.requests,
+            attempts,
+            answer_rate: if attempts == 0 {
+                1.0
+            } else {
+                st.answered as f64 / attempts as f64
+            },
+            bad_frames: st.bad_frames,
+            heartbeats: st.heartbeats,
+            heartbeat_failures: st.heartbeat_failures,
+            longest_ack_gap_ms: st.longest_ack_gap_us as f64 / 1e3,
+            trips: inner.trips.clone(),
+        }
+    }
 }
 
 impl Drop for LaserController {
@@ -401,6 +542,109 @@ impl Shared {
         self.target.to_string()
     }
 
+    fn refuse_if_latched(&self, command: &'static str) -> Result<(), LaserError> {
+        match lock(&self.latched).clone() {
+            Some(why) => Err(LaserError::Latched {
+                port: lock(&self.inner).port_name.clone(),
+                command,
+                why,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// The heartbeat period in force: the configured one, at most watchdog_ms / 5 (§8).
+    fn heartbeat_period(&self, inner: &Inner) -> Duration {
+        let w = Duration::from_millis(watchdog_ms(inner)) / 5;
+        self.cfg
+            .heartbeat_period
+            .min(w)
+            .max(Duration::from_millis(1))
+    }
+
+    /// The timeout of one attempt: the configured reply timeout, at most watchdog_ms / 5, so
+    /// that retransmissions (each a good request if it arrives) keep feeding the watchdog.
+    fn attempt_timeout(&self, inner: &Inner) -> Duration {
+        let w = Duration::from_millis(watchdog_ms(inner)) / 5;
+        self.cfg.reply_timeout.min(w).max(Duration::from_millis(2))
+    }
+
+    /// Attempts per request: as many as keep the configured patience (reply timeout times
+    /// retries + 1) at the attempt timeout in force.
+    fn attempts(&self, inner: &Inner) -> u32 {
+        let patience = self.cfg.reply_timeout.as_secs_f64() * f64::from(self.cfg.retries + 1);
+        let per = self.attempt_timeout(inner).as_secs_f64();
+        ((patience / per).ceil() as u32).clamp(self.cfg.retries + 1, 1000)
+    }
+
+    /// Records that the laser went off while the host held it on.
+    /// `answered_now`: learnt from the reply just answered, so the answer before it counts.
+    fn trip(&self, inner: &mut Inner, reason: &str, answered_now: bool) {
+        inner.believed_on = false;
+        let now = Instant::now();
+        let budget_ms = watchdog_ms(inner);
+        let budget = Duration::from_millis(budget_ms);
+        let last = if answered_now {
+            inner.prev_answered_sent
+        } else {
+            inner.last_answered_sent
+        };
+        let since = last.map_or(Duration::MAX, |t| now.saturating_duration_since(t));
+        let from = now.checked_sub(budget);
+        let within = |v: &std::collections::VecDeque<Instant>| {
+            v.iter().filter(|t| from.is_none_or(|f| **t >= f)).count() as u64
+        };
+        let attempts_in_budget = within(&inner.recent_attempts);
+        let bad_frames_in_budget = within(&inner.recent_bad);
+        let since_ms = if since == Duration::MAX {
+            f64::INFINITY
+        } else {
+            since.as_secs_f64() * 1e3
+        };
+        let exceeded = since >= budget;
+        let cause = match reason {
+            "watchdog" if attempts_in_budget == 0 => format!(
+                "watchdog: no request sent for {budget_ms} ms (the host was stalled)"
+            ),
+            "watchdog" if exceeded => format!(
+                "watchdog: no answered request for {since_ms:.0} ms (budget {budget_ms} ms):                  {attempts_in_budget} attempts in the budget lost, {bad_frames_in_budget} bad                  frames received"
+            ),
+            "watchdog" => format!(
+                "watchdog: SPURIOUS, a request sent {since_ms:.0} ms before was answered (budget                  {budget_ms} ms)"
+            ),
+            "boot" => "the controller reset (power, brown-out or re-enumeration)".to_string(),
+            other => format!("the controller switched the laser off: {other}"),
+        };
+        tracing::warn!("{}: laser off by itself: {cause}", inner.port_name);
+        let t = Trip {
+            reason: reason.to_string(),
+            since_last_answer_ms: if since_ms.is_finite() { since_ms } else { -1.0 },
+            budget_ms,
+            budget_exceeded: exceeded,
+            attempts_in_budget,
+            bad_frames_in_budget,
+            cause,
+        };
+        if inner.trips.len() < MAX_TRIPS {
+            inner.trips.push(t.clone());
+        }
+        if inner.unseen_trips.len() < MAX_TRIPS {
+            inner.unseen_trips.push(t);
+        }
+    }
+
+    /// Learns the laser state from a reply or event; a change to off while held on is a trip.
+    fn learn_laser(&self, inner: &mut Inner, on: bool, reason: Option<&str>, answered_now: bool) {
+        if inner.believed_on && !on {
+            let r = reason
+                .map(str::to_string)
+                .or_else(|| inner.last_event.map(|e| e.reason.name().to_string()))
+                .unwrap_or_else(|| "unknown".to_string());
+            self.trip(inner, &r, answered_now);
+        }
+        inner.believed_on = on;
+    }
+
     fn need(&self, d: &[u8], n: usize, command: &'static str) -> Result<(), LaserError> {
         if d.len() < n {
             return Err(LaserError::Malformed {
@@ -416,6 +660,22 @@ impl Shared {
     fn command(&self, req: Request) -> Result<Vec<u8>, LaserError> {
         let mut inner = lock(&self.inner);
         let d = self.transact(&mut inner, req)?;
+        match req {
+            // A LASER reply always carries the state after the command; a HEARTBEAT's too.
+            Request::Laser(want) if d.len() >= 2 => {
+                let on = d[1] != 0;
+                if want {
+                    inner.believed_on = on;
+                } else {
+                    inner.believed_on = false;
+                }
+            }
+            Request::Heartbeat if d.len() >= 2 => {
+                let on = d[1] != 0;
+                self.learn_laser(&mut inner, on, None, true);
+            }
+            _ => {}
+        }
         let status = StatusCode::from_code(d.first().copied().unwrap_or(0xFF));
         if status != StatusCode::Ok {
             return Err(LaserError::Refused {
@@ -445,15 +705,22 @@ impl Shared {
         }
         inner.seq = next_seq(inner.seq);
         let seq = inner.seq;
+        self.seq_now.store(seq, Ordering::Relaxed);
         let bytes = req.to_frame(seq).encode();
         let want_kind = req.kind() | RESPONSE_FLAG;
-        let attempts = self.cfg.retries + 1;
+        let attempts = self.attempts(inner);
+        let attempt_timeout = self.attempt_timeout(inner);
         let bad_before = inner.stats.bad_frames;
         inner.stats.requests += 1;
+        let mut first_sent = None;
         for attempt in 0..attempts {
             if attempt > 0 {
                 inner.stats.retries += 1;
             }
+            let sent = Instant::now();
+            first_sent.get_or_insert(sent);
+            inner.last_sent = Some(sent);
+            note_time(&mut inner.recent_attempts, sent);
             let port_name = inner.port_name.clone();
             let link = inner.link.as_mut().ok_or_else(|| LaserError::Lost {
                 wanted: self.wanted(),
@@ -467,7 +734,7 @@ impl Shared {
                     command: req.name(),
                     source,
                 })?;
-            let deadline = Instant::now() + self.cfg.reply_timeout;
+            let deadline = Instant::now() + attempt_timeout;
             loop {
                 let frames = read_frames(inner, deadline).map_err(|source| LaserError::Io {
                     port: port_name.clone(),
@@ -475,15 +742,19 @@ impl Shared {
                     source,
                 })?;
                 let Some(frames) = frames else { break };
+                let mut answer = None;
                 for f in frames {
-                    if f.seq == seq && f.kind == want_kind {
-                        return Ok(f.data);
-                    }
-                    if f.seq == SEQ_UNSOLICITED {
-                        handle_unsolicited(inner, &f);
+                    if f.seq == seq && f.kind == want_kind && answer.is_none() {
+                        answer = Some(f.data);
+                    } else if f.seq == SEQ_UNSOLICITED {
+                        self.handle_unsolicited(inner, &f);
                     } else {
                         inner.stats.stale_frames += 1;
                     }
+                }
+                if let Some(data) = answer {
+                    self.answered(inner, first_sent.unwrap_or(sent));
+                    return Ok(data);
                 }
             }
         }
@@ -491,9 +762,37 @@ impl Shared {
             port: inner.port_name.clone(),
             command: req.name(),
             attempts,
-            timeout_ms: self.cfg.reply_timeout.as_millis() as u64,
+            timeout_ms: attempt_timeout.as_millis() as u64,
             bad_frames: inner.stats.bad_frames - bad_before,
         })
+    }
+
+    /// Books an answered request whose first attempt was written at `first_sent`.
+    fn answered(&self, inner: &mut Inner, first_sent: Instant) {
+        inner.stats.answered += 1;
+        let now = Instant::now();
+        if inner.believed_on {
+            if let Some(prev) = inner.last_answered_sent {
+                let gap = now.saturating_duration_since(prev).as_micros() as u64;
+                inner.stats.longest_ack_gap_us = inner.stats.longest_ack_gap_us.max(gap);
+            }
+        }
+        inner.prev_answered_sent = inner.last_answered_sent.replace(first_sent);
+    }
+
+    fn handle_unsolicited(&self, inner: &mut Inner, f: &Frame) {
+        if f.kind == TYPE_EVENT {
+            inner.stats.events += 1;
+            if let Ok(ev) = Event::from_data(&f.data) {
+                inner.last_event = Some(ev);
+                self.learn_laser(inner, ev.laser_on, Some(ev.reason.name()), false);
+            }
+        } else if f.kind == kind::HELLO | RESPONSE_FLAG {
+            // A banner while connected: the board reset (brown-out, watchdog of its own, re-plug).
+            inner.stats.resets += 1;
+            inner.unseen_resets += 1;
+            self.learn_laser(inner, false, Some("boot"), false);
+        }
     }
 
     /// Finds and opens the port, waits for the banner, sends HELLO. `patience` bounds how long
@@ -519,6 +818,7 @@ impl Shared {
                 }
             }
         };
+        *lock(&self.emergency) = port.try_clone().ok();
         inner.link = Some(Link {
             port,
             name: name.clone(),
@@ -645,10 +945,18 @@ fn read_frames(inner: &mut Inner, deadline: Instant) -> std::io::Result<Option<V
             }
             Ok(n) => {
                 let mut good = Vec::new();
+                let mut bad = 0;
                 for r in link.decoder.feed(&buf[..n]) {
                     match r {
                         Ok(f) => good.push(f),
-                        Err(_) => inner.stats.bad_frames += 1,
+                        Err(_) => bad += 1,
+                    }
+                }
+                if bad > 0 {
+                    inner.stats.bad_frames += bad;
+                    let now = Instant::now();
+                    for _ in 0..bad.min(64) {
+                        note_time(&mut inner.recent_bad, now);
                     }
                 }
                 if !good.is_empty() {
@@ -671,17 +979,25 @@ fn next_seq(seq: u8) -> u8 {
     }
 }
 
-fn handle_unsolicited(inner: &mut Inner, f: &Frame) {
-    if f.kind == TYPE_EVENT {
-        inner.stats.events += 1;
-        if let Ok(ev) = Event::from_data(&f.data) {
-            inner.last_event = Some(ev);
-        }
-    } else if f.kind == kind::HELLO | RESPONSE_FLAG {
-        // A banner while connected: the board reset (brown-out, watchdog of its own, re-plug).
-        inner.stats.resets += 1;
-        inner.unseen_resets += 1;
+/// The controller's watchdog from HELLO (the protocol's default 500 ms before HELLO).
+fn watchdog_ms(inner: &Inner) -> u64 {
+    inner
+        .hello
+        .as_ref()
+        .map_or(500, |h| u64::from(h.watchdog_ms))
+        .max(1)
+}
+
+/// Appends `t` to a window of recent times, keeping the last 2 s (at most 4096 entries).
+fn note_time(v: &mut std::collections::VecDeque<Instant>, t: Instant) {
+    while v
+        .front()
+        .is_some_and(|f| t.saturating_duration_since(*f) > Duration::from_secs(2))
+        || v.len() >= 4096
+    {
+        v.pop_front();
     }
+    v.push_back(t);
 }
 
 /// The port name of a USB serial adapter matching vid/pid/serial, if the system lists one.
@@ -725,65 +1041,104 @@ pub fn list_ports() -> String {
 }
 
 fn heartbeat_loop(shared: Arc<Shared>) {
-    let mut switched_off_for_signal = false;
     while !shared.stop.load(Ordering::SeqCst) {
-        std::thread::sleep(shared.cfg.heartbeat_period);
+        // Any request restarts the controller's watchdog: a heartbeat is due one period after
+        // the last attempt of any request (retransmissions of other commands included).
+        let (period, due) = {
+            let inner = lock(&shared.inner);
+            let period = shared.heartbeat_period(&inner);
+            (
+                period,
+                inner.last_sent.map_or(Instant::now(), |t| t + period),
+            )
+        };
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep((due - now).min(period));
+            continue;
+        }
         if shared.stop.load(Ordering::SeqCst) {
             break;
         }
-        if shutdown_requested() {
-            if !switched_off_for_signal {
-                let _ = shared.command(Request::Laser(false));
-                switched_off_for_signal = true;
-                if shared.cfg.exit_on_signal {
-                    tracing::warn!(
-                        "laser controller: signal received, laser switched off, exiting"
-                    );
-                    std::process::exit(130);
-                }
-            }
-            continue;
-        }
         let r = shared.command(Request::Heartbeat);
+        {
+            let mut inner = lock(&shared.inner);
+            inner.stats.heartbeats += 1;
+            if r.is_err() {
+                inner.stats.heartbeat_failures += 1;
+            }
+        }
         *lock(&shared.heartbeat_error) = r.err().map(|e| e.to_string());
     }
 }
 
-// ---- safety hooks: signals and panics -------------------------------------------------------
+// ---- safety: switching every open controller off --------------------------------------------
 
-static SHUTDOWN: OnceLock<Arc<AtomicBool>> = OnceLock::new();
-static HOOKS: OnceLock<Result<(), String>> = OnceLock::new();
 static REGISTRY: Mutex<Vec<Weak<Shared>>> = Mutex::new(Vec::new());
 
-/// Whether SIGINT, SIGTERM or SIGHUP arrived since a controller was first opened.
-pub fn shutdown_requested() -> bool {
-    SHUTDOWN.get().is_some_and(|f| f.load(Ordering::SeqCst))
+/// Switches the laser of every open controller off and latches it off (ON, PULSE and strobes
+/// are refused from then on), waiting up to `wait` for each link and for its reply; returns how
+/// many controllers confirmed. For a signal hook's thread (not a signal handler).
+pub fn switch_all_off(why: &str, wait: Duration) -> usize {
+    let controllers: Vec<Arc<Shared>> = lock(&REGISTRY).iter().filter_map(Weak::upgrade).collect();
+    let mut confirmed = 0;
+    for shared in controllers {
+        *lock(&shared.latched) = Some(why.to_string());
+        let deadline = Instant::now() + wait;
+        let mut inner = loop {
+            match shared.inner.try_lock() {
+                Ok(g) => break Some(g),
+                Err(std::sync::TryLockError::Poisoned(p)) => break Some(p.into_inner()),
+                Err(std::sync::TryLockError::WouldBlock) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                Err(std::sync::TryLockError::WouldBlock) => break None,
+            }
+        };
+        match inner.as_mut() {
+            Some(inner) if inner.link.is_some() => {
+                if shared.exchange(inner, Request::Laser(false)).is_ok() {
+                    inner.believed_on = false;
+                    confirmed += 1;
+                }
+            }
+            Some(_) => {}
+            // The link is held by a command under way: write OFF past it; the reply goes to
+            // that command as a stale frame, and the watchdog covers a lost frame.
+            None => write_off_unlocked(&shared),
+        }
+        drop(inner);
+    }
+    confirmed
 }
 
-fn install_safety_hooks() -> Result<(), LaserError> {
-    let r = HOOKS.get_or_init(|| {
-        let flag = SHUTDOWN
-            .get_or_init(|| Arc::new(AtomicBool::new(false)))
-            .clone();
-        for sig in [
-            signal_hook::consts::SIGINT,
-            signal_hook::consts::SIGTERM,
-            signal_hook::consts::SIGHUP,
-        ] {
-            // A second signal while the first is being handled terminates at once.
-            signal_hook::flag::register_conditional_shutdown(sig, 130, flag.clone())
-                .map_err(|e| e.to_string())?;
-            signal_hook::flag::register(sig, flag.clone()).map_err(|e| e.to_string())?;
+/// From a panic hook: writes LASER OFF once to every open controller whose link is free, without
+/// waiting for replies, and latches them off (a link held by the panicking thread is left to the
+/// watchdog).
+pub fn emergency_off(why: &str) {
+    let Ok(reg) = REGISTRY.try_lock() else { return };
+    for w in reg.iter() {
+        let Some(shared) = w.upgrade() else { continue };
+        if let Ok(mut l) = shared.latched.try_lock() {
+            *l = Some(why.to_string());
         }
-        let previous = std::panic::take_hook();
-        std::panic::set_hook(Box::new(move |info| {
-            emergency_off();
-            previous(info);
-        }));
-        Ok(())
-    });
-    r.clone()
-        .map_err(|e| LaserError::Signals(std::io::Error::other(e)))
+        write_off_unlocked(&shared);
+    }
+}
+
+/// Writes one LASER OFF frame on the port's second handle, with a SEQ the request under way
+/// does not use, without waiting for the reply.
+fn write_off_unlocked(shared: &Shared) {
+    let seq = shared.seq_now.load(Ordering::Relaxed);
+    let seq = if seq > 127 { seq - 127 } else { seq + 127 };
+    let bytes = Request::Laser(false).to_frame(seq).encode();
+    let Ok(mut port) = shared.emergency.try_lock() else {
+        return;
+    };
+    if let Some(p) = port.as_mut() {
+        let _ = p.write_all(&bytes);
+        let _ = p.flush();
+    }
 }
 
 fn register(shared: &Arc<Shared>) {
@@ -795,22 +1150,4 @@ fn register(shared: &Arc<Shared>) {
 fn unregister(shared: &Arc<Shared>) {
     let mut reg = lock(&REGISTRY);
     reg.retain(|w| w.strong_count() > 0 && !std::ptr::eq(w.as_ptr(), Arc::as_ptr(shared)));
-}
-
-/// From the panic hook: write LASER OFF once to every open controller whose link is free, without
-/// waiting for replies (a link held by the panicking thread is left to the watchdog).
-fn emergency_off() {
-    let Ok(reg) = REGISTRY.try_lock() else { return };
-    for w in reg.iter() {
-        let Some(shared) = w.upgrade() else { continue };
-        let Ok(mut inner) = shared.inner.try_lock() else {
-            continue;
-        };
-        inner.seq = next_seq(inner.seq);
-        let bytes = Request::Laser(false).to_frame(inner.seq).encode();
-        if let Some(link) = inner.link.as_mut() {
-            let _ = link.port.write_all(&bytes);
-            let _ = link.port.flush();
-        }
-    }
 }

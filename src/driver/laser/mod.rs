@@ -12,7 +12,7 @@ pub mod protocol;
 
 pub use emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorEvent};
 pub use host::{
-    find_usb_port, list_ports, shutdown_requested, LaserConfig, LaserController, LaserError,
-    LinkStats, PortTarget, DEFAULT_PORT,
+    emergency_off, find_usb_port, list_ports, switch_all_off, LaserConfig, LaserController,
+    LaserError, LinkQuality, LinkStats, PortTarget, Trip, DEFAULT_PORT,
 };
 pub use protocol::{HelloInfo, Reason, StatusCode, StatusReport};
