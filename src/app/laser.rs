@@ -39,7 +39,9 @@ pub enum LaserSessionError {
     #[error("emulator relay: {0}")]
     Relay(String),
     /// The controller switched the laser off by itself while it was held on.
-    #[error("{port}: the controller switched the laser off ({reason}, faults [{faults}])")]
+    #[error(
+        "{port}: the controller switched the laser off ({reason}, faults [{faults}]): {cause}"
+    )]
     SwitchedOff {
         /// The port.
         port: String,
@@ -47,6 +49,8 @@ pub enum LaserSessionError {
         reason: String,
         /// The active faults, comma-separated.
         faults: String,
+        /// The host's account of it (for a watchdog trip: whether the budget was exceeded).
+        cause: String,
     },
 }
 
@@ -308,6 +312,15 @@ pub enum LaserCommand {
 pub enum LaserReply {
     /// `status`.
     Status(LaserStatus),
+    /// The link's quality at the end of a held `on` (or when the laser went off by itself).
+    Link {
+        /// Output format version.
+        format_version: u32,
+        /// The port.
+        port: String,
+        /// Answer rate, heartbeats, the watchdog margin and the trips with their causes.
+        link: crate::driver::laser::LinkQuality,
+    },
     /// A trigger fired.
     Trigger {
         /// Output format version.
@@ -386,22 +399,35 @@ pub fn run_command(
                     );
                     laser.on()?;
                 }
-                if let Some(ev) = laser.last_event() {
-                    if !ev.laser_on {
-                        return Err(LaserSessionError::SwitchedOff {
-                            port,
-                            reason: ev.reason.name().to_string(),
-                            faults: fault_names(ev.faults).join(", "),
-                        });
-                    }
+                if let Some(t) = laser.take_trips().into_iter().next() {
+                    let faults = laser
+                        .last_event()
+                        .map(|e| fault_names(e.faults).join(", "))
+                        .unwrap_or_default();
+                    reply(LaserReply::Link {
+                        format_version: v,
+                        port: port.clone(),
+                        link: laser.link_quality(),
+                    });
+                    return Err(LaserSessionError::SwitchedOff {
+                        port,
+                        reason: t.reason,
+                        faults,
+                        cause: t.cause,
+                    });
                 }
             }
             laser.off()?;
             reply(LaserReply::Laser {
                 format_version: v,
-                port,
+                port: port.clone(),
                 laser: OnOff::Off,
                 t_s: Some(started.elapsed().as_secs_f64()),
+            });
+            reply(LaserReply::Link {
+                format_version: v,
+                port,
+                link: laser.link_quality(),
             });
         }
         LaserCommand::Off => {
@@ -486,6 +512,25 @@ pub fn reply_text(r: &LaserReply) -> String {
             ..
         } => format!("{port}: power {power_permille} permille"),
         LaserReply::Laser { port, laser, .. } => format!("{port}: laser {}", on_off(*laser)),
+        LaserReply::Link { port, link, .. } => format!(
+            "{port}: link: {} requests, {} attempts, {:.1} % answered, {} bad frames; \
+             {} heartbeats every {:.0} ms ({} unanswered), watchdog {} ms, longest gap between \
+             answers {:.0} ms; {} trips{}",
+            link.requests,
+            link.attempts,
+            100.0 * link.answer_rate,
+            link.bad_frames,
+            link.heartbeats,
+            link.heartbeat_period_ms,
+            link.heartbeat_failures,
+            link.watchdog_ms,
+            link.longest_ack_gap_ms,
+            link.trips.len(),
+            link.trips
+                .iter()
+                .map(|t| format!("; {}", t.cause))
+                .collect::<String>()
+        ),
     }
 }
 

@@ -32,6 +32,9 @@ pub const MAX_DURATION_US: u32 = 1_000_000;
 /// Width of the camera trigger line pulse (§5).
 pub const CAMERA_LINE_US: u64 = 100;
 
+/// SCHED_FIFO priority asked for the emulator's thread (as the host's heartbeat thread's).
+const EMULATOR_FIFO_PRIORITY: i32 = 60;
+
 /// Settings of an emulated controller and of the faults injected on its line.
 #[derive(Debug, Clone)]
 pub struct EmulatorConfig {
@@ -676,7 +679,12 @@ impl Emulator {
         let sh = shared.clone();
         let thread = std::thread::Builder::new()
             .name("laser-emulator".into())
-            .spawn(move || Runner::new(cfg, sh, tx, pty).run())
+            .spawn(move || {
+                // A microcontroller is never descheduled: ask for SCHED_FIFO where permitted,
+                // so a loaded host machine does not make the emulated watchdog trip.
+                let _ = crate::base::par::make_realtime(None, Some(EMULATOR_FIFO_PRIORITY));
+                Runner::new(cfg, sh, tx, pty).run()
+            })
             .map_err(EmulatorError::Thread)?;
         Ok(Emulator {
             shared,

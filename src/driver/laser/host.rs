@@ -607,10 +607,13 @@ impl Shared {
                 "watchdog: no request sent for {budget_ms} ms (the host was stalled)"
             ),
             "watchdog" if exceeded => format!(
-                "watchdog: no answered request for {since_ms:.0} ms (budget {budget_ms} ms):                  {attempts_in_budget} attempts in the budget lost, {bad_frames_in_budget} bad                  frames received"
+                "watchdog: no answered request for {since_ms:.0} ms (budget {budget_ms} ms); \
+                 {attempts_in_budget} attempts sent and {bad_frames_in_budget} bad frames \
+                 received in the last {budget_ms} ms"
             ),
             "watchdog" => format!(
-                "watchdog: SPURIOUS, a request sent {since_ms:.0} ms before was answered (budget                  {budget_ms} ms)"
+                "watchdog: SPURIOUS, a request sent {since_ms:.0} ms before was answered (budget \
+                 {budget_ms} ms)"
             ),
             "boot" => "the controller reset (power, brown-out or re-enumeration)".to_string(),
             other => format!("the controller switched the laser off: {other}"),
@@ -700,6 +703,17 @@ impl Shared {
     }
 
     fn exchange(&self, inner: &mut Inner, req: Request) -> Result<Vec<u8>, LaserError> {
+        self.exchange_with(inner, req, None)
+    }
+
+    /// [`Shared::exchange`] with at least `patience` of attempts (HELLO on connect, when no
+    /// laser is held on and a noisy link deserves more tries).
+    fn exchange_with(
+        &self,
+        inner: &mut Inner,
+        req: Request,
+        patience: Option<Duration>,
+    ) -> Result<Vec<u8>, LaserError> {
         if inner.link.is_none() {
             self.connect(inner, self.cfg.reconnect_timeout)?;
         }
@@ -708,8 +722,14 @@ impl Shared {
         self.seq_now.store(seq, Ordering::Relaxed);
         let bytes = req.to_frame(seq).encode();
         let want_kind = req.kind() | RESPONSE_FLAG;
-        let attempts = self.attempts(inner);
         let attempt_timeout = self.attempt_timeout(inner);
+        let attempts = match patience {
+            Some(p) => {
+                let n = (p.as_secs_f64() / attempt_timeout.as_secs_f64()).ceil() as u32;
+                self.attempts(inner).max(n.min(1000))
+            }
+            None => self.attempts(inner),
+        };
         let bad_before = inner.stats.bad_frames;
         inner.stats.requests += 1;
         let mut first_sent = None;
@@ -854,7 +874,8 @@ impl Shared {
             }
         }
         // §4: always HELLO first.
-        let d = match self.exchange(inner, Request::Hello) {
+        let patience = self.cfg.banner_timeout.max(self.cfg.reply_timeout * 20);
+        let d = match self.exchange_with(inner, Request::Hello, Some(patience)) {
             Ok(d) => d,
             Err(e) => {
                 inner.link = None;
@@ -1040,7 +1061,13 @@ pub fn list_ports() -> String {
     }
 }
 
+/// SCHED_FIFO priority asked for the heartbeat thread (above the pipeline's 50 under
+/// `--realtime`): it sleeps almost always, and must not be starved past the watchdog.
+const HEARTBEAT_FIFO_PRIORITY: i32 = 60;
+
 fn heartbeat_loop(shared: Arc<Shared>) {
+    let rt = crate::base::par::make_realtime(None, Some(HEARTBEAT_FIFO_PRIORITY));
+    tracing::debug!("laser heartbeat thread: {}", rt.scheduling);
     while !shared.stop.load(Ordering::SeqCst) {
         // Any request restarts the controller's watchdog: a heartbeat is due one period after
         // the last attempt of any request (retransmissions of other commands included).
