@@ -110,7 +110,10 @@ fn the_heartbeat_period_follows_the_reported_watchdog() {
     // timeout (a loaded machine), and are then retried.
     assert!(h.answer_rate > 0.5, "answered {:.2}", h.answer_rate);
     let d = hold(0.0, 500, 2, 0.5);
-    assert_eq!(d.heartbeat_period_ms, 100.0, "watchdog 500 ms: every 100 ms");
+    assert_eq!(
+        d.heartbeat_period_ms, 100.0,
+        "watchdog 500 ms: every 100 ms"
+    );
 }
 
 #[test]
@@ -119,9 +122,7 @@ fn one_percent_corruption_never_trips_the_laser() {
         let hs: Vec<_> = (1..=4)
             .map(|seed| s.spawn(move || hold(0.01, 500, seed, 3.0)))
             .collect();
-        hs.into_iter()
-            .map(|h| h.join().expect("a run"))
-            .collect()
+        hs.into_iter().map(|h| h.join().expect("a run")).collect()
     });
     for (i, r) in runs.iter().enumerate() {
         println!(
@@ -133,7 +134,10 @@ fn one_percent_corruption_never_trips_the_laser() {
         assert_eq!(r.emulator_trips, 0, "run {i}: {:?}", r.host_trips);
         assert!(r.host_trips.is_empty(), "run {i}: {:?}", r.host_trips);
         assert_eq!(r.wrong_state, 0, "run {i}");
-        assert!(r.answer_rate < 1.0 && r.answer_rate > 0.6, "run {i}: corruption seen");
+        assert!(
+            r.answer_rate < 1.0 && r.answer_rate > 0.6,
+            "run {i}: corruption seen"
+        );
     }
 }
 
@@ -143,9 +147,7 @@ fn five_percent_corruption_trips_only_past_the_budget_and_says_why() {
         let hs: Vec<_> = (11..=14)
             .map(|seed| s.spawn(move || hold(0.05, 500, seed, 3.0)))
             .collect();
-        hs.into_iter()
-            .map(|h| h.join().expect("a run"))
-            .collect()
+        hs.into_iter().map(|h| h.join().expect("a run")).collect()
     });
     for (i, r) in runs.iter().enumerate() {
         println!(

@@ -11,9 +11,11 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+pub mod exposure;
 pub mod rt;
 pub mod stats;
 
+pub use exposure::{Exposure, ExposureMatcher, Match, Triggered};
 pub use stats::{FrameStats, LatencyHistogram, LatencySummary, StatsReport};
 
 /// Work done on each frame in the real-time thread (the measurement pipeline plugs in here).
@@ -194,9 +196,11 @@ impl Default for AcquireConfig {
 }
 
 /// Hook run before each frame wait (e.g. send the laser controller's TRIGGER: laser strobe plus
-/// camera trigger line); gets the frame count so far. An error is counted as a camera error and
-/// that frame is not waited for.
-pub type TriggerHook = Box<dyn FnMut(u64) -> Result<(), String> + Send>;
+/// camera trigger line); gets the frame count so far and tells what exposure it caused. An
+/// error is counted as a camera error and that frame is not waited for. Each frame that comes
+/// is matched to that exposure ([`ExposureMatcher`]) and takes its laser state; a frame that
+/// does not match is dropped and counted by cause.
+pub type TriggerHook = Box<dyn FnMut(u64) -> Result<Exposure, String> + Send>;
 
 struct Job {
     frame: Frame,
@@ -309,23 +313,42 @@ impl<O: Send + 'static> FramePath<O> {
                     let mut last_seq: Option<u64> = None;
                     let mut acquired = 0u64;
                     let mut trigger_at: Option<Instant> = None;
+                    let mut pending: Option<Triggered> = None;
+                    let mut matcher = ExposureMatcher::default();
+                    let mut last_count: Option<u32> = None;
                     let mut wait_started: Option<Instant> = None;
                     let mut publish_at = Instant::now();
                     let ev = |e: AcqEvent| {
                         let _ = ev_tx.try_send(e);
                     };
+                    if trigger_hook.is_some() {
+                        // Frames already queued before the first trigger were not triggered by
+                        // this host: dropped, so the first trigger cannot take one of them.
+                        for _ in 0..4096 {
+                            match camera.next_frame(Duration::from_millis(2)) {
+                                Ok(_) => {
+                                    stats.unmatched_unexpected.fetch_add(1, Ordering::Relaxed);
+                                }
+                                Err(_) => break,
+                            }
+                        }
+                    }
                     while !stop.load(Ordering::Relaxed) {
                         if cfg.max_frames.is_some_and(|m| acquired >= m) {
                             break;
                         }
                         if trigger_at.is_none() {
+                            let mut exposure = None;
                             if let Some(h) = trigger_hook.as_mut() {
                                 let t = Instant::now();
-                                if let Err(e) = h(acquired) {
-                                    stats.camera_errors.fetch_add(1, Ordering::Relaxed);
-                                    ev(AcqEvent::CameraError(e));
-                                    std::thread::sleep(Duration::from_millis(10));
-                                    continue;
+                                match h(acquired) {
+                                    Ok(e) => exposure = Some(e),
+                                    Err(e) => {
+                                        stats.camera_errors.fetch_add(1, Ordering::Relaxed);
+                                        ev(AcqEvent::CameraError(e));
+                                        std::thread::sleep(Duration::from_millis(10));
+                                        continue;
+                                    }
                                 }
                                 trigger_at = Some(t);
                             }
@@ -339,6 +362,22 @@ impl<O: Send + 'static> FramePath<O> {
                                         ev(AcqEvent::CameraError(e.to_string()));
                                     }
                                 }
+                            }
+                            if let (Some(e), Some(from)) = (exposure, trigger_at) {
+                                // The controller's count must step by one per trigger: a jump
+                                // is a trigger this host did not send (or a reset).
+                                if let (Some(c), Some(prev)) = (e.trigger_count, last_count) {
+                                    if c != prev.wrapping_add(1) {
+                                        stats.trigger_count_jumps.fetch_add(1, Ordering::Relaxed);
+                                        matcher.reset();
+                                    }
+                                }
+                                last_count = e.trigger_count.or(last_count);
+                                pending = Some(Triggered {
+                                    exposure: e,
+                                    from: e.sent.map_or(from, |s| s.max(from)),
+                                    to: Instant::now(),
+                                });
                             }
                         }
                         // Waited in slices, so a stop request is seen within STOP_SLICE.
@@ -356,9 +395,35 @@ impl<O: Send + 'static> FramePath<O> {
                         {
                             continue;
                         }
-                        wait_started = None;
+                        let wait_began = wait_started.take();
                         match got {
-                            Ok(frame) => {
+                            Ok(mut frame) => {
+                                if let Some(p) = pending {
+                                    match matcher.check(&p, frame.meta().device_timestamp_ns) {
+                                        Match::Matched => {
+                                            frame.set_laser(p.exposure.laser);
+                                            pending = None;
+                                        }
+                                        Match::Stale => {
+                                            // Not this trigger's frame: dropped, and the wait
+                                            // for the right one goes on (its timeout kept).
+                                            stats.unmatched_stale.fetch_add(1, Ordering::Relaxed);
+                                            wait_started = wait_began;
+                                            continue;
+                                        }
+                                        Match::Unexpected => {
+                                            stats
+                                                .unmatched_unexpected
+                                                .fetch_add(1, Ordering::Relaxed);
+                                            wait_started = wait_began;
+                                            continue;
+                                        }
+                                    }
+                                } else if trigger_hook.is_some() {
+                                    // A frame with no trigger outstanding.
+                                    stats.unmatched_unexpected.fetch_add(1, Ordering::Relaxed);
+                                    continue;
+                                }
                                 if let Some(t) = trigger_at.take() {
                                     stats.trigger_to_frame.record(t.elapsed());
                                 }
@@ -387,11 +452,15 @@ impl<O: Send + 'static> FramePath<O> {
                             }
                             Err(CameraError::Timeout { .. }) => {
                                 trigger_at = None;
+                                if pending.take().is_some() {
+                                    stats.missing_frames.fetch_add(1, Ordering::Relaxed);
+                                }
                                 stats.timeouts.fetch_add(1, Ordering::Relaxed);
                             }
                             Err(CameraError::Incomplete { frame_id, .. }) => {
                                 stats.camera_incomplete.fetch_add(1, Ordering::Relaxed);
                                 trigger_at = None;
+                                pending = None;
                                 if let Some(prev) = last_seq {
                                     if frame_id > prev + 1 {
                                         stats
@@ -403,6 +472,7 @@ impl<O: Send + 'static> FramePath<O> {
                             }
                             Err(CameraError::PoolExhausted { frames_lost, .. }) => {
                                 trigger_at = None;
+                                pending = None;
                                 stats
                                     .pool_exhausted
                                     .fetch_add(frames_lost, Ordering::Relaxed);
@@ -414,12 +484,14 @@ impl<O: Send + 'static> FramePath<O> {
                                     "camera {id}: device lost: {detail}"
                                 )));
                                 trigger_at = None;
+                                pending = None;
                                 while !stop.load(Ordering::Relaxed) {
                                     std::thread::sleep(cfg.reconnect_interval);
                                     match camera.reconnect() {
                                         Ok(()) => {
                                             stats.reconnects.fetch_add(1, Ordering::Relaxed);
                                             last_seq = None;
+                                            matcher.reset();
                                             ev(AcqEvent::Reconnected(format!(
                                                 "camera {id}: acquisition resumed"
                                             )));
@@ -440,6 +512,7 @@ impl<O: Send + 'static> FramePath<O> {
                             }
                             Err(e) => {
                                 trigger_at = None;
+                                pending = None;
                                 stats.camera_errors.fetch_add(1, Ordering::Relaxed);
                                 ev(AcqEvent::CameraError(e.to_string()));
                                 std::thread::sleep(Duration::from_millis(10));

@@ -142,6 +142,16 @@ pub struct FrameStats {
     pub results_dropped: AtomicU64,
     /// Frames still queued when the path was aborted (a shutdown request), not processed.
     pub discarded_at_stop: AtomicU64,
+    /// Triggered frames exposed before the exposure awaited (late frames of an earlier
+    /// trigger, or extra ones), dropped.
+    pub unmatched_stale: AtomicU64,
+    /// Frames exposed when no trigger of this host can have exposed them, dropped.
+    pub unmatched_unexpected: AtomicU64,
+    /// Triggers whose frame never came within the frame timeout.
+    pub missing_frames: AtomicU64,
+    /// Times the controller's trigger count did not step by one (a trigger not sent by this
+    /// host, or a controller reset).
+    pub trigger_count_jumps: AtomicU64,
     /// Acquisition thread hand-off: send → processing thread receive.
     pub handoff: LatencyHistogram,
     /// The hand-offs of frames that found the processing thread parked (the others arrived
@@ -189,6 +199,14 @@ pub struct StatsReport {
     pub results_dropped: u64,
     /// See [`FrameStats::discarded_at_stop`].
     pub discarded_at_stop: u64,
+    /// See [`FrameStats::unmatched_stale`].
+    pub unmatched_stale: u64,
+    /// See [`FrameStats::unmatched_unexpected`].
+    pub unmatched_unexpected: u64,
+    /// See [`FrameStats::missing_frames`].
+    pub missing_frames: u64,
+    /// See [`FrameStats::trigger_count_jumps`].
+    pub trigger_count_jumps: u64,
     /// Time from the stop request to both threads ended, ms (after a stop or abort).
     pub stop_ms: Option<f64>,
     /// Hand-off latency.
@@ -218,9 +236,9 @@ pub struct StatsReport {
 }
 
 impl StatsReport {
-    /// Frames lost after acquisition (channel full + late).
+    /// Frames acquired but not processed (channel full + late + discarded at a stop).
     pub fn dropped(&self) -> u64 {
-        self.dropped_channel_full + self.dropped_late
+        self.dropped_channel_full + self.dropped_late + self.discarded_at_stop
     }
 
     /// Frames lost before acquisition (camera, pool, id gaps).
@@ -247,6 +265,10 @@ impl FrameStats {
             reconnects: l(&self.reconnects),
             results_dropped: l(&self.results_dropped),
             discarded_at_stop: l(&self.discarded_at_stop),
+            unmatched_stale: l(&self.unmatched_stale),
+            unmatched_unexpected: l(&self.unmatched_unexpected),
+            missing_frames: l(&self.missing_frames),
+            trigger_count_jumps: l(&self.trigger_count_jumps),
             stop_ms: None,
             handoff: self.handoff.summary(),
             handoff_parked: self.handoff_parked.summary(),
@@ -302,6 +324,22 @@ impl std::fmt::Display for StatsReport {
             self.timeouts,
             self.results_dropped
         )?;
+        if self.unmatched_stale
+            + self.unmatched_unexpected
+            + self.missing_frames
+            + self.trigger_count_jumps
+            > 0
+        {
+            writeln!(
+                f,
+                "trigger matching: stale frames dropped {}  unexpected frames dropped {}  \
+                 triggers without a frame {}  trigger-count jumps {}",
+                self.unmatched_stale,
+                self.unmatched_unexpected,
+                self.missing_frames,
+                self.trigger_count_jumps
+            )?;
+        }
         if let Some(ms) = self.stop_ms {
             writeln!(
                 f,

@@ -96,7 +96,13 @@ impl Processor for MeasureProcessor {
             Err(e) => return Measured::Frame(Err(e)),
         };
         if self.dark_frames_as_background && frame.meta().laser == LaserState::Off {
-            Measured::Background(self.pipeline.set_background(Some(&view)))
+            // A background is checked to be dark first: a lit frame taken for one would erase
+            // the laser from every frame after it.
+            Measured::Background(
+                self.pipeline
+                    .check_dark(&view)
+                    .and_then(|()| self.pipeline.set_background(Some(&view))),
+            )
         } else {
             Measured::Frame(self.pipeline.measure_view(&view))
         }

@@ -3,7 +3,9 @@
 //! with running statistics, until the frame count is reached, the camera ends or a stop is
 //! requested. Also the camera list.
 
-use crate::acquire::{AcqEvent, AcquireConfig, FramePath, Processed, StatsReport, TriggerHook};
+use crate::acquire::{
+    AcqEvent, AcquireConfig, Exposure, FramePath, Processed, StatsReport, TriggerHook,
+};
 use crate::app::laser::{EmulatorWiring, LaserSession, LaserSessionError, EMULATOR_PORT};
 use crate::app::measure::FrameReport;
 use crate::app::output::OUTPUT_FORMAT_VERSION;
@@ -336,6 +338,10 @@ pub struct RunStats {
     pub backgrounds: u64,
     /// Frames the pipeline could not process (errors).
     pub errors: u64,
+    /// Frames not reported because the laser went off by itself around their exposure (the
+    /// controller could not confirm it was still on after them).
+    #[serde(default)]
+    pub laser_off_dropped: u64,
     /// Pitch over the measured frames, mm.
     pub pitch_mm: Option<Spread>,
     /// Thread height over the measured frames, mm.
@@ -355,9 +361,12 @@ pub struct RunSummary {
     pub laser: String,
     /// The laser was strobed per frame.
     pub strobed: bool,
-    /// Why the loop ended: `frames` (the count reached), `camera` (the camera ended) or
-    /// `stopped` (a stop request).
+    /// Why the loop ended: `frames` (the count reached), `camera` (the camera ended),
+    /// `stopped` (a stop request) or `laser-off` (the controller switched the laser off).
     pub ended_by: String,
+    /// When the laser went off by itself: the host's account of why.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub laser_off: Option<String>,
     /// Statistics at the end.
     pub stats: RunStats,
     /// Every frame's result (with [`RunOptions::keep_frames`]).
@@ -365,6 +374,32 @@ pub struct RunSummary {
     /// The frame path's full report (latencies, camera counters); not part of the JSON.
     #[serde(skip)]
     pub report: StatsReport,
+}
+
+/// Holds the results of a continuous-laser run until the controller has confirmed that the
+/// laser was still on after each frame arrived (a heartbeat's reply, at most one heartbeat
+/// period later); strobed runs pass through (their frames are matched to their triggers).
+struct LitGate {
+    held: std::collections::VecDeque<Processed<Measured>>,
+    enabled: bool,
+}
+
+impl LitGate {
+    /// The results now confirmed lit, in order.
+    fn release(&mut self, confirmed_on: Option<Instant>) -> Vec<Processed<Measured>> {
+        if !self.enabled {
+            return self.held.drain(..).collect();
+        }
+        let mut out = Vec::new();
+        while let Some(front) = self.held.front() {
+            if confirmed_on.is_some_and(|c| c >= front.meta.host_timestamp) {
+                out.extend(self.held.pop_front());
+            } else {
+                break;
+            }
+        }
+        out
+    }
 }
 
 /// What the rig loop tells its caller while it runs.
@@ -552,11 +587,31 @@ pub fn run(
         on(RunEvent::Frame(f));
     };
     let mut last_stats = Instant::now();
+    let mut gate = LitGate {
+        held: Default::default(),
+        enabled: strobe.is_none(),
+    };
+    let mut laser_off: Option<String> = None;
+    // The laser went off by itself: what is not confirmed lit is dropped, and the run ends.
+    let check_trips = |gate: &mut LitGate, stats: &mut RunStats| -> Option<String> {
+        let t = laser.controller.take_trips().into_iter().next()?;
+        laser_line.set(LaserState::Off);
+        stats.laser_off_dropped += gate.held.len() as u64;
+        gate.held.clear();
+        Some(t.cause)
+    };
     while !path.acquisition_finished() && !stop.load(Ordering::Relaxed) {
         for ev in path.events().try_iter() {
             on_event(RunEvent::Acquisition(ev));
         }
         while let Ok(r) = path.results().recv_timeout(Duration::from_millis(50)) {
+            gate.held.push_back(r);
+        }
+        if let Some(cause) = check_trips(&mut gate, &mut stats) {
+            laser_off = Some(cause);
+            break;
+        }
+        for r in gate.release(laser.controller.confirmed_on_at()) {
             take(r, &mut stats, on_event);
         }
         if opts.stats_every.is_some_and(|e| last_stats.elapsed() >= e) {
@@ -566,7 +621,7 @@ pub fn run(
         }
     }
     let stopped = stop.load(Ordering::Relaxed);
-    if !stopped {
+    if !stopped && laser_off.is_none() {
         // The frame count or the camera's end: frames already queued are still measured; drain
         // until the processing thread goes quiet (a stop request ends the wait).
         let deadline = Instant::now() + Duration::from_secs(10);
@@ -574,7 +629,7 @@ pub fn run(
         while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
             match path.results().recv_timeout(Duration::from_millis(100)) {
                 Ok(r) => {
-                    take(r, &mut stats, on_event);
+                    gate.held.push_back(r);
                     quiet_since = Instant::now();
                 }
                 Err(crossbeam_channel::RecvTimeoutError::Timeout)
@@ -588,13 +643,36 @@ pub fn run(
     // thread to finish the frames still queued: their results (and any late event) are read
     // from the channels after it.
     let (results, events) = (path.results().clone(), path.events().clone());
-    let (_, report) = if stop.load(Ordering::Relaxed) {
+    let (_, report) = if stop.load(Ordering::Relaxed) || laser_off.is_some() {
         path.abort()
     } else {
         path.stop()
     };
-    for r in results.try_iter() {
-        take(r, &mut stats, on_event);
+    gate.held.extend(results.try_iter());
+    if laser_off.is_none() {
+        // The last frames wait for the controller's next confirmation (one heartbeat); after
+        // a stop request the laser is already off, so what is confirmed is all there is.
+        let wait = if stopped {
+            Duration::ZERO
+        } else {
+            Duration::from_millis(1000)
+        };
+        let deadline = Instant::now() + wait;
+        loop {
+            if let Some(cause) = check_trips(&mut gate, &mut stats) {
+                laser_off = Some(cause);
+                break;
+            }
+            for r in gate.release(laser.controller.confirmed_on_at()) {
+                take(r, &mut stats, on_event);
+            }
+            if gate.held.is_empty() || Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        stats.laser_off_dropped += gate.held.len() as u64;
+        gate.held.clear();
     }
     let mut camera_ended = false;
     for ev in events.try_iter() {
@@ -603,7 +681,9 @@ pub fn run(
     }
     laser.close()?;
     stats.accounting = (&report).into();
-    let ended_by = if stopped {
+    let ended_by = if laser_off.is_some() {
+        "laser-off"
+    } else if stopped {
         "stopped"
     } else if opts.frames.is_some_and(|n| report.acquired >= n) && !camera_ended {
         "frames"
@@ -616,6 +696,7 @@ pub fn run(
         laser: opts.laser.clone(),
         strobed: strobe.is_some(),
         ended_by: ended_by.into(),
+        laser_off,
         stats,
         frames,
         report,
@@ -667,13 +748,21 @@ fn strobe_hook(
         // strobe (camera line only).
         let dark = dark_every.is_some_and(|n| k.is_multiple_of(n));
         line.set(LaserState::Off);
-        controller
+        let sent = Instant::now();
+        let count = controller
             .trigger(delay_us, if dark { 0 } else { strobe_us })
             .map_err(|e| format!("frame {k}: laser TRIGGER: {e}"))?;
-        if !dark {
+        let laser = if dark {
+            LaserState::Off
+        } else {
             line.set(LaserState::On);
-        }
-        Ok(())
+            LaserState::On
+        };
+        Ok(Exposure {
+            laser,
+            trigger_count: Some(count),
+            sent: Some(sent),
+        })
     })))
 }
 

@@ -302,5 +302,11 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
         "run ended: {} ({} results, {} measured, {} passed)",
         summary.ended_by, summary.stats.results, summary.stats.measured, summary.stats.passed
     );
+    if let Some(cause) = &summary.laser_off {
+        bail!(
+            "the laser went off by itself: {cause}; {} frames around it were not reported",
+            summary.stats.laser_off_dropped
+        );
+    }
     Ok(())
 }

@@ -293,11 +293,13 @@ impl Camera for SimCamera {
                 frames_lost: 1,
             });
         };
+        // The exposure starts now: the camera's timestamp is taken before the rendering.
+        let exposed_ns = start.elapsed().as_nanos() as u64;
         self.render_into(seq, laser, buf.as_mut_slice());
         let (w, h) = self.renderer.size();
         let meta = FrameMeta {
             seq,
-            device_timestamp_ns: Some(start.elapsed().as_nanos() as u64),
+            device_timestamp_ns: Some(exposed_ns),
             host_timestamp: Instant::now(),
             exposure_us: self.exposure_us,
             gain_db: self.gain_db,

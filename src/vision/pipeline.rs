@@ -69,6 +69,30 @@ pub enum FrameError {
     /// The extractor refused the image or a region.
     #[error("line extraction: {0}")]
     Extract(String),
+    /// A frame meant as the laser-off background shows laser lines.
+    #[error(
+        "not a dark frame: {line_px:.0} px of laser line found (a background may hold at most \
+         {limit_px:.0} px); the previous background stays"
+    )]
+    NotDark {
+        /// Centreline length found, pixels.
+        line_px: f64,
+        /// The most a background may show, pixels.
+        limit_px: f64,
+    },
+}
+
+/// Centreline length a background may show when no lit frame was measured yet, pixels.
+const DARK_LIMIT_PX: f64 = 200.0;
+
+/// Total centreline length of a frame's lines, pixels.
+fn total_length(lines: &[[Vec<Polyline>; 4]; 2]) -> f64 {
+    lines
+        .iter()
+        .flatten()
+        .flatten()
+        .map(Polyline::length_px)
+        .sum()
 }
 
 /// A borrowed greyscale frame the pipeline measures without copying it.
@@ -393,6 +417,28 @@ impl Pipeline {
             });
         }
         Ok([w, h])
+    }
+
+    /// Checks that `view` shows no laser (a frame fit to be the background): the extractor,
+    /// with no background, may find at most a quarter of the centreline length of the last
+    /// lit frame measured (at most 200 px before one was). The last frame's centrelines are
+    /// kept.
+    pub fn check_dark(&mut self, view: &FrameView<'_>) -> Result<(), FrameError> {
+        let [w, h] = self.check_size(view)?;
+        let lit = total_length(&self.lines);
+        let kept = std::mem::take(&mut self.lines);
+        let out = self.measure_with(view, None, w as usize, h as usize);
+        let found = total_length(&self.lines);
+        self.lines = kept;
+        out?;
+        let limit = if lit > 0.0 { 0.25 * lit } else { DARK_LIMIT_PX };
+        if found > limit {
+            return Err(FrameError::NotDark {
+                line_px: found,
+                limit_px: limit,
+            });
+        }
+        Ok(())
     }
 
     /// Whether a laser-off background is set (see [`Pipeline::set_background`]).

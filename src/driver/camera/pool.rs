@@ -178,6 +178,11 @@ impl Frame {
         Frame { meta, storage }
     }
 
+    /// Sets the laser state of the exposure (as the frame path matched it to its trigger).
+    pub fn set_laser(&mut self, laser: LaserState) {
+        self.meta.laser = laser;
+    }
+
     /// The frame's metadata.
     pub fn meta(&self) -> &FrameMeta {
         &self.meta

@@ -289,6 +289,9 @@ struct Inner {
     last_answered_sent: Option<Instant>,
     /// The same for the answered request before it.
     prev_answered_sent: Option<Instant>,
+    /// The first attempt of the last request whose reply said the laser was on: it was on
+    /// at some moment after this.
+    confirmed_on: Option<Instant>,
     /// Recent attempts (send time) and bad frames (receive time), for trip reports.
     recent_attempts: std::collections::VecDeque<Instant>,
     recent_bad: std::collections::VecDeque<Instant>,
@@ -361,6 +364,7 @@ impl LaserController {
                 last_sent: None,
                 last_answered_sent: None,
                 prev_answered_sent: None,
+                confirmed_on: None,
                 recent_attempts: Default::default(),
                 recent_bad: Default::default(),
                 trips: Vec::new(),
@@ -489,6 +493,13 @@ impl LaserController {
         lock(&self.shared.inner).believed_on
     }
 
+    /// A moment the laser is known to have been on until (the first attempt of the last
+    /// LASER ON or HEARTBEAT whose reply said on): a frame exposed before it was lit, if the
+    /// laser was held on since it was switched on.
+    pub fn confirmed_on_at(&self) -> Option<Instant> {
+        lock(&self.shared.inner).confirmed_on
+    }
+
     /// Times the laser went off by itself since the last call, each with its cause.
     pub fn take_trips(&self) -> Vec<Trip> {
         std::mem::take(&mut lock(&self.shared.inner).unseen_trips)
@@ -562,11 +573,12 @@ impl Shared {
             .max(Duration::from_millis(1))
     }
 
-    /// The timeout of one attempt: the configured reply timeout, at most watchdog_ms / 5, so
-    /// that retransmissions (each a good request if it arrives) keep feeding the watchdog.
+    /// The timeout of one attempt: the configured reply timeout, at most watchdog_ms / 10, so
+    /// that on a noisy link retransmissions (each a good request if it arrives) feed the
+    /// watchdog ten times within its budget.
     fn attempt_timeout(&self, inner: &Inner) -> Duration {
-        let w = Duration::from_millis(watchdog_ms(inner)) / 5;
-        self.cfg.reply_timeout.min(w).max(Duration::from_millis(2))
+        let w = Duration::from_millis(watchdog_ms(inner)) / 10;
+        self.cfg.reply_timeout.min(w).max(Duration::from_millis(5))
     }
 
     /// Attempts per request: as many as keep the configured patience (reply timeout times
@@ -578,18 +590,13 @@ impl Shared {
     }
 
     /// Records that the laser went off while the host held it on.
-    /// `answered_now`: learnt from the reply just answered, so the answer before it counts.
-    fn trip(&self, inner: &mut Inner, reason: &str, answered_now: bool) {
+    /// `last_answer`: the first attempt of the last request answered before the host learnt it.
+    fn trip(&self, inner: &mut Inner, reason: &str, last_answer: Option<Instant>) {
         inner.believed_on = false;
         let now = Instant::now();
         let budget_ms = watchdog_ms(inner);
         let budget = Duration::from_millis(budget_ms);
-        let last = if answered_now {
-            inner.prev_answered_sent
-        } else {
-            inner.last_answered_sent
-        };
-        let since = last.map_or(Duration::MAX, |t| now.saturating_duration_since(t));
+        let since = last_answer.map_or(Duration::MAX, |t| now.saturating_duration_since(t));
         let from = now.checked_sub(budget);
         let within = |v: &std::collections::VecDeque<Instant>| {
             v.iter().filter(|t| from.is_none_or(|f| **t >= f)).count() as u64
@@ -603,9 +610,9 @@ impl Shared {
         };
         let exceeded = since >= budget;
         let cause = match reason {
-            "watchdog" if attempts_in_budget == 0 => format!(
-                "watchdog: no request sent for {budget_ms} ms (the host was stalled)"
-            ),
+            "watchdog" if attempts_in_budget == 0 => {
+                format!("watchdog: no request sent for {budget_ms} ms (the host was stalled)")
+            }
             "watchdog" if exceeded => format!(
                 "watchdog: no answered request for {since_ms:.0} ms (budget {budget_ms} ms); \
                  {attempts_in_budget} attempts sent and {bad_frames_in_budget} bad frames \
@@ -637,15 +644,18 @@ impl Shared {
     }
 
     /// Learns the laser state from a reply or event; a change to off while held on is a trip.
-    fn learn_laser(&self, inner: &mut Inner, on: bool, reason: Option<&str>, answered_now: bool) {
+    fn learn_laser(&self, inner: &mut Inner, on: bool, reason: Option<&str>) {
         if inner.believed_on && !on {
             let r = reason
                 .map(str::to_string)
                 .or_else(|| inner.last_event.map(|e| e.reason.name().to_string()))
                 .unwrap_or_else(|| "unknown".to_string());
-            self.trip(inner, &r, answered_now);
+            let last = inner.last_answered_sent;
+            self.trip(inner, &r, last);
         }
-        inner.believed_on = on;
+        if !on {
+            inner.believed_on = false;
+        }
     }
 
     fn need(&self, d: &[u8], n: usize, command: &'static str) -> Result<(), LaserError> {
@@ -672,10 +682,30 @@ impl Shared {
                 } else {
                     inner.believed_on = false;
                 }
+                if on {
+                    inner.confirmed_on = inner.last_answered_sent;
+                }
             }
             Request::Heartbeat if d.len() >= 2 => {
                 let on = d[1] != 0;
-                self.learn_laser(&mut inner, on, None, true);
+                if on && inner.believed_on {
+                    inner.confirmed_on = inner.last_answered_sent;
+                }
+                if inner.believed_on && !on {
+                    // Off with no EVENT seen (it was lost on the link): STATUS tells why. The
+                    // answer before this heartbeat is the one that counts for the budget.
+                    let before = inner.prev_answered_sent;
+                    let reason = self
+                        .transact(&mut inner, Request::Status)
+                        .ok()
+                        .and_then(|st| StatusReport::from_data(&st).ok())
+                        .map_or("unknown", |r| r.last_reason.name());
+                    self.trip(&mut inner, reason, before);
+                }
+                // Only LASER commands hold the laser on: a heartbeat during a strobe says on.
+                if !on {
+                    inner.believed_on = false;
+                }
             }
             _ => {}
         }
@@ -805,13 +835,13 @@ impl Shared {
             inner.stats.events += 1;
             if let Ok(ev) = Event::from_data(&f.data) {
                 inner.last_event = Some(ev);
-                self.learn_laser(inner, ev.laser_on, Some(ev.reason.name()), false);
+                self.learn_laser(inner, ev.laser_on, Some(ev.reason.name()));
             }
         } else if f.kind == kind::HELLO | RESPONSE_FLAG {
             // A banner while connected: the board reset (brown-out, watchdog of its own, re-plug).
             inner.stats.resets += 1;
             inner.unseen_resets += 1;
-            self.learn_laser(inner, false, Some("boot"), false);
+            self.learn_laser(inner, false, Some("boot"));
         }
     }
 
