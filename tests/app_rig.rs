@@ -360,3 +360,63 @@ fn dark_frames_and_laser_replies_keep_their_json_shape() {
         assert_eq!(back, r, "{text}");
     }
 }
+
+#[test]
+fn a_continuous_run_ends_when_the_interlock_opens_and_reports_nothing_exposed_after_it() {
+    use std::sync::Mutex;
+    use std::time::Instant;
+    use threadgauge::driver::laser::{Emulator, EmulatorConfig};
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let link = tmp.path().join("laser");
+    let emu = Emulator::start(EmulatorConfig {
+        link: Some(link.clone()),
+        ..EmulatorConfig::default()
+    })
+    .expect("emulator");
+    let opts = RunOptions {
+        realtime: false,
+        camera: "sim".into(),
+        laser: link.to_str().expect("utf-8 path").into(),
+        frames: None,
+        keep_frames: true,
+        ..RunOptions::default()
+    };
+    let stop = AtomicBool::new(false);
+    let opened: Mutex<Option<Instant>> = Mutex::new(None);
+    let mut after_opening = 0;
+    let t0 = Instant::now();
+    let summary = rig::run(&opts, pipeline(), &stop, &mut |ev| {
+        if let RunEvent::Frame(f) = ev {
+            assert_eq!(f.laser, LaserState::On);
+            let mut o = opened.lock().unwrap();
+            match *o {
+                None => {
+                    // The operator opens the probe's interlock after the first frame.
+                    emu.set_interlock_open(true);
+                    *o = Some(Instant::now());
+                }
+                Some(_) => after_opening += 1,
+            }
+        }
+        // A safety net: the run must end by itself.
+        if t0.elapsed() > std::time::Duration::from_secs(60) {
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    })
+    .expect("rig loop runs");
+    assert_eq!(summary.ended_by, "laser-off", "{summary:?}");
+    let cause = summary.laser_off.clone().expect("the cause");
+    assert!(cause.contains("interlock"), "{cause}");
+    // The frame being exposed when the interlock opened cannot be confirmed lit: it is
+    // dropped, not reported; at most one frame that had arrived before the opening (awaiting
+    // the controller's confirmation) can still be reported after it.
+    assert!(
+        after_opening <= 1,
+        "{after_opening} frames reported after the opening"
+    );
+    assert!(!emu.laser_on());
+    println!(
+        "interlock: {cause}; {} frames dropped around it, {after_opening} reported after it",
+        summary.stats.laser_off_dropped
+    );
+}

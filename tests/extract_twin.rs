@@ -289,3 +289,28 @@ fn pipeline_background_subtraction_under_strong_ambient_light() {
     pipe.set_background(None).expect("clear");
     assert!(!pipe.has_background());
 }
+
+/// A background is checked to be dark before use: once a lit frame was measured, the laser-off
+/// frame under heavy ambient light (ten times the default) passes and the same scene with the
+/// laser on is refused; before any, the lit one is refused too.
+#[test]
+fn only_a_dark_frame_passes_the_background_check() {
+    use threadgauge::vision::pipeline::{FrameError, FrameView};
+    let r = rendered();
+    let mut p = pipeline(&r.rig);
+    let dark = FrameView::of(&r.ambient_off).expect("view");
+    let lit = FrameView::of(&r.ambient_on).expect("view");
+    let refused = |p: &mut Pipeline| match p.check_dark(&lit) {
+        Err(FrameError::NotDark { line_px, limit_px }) => {
+            println!("lit frame refused: {line_px:.0} px of ridge (limit {limit_px:.0})");
+        }
+        other => panic!("a lit frame taken for a background: {other:?}"),
+    };
+    refused(&mut p);
+    p.measure_frame(&r.frame).expect("a lit frame measured");
+    match p.check_dark(&dark) {
+        Ok(()) => {}
+        Err(e) => panic!("the laser-off frame refused: {e}"),
+    }
+    refused(&mut p);
+}

@@ -82,7 +82,7 @@ pub enum FrameError {
     },
 }
 
-/// Centreline length a background may show when no lit frame was measured yet, pixels.
+/// Length of laser ridge a background may show before a frame was measured, pixels.
 const DARK_LIMIT_PX: f64 = 200.0;
 
 /// Total centreline length of a frame's lines, pixels.
@@ -93,6 +93,46 @@ fn total_length(lines: &[[Vec<Polyline>; 4]; 2]) -> f64 {
         .flatten()
         .map(Polyline::length_px)
         .sum()
+}
+
+/// How far a laser ridge stands above the ground on both sides, at 8-bit scale (a fifth of
+/// the weakest laser contrast the rig's extraction accepts for a line, 8-bit 100 DN).
+pub const DARK_RIDGE_DN: f64 = 20.0;
+
+/// Length of the parts of `lines` that are ridges in `view`: consecutive points whose sample
+/// stands at least `min_dn` (view units) above both sides, two line widths out along the
+/// normal.
+fn ridge_length(view: &FrameView<'_>, lines: &[[Vec<Polyline>; 4]; 2], min_dn: f64) -> f64 {
+    let (w, h) = view.size();
+    let at = |u: f64, v: f64| -> Option<f64> {
+        let (x, y) = (u.round(), v.round());
+        if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
+            return None;
+        }
+        let (x, y) = (x as usize, y as usize);
+        Some(match view {
+            FrameView::Mono8(img) => f64::from(img.get(x, y)),
+            FrameView::Mono16(img) => f64::from(img.get(x, y)),
+        })
+    };
+    let ridge = |p: &crate::vision::line::LinePoint| -> bool {
+        let d = (2.0 * p.width_px).max(3.0);
+        let (nu, nv) = (p.normal[0] * d, p.normal[1] * d);
+        match (at(p.u, p.v), at(p.u + nu, p.v + nv), at(p.u - nu, p.v - nv)) {
+            (Some(c), Some(a), Some(b)) => c - a.max(b) >= min_dn,
+            _ => false,
+        }
+    };
+    let mut total = 0.0;
+    for pl in lines.iter().flatten().flatten() {
+        let flags: Vec<bool> = pl.points.iter().map(ridge).collect();
+        for (k, s) in pl.points.windows(2).enumerate() {
+            if flags[k] && flags[k + 1] {
+                total += (s[1].u - s[0].u).hypot(s[1].v - s[0].v);
+            }
+        }
+    }
+    total
 }
 
 /// A borrowed greyscale frame the pipeline measures without copying it.
@@ -419,19 +459,21 @@ impl Pipeline {
         Ok([w, h])
     }
 
-    /// Checks that `view` shows no laser (a frame fit to be the background): the extractor,
-    /// with no background, may find at most a quarter of the centreline length of the last
-    /// lit frame measured (at most 200 px before one was). The last frame's centrelines are
-    /// kept.
+    /// Checks that `view` shows no laser (a frame fit to be the background): of the lines the
+    /// extractor finds in it (with no background), the ridges standing [`DARK_RIDGE_DN`] above
+    /// the ground on both sides may add up to at most a quarter of the centreline length of
+    /// the last frame measured (ambient light on crests makes a few short ridges; the laser
+    /// makes them all), and to at most 200 px before a frame was measured. The last frame's
+    /// centrelines are kept.
     pub fn check_dark(&mut self, view: &FrameView<'_>) -> Result<(), FrameError> {
         let [w, h] = self.check_size(view)?;
-        let lit = total_length(&self.lines);
         let kept = std::mem::take(&mut self.lines);
+        let limit = DARK_LIMIT_PX.max(0.25 * total_length(&kept));
         let out = self.measure_with(view, None, w as usize, h as usize);
-        let found = total_length(&self.lines);
+        let scale = 255.0 / ((1u32 << self.bit_depth.clamp(1, 16)) - 1) as f64;
+        let found = ridge_length(view, &self.lines, DARK_RIDGE_DN / scale);
         self.lines = kept;
         out?;
-        let limit = if lit > 0.0 { 0.25 * lit } else { DARK_LIMIT_PX };
         if found > limit {
             return Err(FrameError::NotDark {
                 line_px: found,
