@@ -233,7 +233,7 @@ fn missing_extra_and_late_frames_never_take_another_exposures_laser_state() {
         // A strobed run at about 20 fps.
         std::thread::sleep(Duration::from_millis(50));
         ordinal += 1;
-        let dark = ordinal % 3 == 0;
+        let dark = ordinal.is_multiple_of(3);
         let sent = Instant::now();
         let count = hook_laser
             .trigger(0, if dark { 0 } else { 5000 })
