@@ -604,8 +604,11 @@ pub fn run(
         for ev in path.events().try_iter() {
             on_event(RunEvent::Acquisition(ev));
         }
-        while let Ok(r) = path.results().recv_timeout(Duration::from_millis(50)) {
+        // One wait, then what is there: the loop comes back to the stop flag, the trips and
+        // the gate at least every 50 ms however fast the frames come.
+        if let Ok(r) = path.results().recv_timeout(Duration::from_millis(50)) {
             gate.held.push_back(r);
+            gate.held.extend(path.results().try_iter());
         }
         if let Some(cause) = check_trips(&mut gate, &mut stats) {
             laser_off = Some(cause);

@@ -299,8 +299,12 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     // The frame path's report (frame accounting, latencies) goes to stderr, after the results.
     eprintln!("{}", summary.report);
     eprintln!(
-        "run ended: {} ({} results, {} measured, {} passed)",
-        summary.ended_by, summary.stats.results, summary.stats.measured, summary.stats.passed
+        "run ended: {} ({} results, {} measured, {} passed, {} not confirmed lit)",
+        summary.ended_by,
+        summary.stats.results,
+        summary.stats.measured,
+        summary.stats.passed,
+        summary.stats.laser_off_dropped
     );
     if let Some(cause) = &summary.laser_off {
         bail!(
