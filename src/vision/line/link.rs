@@ -21,10 +21,25 @@ const FREE: u8 = 0;
 const SUPPRESSED: u8 = 1;
 const IN_CHAIN: u8 = 2;
 
+/// The octant (0..8, see `OCT`) nearest to the direction (tx, ty): round(atan2 / 45 deg)
+/// by comparisons with tan(22.5 deg) instead of atan2.
 fn octant(tx: f32, ty: f32) -> usize {
-    let a = ty.atan2(tx);
-    let o = (a / std::f32::consts::FRAC_PI_4).round() as i32;
-    o.rem_euclid(8) as usize
+    const T: f32 = 0.414_213_57; // tan(pi / 8)
+    let (ax, ay) = (tx.abs(), ty.abs());
+    // Octant of the first quadrant's mirror image: 0 (along x), 1 (diagonal), 2 (along y).
+    let q = if ay <= T * ax {
+        0
+    } else if ax <= T * ay {
+        2
+    } else {
+        1
+    };
+    match (tx >= 0.0, ty >= 0.0) {
+        (true, true) => q,
+        (false, true) => 4 - q,
+        (false, false) => (4 + q) % 8,
+        (true, false) => (8 - q) % 8,
+    }
 }
 
 /// Chains of candidate indices in one flat arena, with the linker's reusable buffers.
@@ -86,6 +101,7 @@ pub(crate) fn link(
         (st >= high).then(|| (((u32::MAX - st.to_bits()) as u64) << 32) | c as u64)
     }));
     seeds.sort_unstable();
+    let cos_turn_lo = max_turn_rad.cos() - 1e-4;
     let at = |i: i32, j: i32| -> Option<u32> {
         if i < 0 || j < 0 || i as usize >= rw || j as usize >= rh {
             return None;
@@ -121,8 +137,12 @@ pub(crate) fn link(
                         if ex * tx + ey * ty < 0.3 || used[n as usize] == SUPPRESSED {
                             continue;
                         }
-                        let dist = (ex * ex + ey * ey).sqrt();
                         let dot = (nc.nx * c.nx + nc.ny * c.ny).abs().min(1.0);
+                        // acos only where the turn can pass (a margin below cos max_turn).
+                        if dot < cos_turn_lo {
+                            continue;
+                        }
+                        let dist = (ex * ex + ey * ey).sqrt();
                         let beta = dot.acos();
                         if beta > max_turn_rad {
                             continue;
@@ -446,6 +466,25 @@ pub(crate) fn orient_and_sort(lines: &mut [Polyline], info: &mut [super::LineInf
                 info.swap(j - 1, j);
             }
             j -= 1;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The comparison octant is atan2's rounded to 45 deg, away from the octant borders.
+    #[test]
+    fn octant_matches_atan2() {
+        for k in 0..3600 {
+            let a = (k as f32 * 0.1 + 0.05).to_radians();
+            let (tx, ty) = (a.cos(), a.sin());
+            let o = ((ty.atan2(tx) / std::f32::consts::FRAC_PI_4).round() as i32).rem_euclid(8);
+            let deg = k as f32 * 0.1 + 0.05;
+            if ((deg - 22.5).rem_euclid(45.0)).min(45.0 - (deg - 22.5).rem_euclid(45.0)) > 0.01 {
+                assert_eq!(octant(tx, ty), o as usize, "at {deg} deg");
+            }
         }
     }
 }
