@@ -8,6 +8,7 @@ pub mod design;
 pub mod error;
 pub mod extract;
 pub mod faces;
+pub mod inputs;
 pub mod laser;
 pub mod measure;
 pub mod output;

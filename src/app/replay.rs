@@ -186,7 +186,10 @@ pub fn replay(
     let cap = Capture::open(dir)?;
     let rig = match (&opts.rig, &cap.manifest.rig) {
         (Some(p), _) => crate::optics::load_rig(p)?,
-        (None, Some(r)) => r.clone(),
+        (None, Some(r)) => {
+            crate::app::inputs::check_recorded_rig(r, dir)?;
+            r.clone()
+        }
         (None, None) => {
             return Err(AppError::Invalid(format!(
                 "capture {}: the manifest holds no rig: pass --rig FILE",

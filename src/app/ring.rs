@@ -36,6 +36,9 @@ pub enum RingError {
     /// The ring diameter is missing.
     #[error("setting ring diameter: {0}")]
     Diameter(String),
+    /// The rig the capture records is out of range or cannot image.
+    #[error(transparent)]
+    Rig(#[from] crate::base::rig::RigError),
     /// The capture names no rig and none was given.
     #[error("capture {dir}: the manifest records no rig; pass --rig")]
     NoRig {
@@ -126,7 +129,10 @@ pub fn solve_capture(
     };
     let rig = match (rig, cap.manifest.rig.as_ref()) {
         (Some(r), _) => r.clone(),
-        (None, Some(r)) => r.nominal(),
+        (None, Some(r)) => {
+            crate::app::inputs::check_recorded_rig(r, dir)?;
+            r.nominal()
+        }
         (None, None) => {
             return Err(RingError::NoRig {
                 dir: dir.to_path_buf(),

@@ -13,6 +13,23 @@ use super::lens::Intrinsics;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// Largest sensor side a calibration may describe, pixels (as a rig's camera).
+pub const MAX_SENSOR_SIDE_PX: u32 = 20_000;
+
+/// Checks that `r` is a finite proper rotation (orthonormal, determinant +1).
+fn check_rotation(r: &nalgebra::Matrix3<f64>) -> Result<(), &'static str> {
+    if !r.iter().all(|x| x.is_finite()) {
+        return Err("a finite rotation matrix");
+    }
+    let off = (r.transpose() * r - nalgebra::Matrix3::identity())
+        .abs()
+        .max();
+    if off > 1e-4 || (r.determinant() - 1.0).abs() > 1e-4 {
+        return Err("a rotation matrix (orthonormal rows, determinant +1)");
+    }
+    Ok(())
+}
+
 /// Current version of the calibration file format.
 pub const CALIBRATION_FORMAT_VERSION: u32 = 1;
 
@@ -34,6 +51,18 @@ pub enum CalibFileError {
         path: PathBuf,
         /// What is wrong, naming the field.
         message: String,
+    },
+    /// A value is outside its allowed range (or not finite).
+    #[error("calibration file {path}: `{field}` = {value} is out of range: expected {expected}")]
+    Range {
+        /// The file.
+        path: PathBuf,
+        /// The field, e.g. `left.intrinsics.fx` or `prism_faces[2].normal`.
+        field: String,
+        /// The value found, as text.
+        value: String,
+        /// The expected range, in words.
+        expected: String,
     },
     /// Refused to overwrite an existing calibration.
     #[error(
@@ -141,7 +170,93 @@ impl Calibration {
                 ),
             });
         }
+        cal.validate(path)?;
         Ok(cal)
+    }
+
+    /// Checks every value's range: the sensor size, each camera's columns inside it, finite
+    /// intrinsics with positive focal lengths, proper rotations, a non-zero baseline and unit
+    /// prism-face normals. `path` names the file in the error.
+    pub fn validate(&self, path: &Path) -> Result<(), CalibFileError> {
+        let err = |field: &str, value: String, expected: &str| CalibFileError::Range {
+            path: path.to_path_buf(),
+            field: field.to_string(),
+            value,
+            expected: expected.to_string(),
+        };
+        let range = |field: &str, x: f64, lo: f64, hi: f64| -> Result<(), CalibFileError> {
+            if x.is_finite() && (lo..=hi).contains(&x) {
+                Ok(())
+            } else {
+                Err(err(field, x.to_string(), &format!("{lo} to {hi}")))
+            }
+        };
+        let [w, h] = self.image_size;
+        for (k, n) in [w, h].into_iter().enumerate() {
+            if !(16..=MAX_SENSOR_SIDE_PX).contains(&n) {
+                return Err(err(
+                    &format!("image_size[{k}]"),
+                    n.to_string(),
+                    &format!("16 to {MAX_SENSOR_SIDE_PX} pixels"),
+                ));
+            }
+        }
+        for (name, cam) in [("left", &self.left), ("right", &self.right)] {
+            let [c0, c1] = cam.columns;
+            if !(c0 < c1 && c1 <= w) {
+                return Err(err(
+                    &format!("{name}.columns"),
+                    format!("[{c0}, {c1}]"),
+                    &format!("[start, end) with start < end <= image_size[0] = {w}"),
+                ));
+            }
+            let k = &cam.intrinsics;
+            let f = |p: &str| format!("{name}.intrinsics.{p}");
+            let (wf, hf) = (f64::from(w), f64::from(h));
+            range(&f("fx"), k.fx, 1.0, 1e6)?;
+            range(&f("fy"), k.fy, 1.0, 1e6)?;
+            range(&f("cx"), k.cx, -wf, 2.0 * wf)?;
+            range(&f("cy"), k.cy, -hf, 2.0 * hf)?;
+            range(&f("skew"), k.skew, -1e4, 1e4)?;
+            for (i, d) in k.dist.iter().enumerate() {
+                range(&f(&format!("dist[{i}]")), *d, -1e3, 1e3)?;
+            }
+        }
+        for (name, t) in [
+            ("right_from_left", &self.right_from_left),
+            ("probe_from_left", &self.probe_from_left),
+        ] {
+            check_rotation(&t.r()).map_err(|why| {
+                err(
+                    &format!("{name}.rotation"),
+                    format!("{:?}", t.rotation),
+                    why,
+                )
+            })?;
+            for (i, x) in t.translation.iter().enumerate() {
+                range(&format!("{name}.translation[{i}]"), *x, -1e4, 1e4)?;
+            }
+        }
+        let baseline = self.baseline_mm();
+        if baseline <= 1e-6 {
+            return Err(err(
+                "right_from_left.translation",
+                format!("{:?}", self.right_from_left.translation),
+                "a non-zero baseline (the two views from different centres)",
+            ));
+        }
+        for (k, p) in self.prism_faces.iter().enumerate() {
+            let n = p.normal;
+            if !(n.iter().all(|x| x.is_finite()) && (n.norm() - 1.0).abs() <= 1e-3) {
+                return Err(err(
+                    &format!("prism_faces[{k}].normal"),
+                    format!("[{}, {}, {}]", n.x, n.y, n.z),
+                    "a unit vector (length 1)",
+                ));
+            }
+            range(&format!("prism_faces[{k}].d"), p.d, -1e4, 1e4)?;
+        }
+        Ok(())
     }
 
     /// Writes the calibration; refuses to replace an existing file unless `overwrite`.
@@ -159,5 +274,68 @@ impl Calibration {
             path: path.to_path_buf(),
             source,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const REFERENCE: &str = include_str!("../../calib/reference/reference-calib.json");
+
+    fn reference() -> Calibration {
+        serde_json::from_str(REFERENCE).expect("the reference calibration parses")
+    }
+
+    /// The field the validation names for a changed calibration, or None if it passes.
+    fn refused_field(change: impl FnOnce(&mut Calibration)) -> Option<String> {
+        let mut c = reference();
+        change(&mut c);
+        match c.validate(Path::new("calib.json")) {
+            Ok(()) => None,
+            Err(CalibFileError::Range { field, .. }) => Some(field),
+            Err(e) => Some(e.to_string()),
+        }
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused_by_field() {
+        let cases: [(&str, fn(&mut Calibration)); 9] = [
+            ("left.columns", |c| c.left.columns = [1000, 10]),
+            ("right.columns", |c| c.right.columns = [0, 1_000_000]),
+            ("left.intrinsics.fx", |c| c.left.intrinsics.fx = 0.0),
+            ("right.intrinsics.fy", |c| c.right.intrinsics.fy = f64::NAN),
+            ("prism_faces[2].normal", |c| {
+                c.prism_faces[2].normal = nalgebra::Vector3::zeros()
+            }),
+            ("image_size[0]", |c| c.image_size[0] = 4_000_000_000),
+            ("right_from_left.rotation", |c| {
+                c.right_from_left.rotation[0][0] = 2.0
+            }),
+            ("right_from_left.translation", |c| {
+                c.right_from_left.translation = [0.0; 3]
+            }),
+            ("probe_from_left.translation[1]", |c| {
+                c.probe_from_left.translation[1] = f64::INFINITY
+            }),
+        ];
+        for (field, change) in cases {
+            assert_eq!(refused_field(change).as_deref(), Some(field));
+        }
+        assert_eq!(refused_field(|_| {}), None);
+    }
+
+    #[test]
+    fn load_validates_and_names_the_file() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("calib.json");
+        let mut c = reference();
+        c.left.intrinsics.fx = 0.0;
+        std::fs::write(&path, serde_json::to_string(&c).expect("json")).expect("written");
+        let e = Calibration::load(&path).expect_err("refused");
+        let text = e.to_string();
+        assert!(text.contains("calib.json"), "{text}");
+        assert!(text.contains("left.intrinsics.fx"), "{text}");
+        assert!(text.contains("1 to 1000000"), "{text}");
     }
 }

@@ -203,6 +203,22 @@ impl Rig {
         range("camera.height_px", c.height_px as f64, 16.0, 20000.0)?;
         range("camera.pixel_pitch_um", c.pixel_pitch_um, 0.5, 50.0)?;
         range("camera.focal_length_mm", c.focal_length_mm, 1.0, 500.0)?;
+        let (w, h) = (c.width_px as f64, c.height_px as f64);
+        range(
+            "camera.principal_point_px[0]",
+            c.principal_point_px[0],
+            0.0,
+            w,
+        )?;
+        range(
+            "camera.principal_point_px[1]",
+            c.principal_point_px[1],
+            0.0,
+            h,
+        )?;
+        for (k, d) in c.distortion.iter().enumerate() {
+            range(&format!("camera.distortion[{k}]"), *d, -100.0, 100.0)?;
+        }
         if c.bit_depth != 8 && c.bit_depth != 12 {
             return Err(RigError::Range {
                 path: path.to_path_buf(),
@@ -234,6 +250,12 @@ impl Rig {
         range("laser.line_width_mm", self.laser.line_width_mm, 0.001, 10.0)?;
         range("laser.power_mw", self.laser.power_mw, 0.0, 10000.0)?;
         range("placement.tilt_deg", self.placement.tilt_deg, -10.0, 10.0)?;
+        range(
+            "placement.axial_position_mm",
+            self.placement.axial_position_mm,
+            -1000.0,
+            1000.0,
+        )?;
         range(
             "placement.radial_offset_mm",
             self.placement.radial_offset_mm,
@@ -310,5 +332,62 @@ impl Rig {
     /// Focal length in pixels.
     pub fn focal_px(&self) -> f64 {
         self.camera.focal_length_mm / (self.camera.pixel_pitch_um * 1e-3)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reference() -> Rig {
+        Rig::reference().expect("the reference rig is valid")
+    }
+
+    /// The key the validation names for a changed rig, or None if it passes.
+    fn refused_key(change: impl FnOnce(&mut Rig)) -> Option<String> {
+        let mut r = reference();
+        change(&mut r);
+        match r.validate(Path::new("manifest.json")) {
+            Ok(()) => None,
+            Err(RigError::Range { key, .. }) => Some(key),
+            Err(e) => Some(e.to_string()),
+        }
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused_by_key() {
+        let cases: [(&str, fn(&mut Rig)); 8] = [
+            ("stereo.alpha_deg", |r| r.stereo.alpha_deg = 95.0),
+            ("camera.bit_depth", |r| r.camera.bit_depth = 7),
+            ("laser.line_width_mm", |r| r.laser.line_width_mm = 1e308),
+            ("laser.line_width_mm", |r| r.laser.line_width_mm = f64::NAN),
+            ("camera.principal_point_px[0]", |r| {
+                r.camera.principal_point_px[0] = f64::INFINITY
+            }),
+            ("camera.distortion[1]", |r| {
+                r.camera.distortion[1] = f64::NAN
+            }),
+            ("placement.axial_position_mm", |r| {
+                r.placement.axial_position_mm = 1e9
+            }),
+            ("camera.width_px", |r| r.camera.width_px = 4_000_000_000),
+        ];
+        for (key, change) in cases {
+            assert_eq!(refused_key(change).as_deref(), Some(key));
+        }
+        assert_eq!(refused_key(|_| {}), None);
+    }
+
+    #[test]
+    fn the_error_names_file_key_and_range() {
+        let mut r = reference();
+        r.stereo.alpha_deg = 95.0;
+        let e = r
+            .validate(Path::new("cap/manifest.json"))
+            .expect_err("refused");
+        let text = e.to_string();
+        assert!(text.contains("cap/manifest.json"), "{text}");
+        assert!(text.contains("stereo.alpha_deg"), "{text}");
+        assert!(text.contains("1 to 89"), "{text}");
     }
 }

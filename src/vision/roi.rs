@@ -124,7 +124,10 @@ impl FaceRegions {
         let mut regions: [[FaceRegion; 4]; 2] = Default::default();
         for (vi, cam) in [(0usize, &calib.left), (1usize, &calib.right)] {
             let [c0, c1] = cam.columns;
+            // Columns outside the sensor or reversed give an empty region, never a panic
+            // (`Calibration::validate` refuses them in a file).
             let (c0, c1) = ((c0 as usize).min(w), (c1 as usize).min(w));
+            let c1 = c1.max(c0);
             let labels = label_half(
                 &geo,
                 &cam.intrinsics,

@@ -11,6 +11,10 @@ use crate::capture::Capture;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+/// Largest frame a replayed capture may declare, pixels (100 Mpx): the frame pool is
+/// allocated from the manifest's size, so a corrupt size is refused before allocating.
+pub const MAX_REPLAY_FRAME_PX: u64 = 100_000_000;
+
 /// How replayed frames are paced.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Pacing {
@@ -76,6 +80,17 @@ impl ReplayCamera {
                 what: format!("camera.bit_depth {} in manifest.json", cam.bit_depth),
                 detail: "expected 8, 12 or 16".into(),
             })?;
+        let pixels = u64::from(cam.width_px) * u64::from(cam.height_px);
+        if cam.width_px == 0 || cam.height_px == 0 || pixels > MAX_REPLAY_FRAME_PX {
+            return Err(CameraError::Unsupported {
+                id: id.clone(),
+                what: format!(
+                    "camera.width_px x camera.height_px = {} x {} in manifest.json",
+                    cam.width_px, cam.height_px
+                ),
+                detail: format!("expected 1 to {MAX_REPLAY_FRAME_PX} pixels"),
+            });
+        }
         if capture.manifest.frames.is_empty() {
             return Err(CameraError::EndOfStream { id });
         }
