@@ -226,6 +226,7 @@ fn demo_renders_and_measures_within_tolerance() {
     let r = demo::run(&DemoOptions {
         out: Some(dir.path().join("demo")),
         seed: 1,
+        force: false,
     })
     .expect("demo");
     assert_eq!(r.format_version, OUTPUT_FORMAT_VERSION);

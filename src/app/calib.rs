@@ -373,7 +373,7 @@ pub fn solve(r: &SolveRequest) -> Result<CalibSolveReport, CalibAppError> {
     let (target, tdesc) = resolve_target(&r.target, set.target.as_ref())?;
     let rig = match &r.rig {
         Some(f) => Some(crate::optics::load_rig(f)?),
-        None => set.rig.clone(),
+        None => crate::app::inputs::recorded_rig(set.rig.as_ref(), &set.dir)?,
     };
     // Stereo: the second set and its columns, the columns of both, the options.
     let stereo = if let Some(sr) = &right {
@@ -499,6 +499,8 @@ pub struct VerifyRequest {
     pub calib: PathBuf,
     /// Histogram PNG (`None`: verify-histogram.png beside the calibration).
     pub plot: Option<PathBuf>,
+    /// Replace an existing histogram file.
+    pub force: bool,
 }
 
 /// The result of `calib verify`: dot-to-dot distances against nominal.
@@ -526,6 +528,18 @@ pub struct VerifyReport {
 
 /// Checks a calibration against a dot target and writes the error histogram.
 pub fn verify(r: &VerifyRequest) -> Result<VerifyReport, CalibAppError> {
+    let plot = r
+        .plot
+        .clone()
+        .unwrap_or_else(|| r.calib.with_file_name("verify-histogram.png"));
+    // Refused before any work: an existing histogram (perhaps of another calibration) stays.
+    if !r.force && std::fs::symlink_metadata(&plot).is_ok() {
+        return Err(CalibAppError::Options(format!(
+            "histogram {} exists: refusing to overwrite it (pass --force to replace it, or \
+             --plot FILE)",
+            plot.display()
+        )));
+    }
     let set = workflow::load_image_set(&r.images)?;
     let src = match &r.target {
         Some(f) => TargetSource::File(f.clone()),
@@ -540,10 +554,6 @@ pub fn verify(r: &VerifyRequest) -> Result<VerifyReport, CalibAppError> {
     };
     let cal = Calibration::load(&r.calib)?;
     let rep = crate::calib::verify::verify_dots(&set, dots, &cal)?;
-    let plot = r
-        .plot
-        .clone()
-        .unwrap_or_else(|| r.calib.with_file_name("verify-histogram.png"));
     crate::calib::verify::histogram_png(&rep.errors_um, &plot)?;
     Ok(VerifyReport {
         format_version: OUTPUT_FORMAT_VERSION,
@@ -740,12 +750,13 @@ pub fn capture(
         ));
     }
     let target = Target::load(&r.target)?;
-    let rig_path = match (&r.rig, r.camera.as_str()) {
-        (Some(p), _) => Some(p.clone()),
-        (None, "sim") => Some(PathBuf::from("hw/rigs/reference.toml")),
+    // Without --rig the twin renders the built-in reference rig (the same file as
+    // hw/rigs/reference.toml, wherever the command runs from).
+    let rig = match (&r.rig, r.camera.as_str()) {
+        (Some(p), _) => Some(crate::optics::load_rig(p)?),
+        (None, "sim") => Some(crate::optics::reference_rig()?),
         (None, _) => None,
     };
-    let rig = rig_path.as_deref().map(Rig::load).transpose()?;
     // The laser: off for the whole session (a lit line would spoil the target's image).
     let laser = match &r.laser {
         Some(p) => {

@@ -18,7 +18,12 @@ pub struct DemoOptions {
     pub out: Option<PathBuf>,
     /// Seed of noise and speckle.
     pub seed: u64,
+    /// Replace the demo's files (reference-rig.toml, capture/) where `out` already holds them.
+    pub force: bool,
 }
+
+/// The files the demo writes in its directory.
+const DEMO_FILES: [&str; 2] = ["reference-rig.toml", "capture"];
 
 /// The result of the demo.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,6 +62,31 @@ fn fresh_dir() -> PathBuf {
 /// measures the frame.
 pub fn run(opts: &DemoOptions) -> Result<DemoReport, AppError> {
     let out = opts.out.clone().unwrap_or_else(fresh_dir);
+    // An earlier demo's (or anyone's) files there are kept unless --force; with it, the demo's
+    // own two entries are removed and written again, nothing else.
+    for name in DEMO_FILES {
+        let p = out.join(name);
+        let Ok(meta) = std::fs::symlink_metadata(&p) else {
+            continue;
+        };
+        if !opts.force {
+            return Err(AppError::Invalid(format!(
+                "--out {}: {} exists: refusing to overwrite it (pass --force to replace the \
+                 demo's files, or choose another --out)",
+                out.display(),
+                p.display()
+            )));
+        }
+        let removed = if meta.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        removed.map_err(|source| AppError::Io {
+            context: format!("removing {} (--force)", p.display()),
+            source,
+        })?;
+    }
     std::fs::create_dir_all(&out).map_err(|source| AppError::Io {
         context: format!("creating {}", out.display()),
         source,

@@ -9,7 +9,7 @@ use crate::driver::laser::host::{LaserConfig, LaserController, LaserError, PortT
 use crate::driver::laser::protocol::{fault_names, StatusReport};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -35,6 +35,14 @@ pub enum LaserSessionError {
     /// An emulator log was asked for a real controller.
     #[error("--emulator-json needs --laser emulator (a real controller has no event log)")]
     LogNeedsEmulator,
+    /// The emulator's --link path exists and is not a link to a pty an emulator made.
+    #[error("--link {link}: {what} exists: refusing to replace it (pass --force to replace it)")]
+    LinkExists {
+        /// The link path.
+        link: PathBuf,
+        /// What is there, in words.
+        what: String,
+    },
     /// A thread could not be started or panicked.
     #[error("emulator relay: {0}")]
     Relay(String),
@@ -547,8 +555,10 @@ pub const DEFAULT_LASER_PORT: &str = crate::driver::laser::DEFAULT_PORT;
 /// Options of an emulated controller served on a pseudo-terminal (`laser-emulator`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct EmulatorOptions {
-    /// Create (or replace) this symlink to the pty.
+    /// Create this symlink to the pty (see [`check_link`] for what it may replace).
     pub link: Option<PathBuf>,
+    /// Replace whatever is at `link`.
+    pub force: bool,
     /// Probability that each byte, in either direction, is corrupted.
     pub corrupt: f64,
     /// Probability that a reply is dropped.
@@ -598,6 +608,37 @@ pub enum EmulatorNote {
     },
 }
 
+/// Checks that the emulator may create or replace `link`: nothing is there, or a symlink to a
+/// pty (`/dev/pts/N`, left by an earlier emulator). A file, a directory or a symlink elsewhere
+/// (a real controller's udev link, for one) is refused.
+pub fn check_link(link: &Path) -> Result<(), LaserSessionError> {
+    let meta = match std::fs::symlink_metadata(link) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => {
+            return Err(LaserSessionError::LinkExists {
+                link: link.to_path_buf(),
+                what: format!("a path that cannot be examined ({e})"),
+            })
+        }
+    };
+    let what = if meta.file_type().is_symlink() {
+        match std::fs::read_link(link) {
+            Ok(t) if t.starts_with("/dev/pts/") => return Ok(()),
+            Ok(t) => format!("a symlink to {} (not an emulator's pty)", t.display()),
+            Err(e) => format!("a symlink that cannot be read ({e})"),
+        }
+    } else if meta.is_dir() {
+        "a directory".to_string()
+    } else {
+        "a file".to_string()
+    };
+    Err(LaserSessionError::LinkExists {
+        link: link.to_path_buf(),
+        what,
+    })
+}
+
 /// Serves an emulated controller until `stop`, `opts.until` or a `quit` command; commands
 /// (`interlock open|closed`, `temperature C`, `reenumerate`, `quit`) come over `commands`, as a
 /// physical board's inputs would.
@@ -607,6 +648,9 @@ pub fn emulate(
     stop: &AtomicBool,
     on_note: &mut dyn FnMut(EmulatorNote),
 ) -> Result<(), LaserSessionError> {
+    if let (Some(link), false) = (&opts.link, opts.force) {
+        check_link(link)?;
+    }
     let cfg = EmulatorConfig {
         serial: opts.serial.clone(),
         watchdog_ms: opts.watchdog_ms,
@@ -674,4 +718,43 @@ pub fn emulate(
     }
     on_note(EmulatorNote::Stopped { laser_was_on });
     Ok(())
+}
+
+/// TRIGGER failures in a row after which a strobed run stops with the controller's reason.
+pub const MAX_TRIGGER_FAILURES_IN_A_ROW: u32 = 5;
+
+/// Watches a strobed run's acquisition events for the controller refusing (or failing) TRIGGER
+/// again and again (interlock open, over-temperature, a bad argument): no frame can come, so
+/// the run should stop with that reason instead of retrying for ever.
+#[derive(Debug, Clone, Default)]
+pub struct TriggerFailures {
+    in_a_row: u32,
+    reason: Option<String>,
+}
+
+impl TriggerFailures {
+    /// Notes an acquisition event; true once [`MAX_TRIGGER_FAILURES_IN_A_ROW`] TRIGGER failures
+    /// came in a row (the run should stop; [`TriggerFailures::reason`] says why).
+    pub fn note(&mut self, ev: &crate::acquire::AcqEvent) -> bool {
+        if let crate::acquire::AcqEvent::CameraError(m) = ev {
+            if m.contains("laser TRIGGER") {
+                self.in_a_row += 1;
+                if self.in_a_row >= MAX_TRIGGER_FAILURES_IN_A_ROW && self.reason.is_none() {
+                    self.reason = Some(m.clone());
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    /// Notes a frame: the controller triggered, the count starts again.
+    pub fn frame(&mut self) {
+        self.in_a_row = 0;
+    }
+
+    /// Why the run should stop: the last TRIGGER failure, once the limit was reached.
+    pub fn reason(&self) -> Option<&str> {
+        self.reason.as_deref()
+    }
 }

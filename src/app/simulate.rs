@@ -193,8 +193,25 @@ fn check_noise(noise: f64) -> Result<(), AppError> {
 /// Length of a rendered setting ring's bore, mm (covers every lit wall point of the rigs here).
 pub const RING_LENGTH_MM: f64 = 80.0;
 
-/// Renders the capture; `on_frame(done, total)` is called after each rendered frame.
+/// Renders the capture; `on_frame(done, total)` is called after each rendered frame. A
+/// refused or failed run leaves nothing behind: an output directory it created is removed.
 pub fn simulate(
+    o: &SimulateOptions,
+    on_frame: impl FnMut(u64, u64),
+) -> Result<SimulateReport, AppError> {
+    let existed = std::fs::symlink_metadata(&o.out).is_ok();
+    let result = simulate_into(o, on_frame);
+    if result.is_err() && !existed {
+        if let Err(e) = std::fs::remove_dir_all(&o.out) {
+            if e.kind() != std::io::ErrorKind::NotFound {
+                tracing::warn!("removing the unfinished capture {}: {e}", o.out.display());
+            }
+        }
+    }
+    result
+}
+
+fn simulate_into(
     o: &SimulateOptions,
     mut on_frame: impl FnMut(u64, u64),
 ) -> Result<SimulateReport, AppError> {

@@ -1,5 +1,6 @@
 //! `threadgauge calib`: capture sessions, solve and verify calibrations.
 
+use super::args;
 use anyhow::bail;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
@@ -28,32 +29,33 @@ pub enum CalibCommand {
 pub struct CaptureArgs {
     /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir>, or sim (the twin renders the
     /// target at varied poses).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub camera: String,
     /// Target TOML file.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub target: PathBuf,
     /// Rig file: the target is then detected in both virtual cameras' halves of every frame
-    /// (and the rig is recorded). Default for `sim`: hw/rigs/reference.toml.
-    #[arg(long)]
+    /// (and the rig is recorded). Default for `sim`: the built-in reference rig
+    /// (hw/rigs/reference.toml).
+    #[arg(long, value_parser = args::non_empty_path)]
     pub rig: Option<PathBuf>,
     /// Laser controller port, or `emulator`: switched off, and kept off, for the session.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub laser: Option<String>,
     /// Output capture directory (must not hold a capture).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub out: PathBuf,
     /// Stop when this many views are kept.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = 20, value_parser = args::count_usize, allow_negative_numbers = true)]
     pub views: usize,
     /// Stop after examining this many frames.
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = 600, value_parser = args::count, allow_negative_numbers = true)]
     pub max_frames: u64,
     /// Enable libaravis's in-process Fake camera (genicam backend).
     #[arg(long)]
     pub fake: bool,
     /// sim: tilt range of the rendered poses, degrees (min,max).
-    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 45.0])]
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 45.0], value_parser = args::angle_deg, allow_hyphen_values = true)]
     pub tilt_deg: Vec<f64>,
     /// sim: seed of the poses and the noise.
     #[arg(long, default_value_t = 7)]
@@ -67,13 +69,13 @@ pub struct CaptureArgs {
 #[derive(Debug, Args)]
 pub struct SolveArgs {
     /// Folder of images or a capture directory (single camera, or the rig with --split-halves).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub images: Option<PathBuf>,
     /// Left camera's images (stereo; paired with --right by sorted order).
-    #[arg(long, requires = "right")]
+    #[arg(long, requires = "right", value_parser = args::non_empty_path)]
     pub left: Option<PathBuf>,
     /// Right camera's images (stereo).
-    #[arg(long, requires = "left")]
+    #[arg(long, requires = "left", value_parser = args::non_empty_path)]
     pub right: Option<PathBuf>,
     /// Treat each image as the rig's two virtual cameras (split from the rig file).
     #[arg(long)]
@@ -83,25 +85,25 @@ pub struct SolveArgs {
     #[arg(long, requires = "split_halves")]
     pub separate_intrinsics: bool,
     /// Rig file (for --split-halves when the capture records none; also gives the prism design).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub rig: Option<PathBuf>,
     /// Target TOML file (calib/targets/*.toml); not needed for captures that record one.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub target: Option<PathBuf>,
     /// Checkerboard inner corners COLSxROWS (instead of --target).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub checkerboard: Option<String>,
     /// Checkerboard square size, mm (with --checkerboard).
-    #[arg(long, default_value_t = 25.0)]
+    #[arg(long, default_value_t = 25.0, value_parser = args::positive_f64, allow_negative_numbers = true)]
     pub square: f64,
     /// Camera model: `brown-conrady` (k1 k2 p1 p2 k3, no skew) or `zhang` (skew, k1 k2).
-    #[arg(long, default_value = "brown-conrady")]
+    #[arg(long, default_value = "brown-conrady", value_parser = args::non_empty_string)]
     pub model: String,
     /// Parameters to hold fixed, comma-separated (fx, fy, cx, cy, skew, k1, k2, p1, p2, k3).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = args::non_empty_string)]
     pub fix: Vec<String>,
     /// Output calibration file.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub out: PathBuf,
     /// Replace an existing output file.
     #[arg(long)]
@@ -115,17 +117,21 @@ pub struct SolveArgs {
 #[derive(Debug, Args)]
 pub struct VerifyArgs {
     /// Capture directory or folder of dot-target images (rig images, both halves).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub images: PathBuf,
     /// Dot target TOML (not needed for captures that record one).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub target: Option<PathBuf>,
     /// Calibration file to check.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub calib: PathBuf,
     /// Histogram of the distance errors (PNG); default: verify-histogram.png beside --calib.
-    #[arg(long)]
+    /// An existing file is kept unless --force.
+    #[arg(long, value_parser = args::non_empty_path)]
     pub plot: Option<PathBuf>,
+    /// Replace an existing histogram file.
+    #[arg(long)]
+    pub force: bool,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -248,6 +254,7 @@ fn run_verify(a: VerifyArgs) -> anyhow::Result<()> {
         target: a.target.clone(),
         calib: a.calib.clone(),
         plot: a.plot.clone(),
+        force: a.force,
     })?;
     if a.json {
         outln!("{}", serde_json::to_string_pretty(&rep)?);

@@ -1,6 +1,7 @@
 //! `threadgauge calib faces`: argument parsing and printing of `app::faces` (the prism faces
 //! from a setting-ring capture).
 
+use super::args;
 use crate::app::faces::{self, FacesOptions};
 use clap::Args;
 use std::path::PathBuf;
@@ -9,25 +10,25 @@ use std::path::PathBuf;
 #[derive(Debug, Args)]
 pub struct FacesArgs {
     /// Capture directory of the setting ring (laser on), e.g. from `simulate --ring 70.0`.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub capture: PathBuf,
     /// Ring bore diameter, mm (optional when the capture's manifest records the ring).
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive_f64, allow_negative_numbers = true)]
     pub diameter: Option<f64>,
     /// Calibration to start from (its stereo pair and probe frame are kept).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub calib: PathBuf,
     /// Output calibration file with the solved faces.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub out: PathBuf,
     /// Rig file (line width, bit depth); default: the rig the capture's manifest records.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub rig: Option<PathBuf>,
     /// Design tolerance of each face tilt (prior sigma), degrees.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = args::positive_f64, allow_negative_numbers = true)]
     pub tilt_sigma_deg: f64,
     /// Design tolerance of each face position along its normal (prior sigma), mm.
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = 0.2, value_parser = args::positive_f64, allow_negative_numbers = true)]
     pub offset_sigma_mm: f64,
     /// Replace an existing output file.
     #[arg(long)]

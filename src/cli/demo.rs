@@ -2,6 +2,7 @@
 //! with the digital twin into a fresh directory (`app::demo`) and says what it wrote and how to
 //! look at it.
 
+use super::args;
 use super::progress::Progress;
 use crate::app::demo::{self, DemoOptions, DemoReport};
 use clap::Args;
@@ -10,9 +11,13 @@ use std::path::PathBuf;
 /// Arguments of `demo`.
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Where to write the capture (default: a new directory under the system temp dir).
-    #[arg(long)]
+    /// Where to write the capture (default: a new directory under the system temp dir); a
+    /// directory that exists and is not empty is kept unless --force.
+    #[arg(long, value_parser = args::non_empty_path)]
     pub out: Option<PathBuf>,
+    /// Replace what --out holds.
+    #[arg(long)]
+    pub force: bool,
     /// Seed of noise and speckle.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -25,6 +30,7 @@ pub struct DemoArgs {
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let opts = DemoOptions {
         out: args.out.clone(),
+        force: args.force,
         seed: args.seed,
     };
     if !args.json {
@@ -37,6 +43,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         outln!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         print_text(&r)?;
+    }
+    if r.measured.elements().is_none() {
+        anyhow::bail!("the demo frame {} could not be measured", r.frame_file);
     }
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `threadgauge design`: argument parsing and printing of `app::design` (imaging parameters of
 //! a rig, optimisation and sensitivity sweeps).
 
+use super::args;
 use crate::app::design::{
     self, DesignOptions, DesignReport, OptimizeOptions, SweepOptions, SweepReport, AGREE_REL,
 };
@@ -30,13 +31,13 @@ pub struct DesignArgs {
 #[derive(Debug, Args)]
 pub struct CommonArgs {
     /// Rig file (hw/rigs/*.toml).
-    #[arg(long, global = true)]
+    #[arg(long, global = true, value_parser = args::non_empty_path)]
     pub rig: Option<PathBuf>,
     /// Thread radius R at the prism apex plane for Eq. 12, mm (2-7/8 in box: about 35).
-    #[arg(long, global = true, default_value_t = 35.0)]
+    #[arg(long, global = true, default_value_t = 35.0, value_parser = args::positive_f64, allow_negative_numbers = true)]
     pub thread_radius_mm: f64,
     /// Thread cone angle delta (full angle) for Eq. 12, degrees (default: API 62.5 mm/m).
-    #[arg(long, global = true)]
+    #[arg(long, global = true, value_parser = args::angle_deg, allow_hyphen_values = true)]
     pub delta_deg: Option<f64>,
 }
 
@@ -53,16 +54,16 @@ pub enum DesignAction {
 #[derive(Debug, Args)]
 pub struct OptimizeArgs {
     /// The two pipes, smaller first: `2-7/8,3-1/2` (API box sizes) or bore diameters in mm.
-    #[arg(long, default_value = "2-7/8,3-1/2")]
+    #[arg(long, default_value = "2-7/8,3-1/2", value_parser = args::non_empty_string)]
     pub pipe: String,
     /// Free structural parameters (paper symbols), comma separated.
-    #[arg(long, default_value = "alpha,beta,d,L")]
+    #[arg(long, default_value = "alpha,beta,d,L", value_parser = args::non_empty_string)]
     pub free: String,
     /// Teeth of 10 TPI to see on each face in the smaller pipe.
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 4.0, value_parser = args::positive_f64, allow_negative_numbers = true)]
     pub teeth: f64,
     /// Output rig file.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub out: PathBuf,
     /// Replace an existing output file.
     #[arg(long)]
@@ -73,16 +74,16 @@ pub struct OptimizeArgs {
 #[derive(Debug, Args)]
 pub struct SweepArgs {
     /// Structural parameter to sweep (paper symbol).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub param: String,
     /// First value.
-    #[arg(long)]
+    #[arg(long, value_parser = args::finite_f64, allow_hyphen_values = true)]
     pub from: f64,
     /// Last value.
-    #[arg(long)]
+    #[arg(long, value_parser = args::finite_f64, allow_hyphen_values = true)]
     pub to: f64,
-    /// Number of intervals.
-    #[arg(long, default_value_t = 12)]
+    /// Number of intervals (1 to 10000).
+    #[arg(long, default_value_t = 12, value_parser = args::steps, allow_negative_numbers = true)]
     pub steps: u32,
 }
 
@@ -92,10 +93,7 @@ fn design_options(common: &CommonArgs, set: &[String]) -> anyhow::Result<DesignO
         let (k, v) = s
             .split_once('=')
             .with_context(|| format!("--set {s}: expected NAME=VALUE"))?;
-        let v: f64 = v
-            .trim()
-            .parse()
-            .with_context(|| format!("--set {s}: `{v}` is not a number"))?;
+        let v = args::finite_f64(v).map_err(|e| anyhow::anyhow!("--set {s}: {e}"))?;
         pairs.push((k.trim().to_string(), v));
     }
     Ok(DesignOptions {

@@ -1,6 +1,8 @@
 //! `threadgauge cameras`, `record` and `run`: the rig's devices and the live loop.
 
+use super::args;
 use super::progress::Progress;
+use crate::app::laser::{TriggerFailures, MAX_TRIGGER_FAILURES_IN_A_ROW};
 use crate::app::record::{self, RecordEvent, RecordOptions, RecordSummary};
 use crate::app::rig::{self, RunEvent, RunOptions, Strobe, TriggerSource};
 use anyhow::{bail, Context};
@@ -26,35 +28,39 @@ pub struct CamerasArgs {
 #[derive(Debug, Args)]
 pub struct RecordArgs {
     /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub camera: String,
     /// Laser controller port (serial device), or `emulator` for an emulated controller.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub laser: Option<String>,
-    /// Number of frames to record.
-    #[arg(long)]
+    /// Number of frames to record (at least 1).
+    #[arg(long, value_parser = args::count, allow_negative_numbers = true)]
     pub frames: u64,
     /// Output capture directory (must not hold a capture).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub out: PathBuf,
-    /// Exposure time, µs.
-    #[arg(long)]
+    /// Exposure time, µs (greater than 0, at most 1e7).
+    #[arg(long, value_parser = args::exposure_us, allow_negative_numbers = true)]
     pub exposure_us: Option<f64>,
-    /// Gain, dB.
-    #[arg(long)]
+    /// Gain, dB (-20 to 60).
+    #[arg(long, value_parser = args::gain_db, allow_hyphen_values = true)]
     pub gain_db: Option<f64>,
-    /// Frame rate, frames per second.
-    #[arg(long)]
+    /// Frame rate, frames per second (0.01 to 100000).
+    #[arg(long, value_parser = args::fps, allow_negative_numbers = true)]
     pub fps: Option<f64>,
     /// Pixel bit depth: 8, 12 or 16.
-    #[arg(long)]
+    #[arg(long, value_parser = args::bit_depth, allow_negative_numbers = true)]
     pub bit_depth: Option<u8>,
     /// Enable libaravis's in-process Fake camera (genicam backend).
     #[arg(long)]
     pub fake: bool,
-    /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file.
-    #[arg(long)]
+    /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file
+    /// (an existing file is kept unless --force).
+    #[arg(long, value_parser = args::non_empty_path)]
     pub emulator_json: Option<PathBuf>,
+    /// Replace an existing --emulator-json file.
+    #[arg(long)]
+    pub force: bool,
     /// Print the summary as one JSON object (docs/output-rig.md).
     #[arg(long)]
     pub json: bool,
@@ -64,19 +70,19 @@ pub struct RecordArgs {
 #[derive(Debug, Args)]
 pub struct RunArgs {
     /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub camera: String,
     /// Laser controller port, or `emulator`.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub laser: String,
     /// Rig, calibration and thread form.
     #[command(flatten)]
     pub setup: super::measure::MeasureSetup,
     /// Stop after this many frames (default: run until Ctrl-C).
-    #[arg(long)]
+    #[arg(long, value_parser = args::count, allow_negative_numbers = true)]
     pub frames: Option<u64>,
-    /// Free-run frame rate, frames per second.
-    #[arg(long)]
+    /// Free-run frame rate, frames per second (0.01 to 100000).
+    #[arg(long, value_parser = args::fps, allow_negative_numbers = true)]
     pub fps: Option<f64>,
     /// Results as JSON lines.
     #[arg(long)]
@@ -87,22 +93,27 @@ pub struct RunArgs {
     #[arg(long)]
     pub strobe: bool,
     /// Strobe length, µs (default: trigger delay + exposure + 3000 µs of controller slack).
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive_protocol_us, allow_negative_numbers = true)]
     pub strobe_us: Option<u32>,
-    /// Delay from the strobe's start to the camera trigger line, µs.
-    #[arg(long, default_value_t = 100)]
+    /// Delay from the strobe's start to the camera trigger line, µs (0 to 1000000, the
+    /// controller's limit).
+    #[arg(long, default_value_t = 100, value_parser = args::protocol_us, allow_negative_numbers = true)]
     pub trigger_delay_us: u32,
     /// Camera trigger with --strobe: `hardware` (the controller's line into Line0, rising edge)
     /// or `software` (the host triggers the camera after the controller acknowledged).
-    #[arg(long, default_value = "hardware")]
+    #[arg(long, default_value = "hardware", value_parser = args::non_empty_string)]
     pub trigger: String,
     /// With --strobe: every Nth frame (the first included) is exposed with the laser off and
-    /// becomes the background subtracted from the frames after it.
-    #[arg(long)]
+    /// becomes the background subtracted from the frames after it (at least 2).
+    #[arg(long, value_parser = args::dark_every, allow_negative_numbers = true)]
     pub dark_every: Option<u64>,
-    /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file.
-    #[arg(long)]
+    /// With `--laser emulator`: write the emulator's state changes as JSON lines to this file
+    /// (an existing file is kept unless --force).
+    #[arg(long, value_parser = args::non_empty_path)]
     pub emulator_json: Option<PathBuf>,
+    /// Replace an existing --emulator-json file.
+    #[arg(long)]
+    pub force: bool,
     /// Replay cameras: `recorded` (at the recorded timestamps) or `fast` (as fast as the
     /// camera is read: frames processing cannot take are dropped and counted); --fps sets a
     /// fixed rate instead.
@@ -176,8 +187,23 @@ pub fn run_cameras(args: CamerasArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Refuses an existing `--emulator-json` file unless `--force` (it would be truncated).
+fn check_emulator_json(path: Option<&std::path::Path>, force: bool) -> anyhow::Result<()> {
+    if let (Some(p), false) = (path, force) {
+        if std::fs::symlink_metadata(p).is_ok() {
+            bail!(
+                "--emulator-json {}: the file exists: refusing to overwrite it (pass --force to \
+                 replace it)",
+                p.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Runs `record`.
 pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
+    check_emulator_json(args.emulator_json.as_deref(), args.force)?;
     let opts = RecordOptions {
         camera: args.camera.clone(),
         laser: args.laser.clone(),
@@ -198,7 +224,16 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     });
     bar.finish();
     let summary = summary?;
-    print_record(&summary, args.json)
+    print_record(&summary, args.json)?;
+    // Nothing recorded is a failure (docs/output.md, exit status).
+    if summary.frames_recorded == 0 {
+        bail!(
+            "no frame was recorded to {} ({} could not be written)",
+            summary.out.display(),
+            summary.frames_failed
+        );
+    }
+    Ok(())
 }
 
 fn print_record(s: &RecordSummary, json: bool) -> anyhow::Result<()> {
@@ -255,13 +290,16 @@ fn run_options(args: &RunArgs) -> anyhow::Result<RunOptions> {
 
 /// Runs `run`: laser on (or strobed), camera, every frame measured in the real-time thread.
 pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
+    check_emulator_json(args.emulator_json.as_deref(), args.force)?;
     let pipeline = args.setup.pipeline()?;
     let opts = run_options(&args)?;
     let stop = stop_flag();
     let bar = live_bar(args.json, args.frames);
     let mut write_err: Option<std::io::Error> = None;
+    let mut triggers = TriggerFailures::default();
     let summary = rig::run(&opts, pipeline, &stop, &mut |ev| match ev {
         RunEvent::Frame(f) => {
+            triggers.frame();
             let line = if args.json {
                 serde_json::to_string(&f).map_err(std::io::Error::from)
             } else {
@@ -280,7 +318,13 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
             bar.suspend(|| eprintln!("frame {frame}: {message}"));
             bar.inc(1);
         }
-        RunEvent::Acquisition(ev) => bar.suspend(|| rig::log_acquisition(&ev)),
+        RunEvent::Acquisition(ev) => {
+            bar.suspend(|| rig::log_acquisition(&ev));
+            if triggers.note(&ev) {
+                // The controller refuses every strobe: no frame can come; stop with its reason.
+                stop.store(true, std::sync::atomic::Ordering::SeqCst);
+            }
+        }
         RunEvent::Stats(s) => bar.set_message(format!(
             "{} measured, {} dropped, {:.1} fps{}",
             s.measured,
@@ -296,11 +340,27 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     if let Some(e) = write_err {
         return Err(anyhow::Error::new(e).context("writing the results"));
     }
+    if let Some(reason) = triggers.reason() {
+        eprintln!("{}", summary.report);
+        bail!(
+            "stopped: the controller failed TRIGGER {MAX_TRIGGER_FAILURES_IN_A_ROW} times in a \
+             row ({reason})"
+        );
+    }
     // The frame path's report (frame accounting, latencies) goes to stderr, after the results.
     eprintln!("{}", summary.report);
     eprintln!(
         "run ended: {} ({} results, {} measured, {} passed)",
         summary.ended_by, summary.stats.results, summary.stats.measured, summary.stats.passed
     );
+    // Nothing measured is a failure (docs/output.md, exit status); a stop by a signal keeps
+    // its own status (main).
+    if summary.stats.measured == 0 {
+        bail!(
+            "no frame was measured ({} results; run ended: {})",
+            summary.stats.results,
+            summary.ended_by
+        );
+    }
     Ok(())
 }

@@ -1,5 +1,6 @@
 //! `threadgauge extract`: the laser-line extractor alone on any image.
 
+use super::args;
 use crate::app::extract::{extract_image, write_overlay, Channel, ExtractOptions, Family};
 use anyhow::{bail, Context};
 use clap::Args;
@@ -9,24 +10,25 @@ use std::path::PathBuf;
 #[derive(Debug, Args)]
 pub struct ExtractArgs {
     /// The image (PNG or JPEG, grey or colour).
+    #[arg(value_parser = args::non_empty_path)]
     pub image: PathBuf,
     /// Channel to read: r, g, b or luma (default: where the line stands out most).
     #[arg(long)]
     pub channel: Option<Channel>,
     /// Laser line width (FWHM), pixels (default: estimated from the image).
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive_f64, allow_negative_numbers = true)]
     pub line_width_px: Option<f64>,
     /// Region of interest X,Y,W,H, pixels (default: the whole image).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub roi: Option<String>,
     /// Parameter family: photo (any photograph) or rig (the probe's own frames).
-    #[arg(long, default_value = "photo")]
+    #[arg(long, default_value = "photo", value_parser = args::non_empty_string)]
     pub family: String,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
     /// Draw the lines over the image into this PNG.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub overlay: Option<PathBuf>,
     /// Replace an existing --overlay file.
     #[arg(long)]

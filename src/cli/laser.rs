@@ -1,5 +1,6 @@
 //! `threadgauge laser` and `threadgauge laser-emulator`.
 
+use super::args;
 use crate::app::laser::{
     self as app_laser, EmulatorNote, LaserCommand, LaserReply, OnOff, DEFAULT_LASER_PORT,
 };
@@ -14,19 +15,19 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Args)]
 pub struct LaserArgs {
     /// Serial port of the controller (device, udev symlink or pty).
-    #[arg(long, default_value = DEFAULT_LASER_PORT, global = true)]
+    #[arg(long, default_value = DEFAULT_LASER_PORT, global = true, value_parser = args::non_empty_path)]
     pub port: PathBuf,
     /// Print results as one JSON object per line.
     #[arg(long, global = true)]
     pub json: bool,
     /// How long to wait for the controller's HELLO banner after opening (Arduino reset), ms.
-    #[arg(long, default_value_t = 2500)]
+    #[arg(long, default_value_t = 2500, value_parser = args::millis, allow_negative_numbers = true)]
     pub banner_ms: u64,
-    /// Reply timeout per attempt, ms.
-    #[arg(long, default_value_t = 150)]
+    /// Reply timeout per attempt, ms (1 to 600000).
+    #[arg(long, default_value_t = 150, value_parser = args::positive_millis, allow_negative_numbers = true)]
     pub timeout_ms: u64,
-    /// Retransmissions per command before giving up.
-    #[arg(long, default_value_t = 5)]
+    /// Retransmissions per command before giving up (0 to 100).
+    #[arg(long, default_value_t = 5, value_parser = args::retries, allow_negative_numbers = true)]
     pub retries: u32,
     /// What to do.
     #[command(subcommand)]
@@ -40,8 +41,8 @@ pub enum LaserAction {
     Status,
     /// Switch the laser on, keep it on with heartbeats, then off (Ctrl-C switches it off too).
     On {
-        /// Seconds to keep the laser on; without it, until Ctrl-C.
-        #[arg(long = "for")]
+        /// Seconds to keep the laser on (0 to 1e6); without it, until Ctrl-C.
+        #[arg(long = "for", value_parser = args::duration_s, allow_negative_numbers = true)]
         for_s: Option<f64>,
     },
     /// Switch the laser off.
@@ -49,20 +50,22 @@ pub enum LaserAction {
     /// Fire one pulse of US microseconds.
     Pulse {
         /// Pulse duration in microseconds (1..=1000000).
+        #[arg(value_parser = args::positive_protocol_us, allow_negative_numbers = true)]
         duration_us: u32,
     },
     /// Fire a laser strobe and, after a delay, the camera trigger line.
     Trigger {
-        /// Delay from strobe start to the camera trigger line, microseconds.
-        #[arg(long, default_value_t = 0)]
+        /// Delay from strobe start to the camera trigger line, microseconds (0..=1000000).
+        #[arg(long, default_value_t = 0, value_parser = args::protocol_us, allow_negative_numbers = true)]
         delay_us: u32,
-        /// Strobe duration in microseconds (0: camera line only).
-        #[arg(long, default_value_t = 1000)]
+        /// Strobe duration in microseconds (0: camera line only; at most 1000000).
+        #[arg(long, default_value_t = 1000, value_parser = args::protocol_us, allow_negative_numbers = true)]
         strobe_us: u32,
     },
     /// Set the laser power in permille (0..=1000).
     Power {
         /// Drive level in permille.
+        #[arg(value_parser = args::permille, allow_negative_numbers = true)]
         permille: u16,
     },
 }
@@ -70,29 +73,33 @@ pub enum LaserAction {
 /// Arguments of `laser-emulator`.
 #[derive(Debug, Args)]
 pub struct EmulatorArgs {
-    /// Create (or replace) this symlink to the pty, like udev's /dev/threadgauge/laser.
-    #[arg(long)]
+    /// Create this symlink to the pty, like udev's /dev/threadgauge/laser (an existing path is
+    /// replaced only with --force, or when it is a symlink to a pty an emulator made).
+    #[arg(long, value_parser = args::non_empty_path)]
     pub link: Option<PathBuf>,
+    /// Replace an existing --link path.
+    #[arg(long)]
+    pub force: bool,
     /// Print every state change as one JSON line on stdout.
     #[arg(long)]
     pub json: bool,
     /// Probability that each byte, in either direction, is corrupted (e.g. 0.01).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = args::probability, allow_negative_numbers = true)]
     pub corrupt: f64,
-    /// Probability that a reply is dropped.
-    #[arg(long, default_value_t = 0.0)]
+    /// Probability that a reply is dropped (0 to 1).
+    #[arg(long, default_value_t = 0.0, value_parser = args::probability, allow_negative_numbers = true)]
     pub drop: f64,
     /// Delay added before every reply, ms.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = args::millis, allow_negative_numbers = true)]
     pub delay_ms: u64,
     /// Seed of the fault injection.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Watchdog time, ms.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, value_parser = args::watchdog_ms, allow_negative_numbers = true)]
     pub watchdog_ms: u16,
     /// Boot time from reset to the HELLO banner, ms.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = args::millis, allow_negative_numbers = true)]
     pub boot_ms: u64,
     /// Do not reset when a host opens the port (a board without the Arduino auto-reset).
     #[arg(long)]
@@ -101,13 +108,13 @@ pub struct EmulatorArgs {
     #[arg(long)]
     pub interlock_open: bool,
     /// Diode temperature, °C.
-    #[arg(long, default_value_t = 31.25)]
+    #[arg(long, default_value_t = 31.25, value_parser = args::temperature_c, allow_hyphen_values = true)]
     pub temperature_c: f64,
-    /// Serial number reported by HELLO.
-    #[arg(long, default_value = "TG-EMU-0001")]
+    /// Serial number reported by HELLO (1 to 16 printable ASCII characters).
+    #[arg(long, default_value = "TG-EMU-0001", value_parser = args::serial_number)]
     pub serial: String,
-    /// Exit after this many seconds (default: run until Ctrl-C or `quit` on stdin).
-    #[arg(long)]
+    /// Exit after this many seconds (0 to 1e6; default: run until Ctrl-C or `quit` on stdin).
+    #[arg(long, value_parser = args::duration_s, allow_negative_numbers = true)]
     pub duration_s: Option<f64>,
 }
 
@@ -123,7 +130,7 @@ pub fn run_laser(args: LaserArgs) -> anyhow::Result<()> {
         LaserAction::Status => (LaserCommand::Status, None),
         LaserAction::On { for_s } => (
             LaserCommand::On {
-                hold: for_s.map(|s| Duration::from_secs_f64(s.max(0.0))),
+                hold: for_s.map(Duration::from_secs_f64),
             },
             for_s,
         ),
@@ -177,6 +184,7 @@ pub fn run_laser(args: LaserArgs) -> anyhow::Result<()> {
 pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
     let opts = app_laser::EmulatorOptions {
         link: args.link.clone(),
+        force: args.force,
         corrupt: args.corrupt,
         drop: args.drop,
         delay_ms: args.delay_ms,
@@ -189,7 +197,7 @@ pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
         serial: args.serial.clone(),
         until: args
             .duration_s
-            .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0))),
+            .map(|s| Instant::now() + Duration::from_secs_f64(s)),
     };
     let stop = super::devices::stop_flag();
     // Commands on stdin drive the inputs a physical board would have.

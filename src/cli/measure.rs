@@ -1,6 +1,7 @@
 //! `threadgauge measure` and `threadgauge replay`: argument parsing and printing of
 //! `app::measure` and `app::replay`.
 
+use super::args;
 use super::progress::Progress;
 use crate::app::measure::{self, MeasureOptions, Pipeline, Setup};
 use crate::app::output::Elements;
@@ -12,6 +13,7 @@ use std::path::PathBuf;
 #[derive(Debug, Args)]
 pub struct MeasureArgs {
     /// The frame (8- or 16-bit greyscale PNG).
+    #[arg(value_parser = args::non_empty_path)]
     pub frame: PathBuf,
     /// Rig, calibration and thread form.
     #[command(flatten)]
@@ -20,7 +22,7 @@ pub struct MeasureArgs {
     #[arg(long)]
     pub json: bool,
     /// Write the 3D profiles (probe frame, mm) as a PLY point cloud.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub ply: Option<PathBuf>,
     /// Replace an existing --ply file.
     #[arg(long)]
@@ -31,13 +33,13 @@ pub struct MeasureArgs {
 #[derive(Debug, Args)]
 pub struct MeasureSetup {
     /// Rig file (hw/rigs/*.toml).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub rig: PathBuf,
     /// Calibration file (calib.json).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub calib: PathBuf,
     /// Thread form: api-10rd, api-8rd or buttress.
-    #[arg(long, default_value = "api-10rd")]
+    #[arg(long, default_value = "api-10rd", value_parser = args::non_empty_string)]
     pub thread: String,
 }
 
@@ -61,15 +63,16 @@ impl MeasureSetup {
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
     /// Capture directory (manifest.json, frames/).
+    #[arg(value_parser = args::non_empty_path)]
     pub dir: PathBuf,
     /// Rig file (default: the rig stored in the manifest).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub rig: Option<PathBuf>,
     /// Calibration file (default: the capture's calib.json).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub calib: Option<PathBuf>,
     /// Thread form (default: the manifest's, else api-10rd).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_string)]
     pub thread: Option<String>,
     /// One JSON line per frame and a final summary line.
     #[arg(long)]
@@ -98,6 +101,23 @@ pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
         if let Some(m) = &r.margins {
             print_margins(m)?;
         }
+    }
+    // Nothing measured is a failure (docs/output.md, exit status), with the reasons.
+    if r.elements().is_none() {
+        let why: Vec<String> = r
+            .failures
+            .iter()
+            .map(|f| format!("face {} at {:?}: {}", f.face, f.stage, f.reason))
+            .collect();
+        anyhow::bail!(
+            "frame {} could not be measured{}",
+            args.frame.display(),
+            if why.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", why.join("; "))
+            }
+        );
     }
     Ok(())
 }

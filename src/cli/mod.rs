@@ -14,6 +14,7 @@ macro_rules! outln {
     };
 }
 
+pub mod args;
 pub mod calib;
 pub mod calib_faces;
 pub mod demo;

@@ -1,5 +1,6 @@
 //! `threadgauge simulate`: argument parsing and printing of `app::simulate`.
 
+use super::args;
 use super::progress::Progress;
 use crate::app::simulate::{
     self, CaptureKind, LaserMode, PipeSize, SimulateOptions, SimulateReport, TargetKind,
@@ -42,10 +43,10 @@ pub enum PipeArg {
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
     /// Rig file (hw/rigs/*.toml).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub rig: PathBuf,
     /// Thread form: api-10rd, api-8rd or buttress.
-    #[arg(long, default_value = "api-10rd")]
+    #[arg(long, default_value = "api-10rd", value_parser = args::non_empty_string)]
     pub thread: String,
     /// Number of frames.
     #[arg(long, default_value_t = 1)]
@@ -54,28 +55,29 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Read noise, 1-sigma, DN of the output depth.
-    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true, value_parser = args::finite_f64)]
     pub noise: f64,
     /// Radial offset of the probe axis from the pipe axis, mm (overrides the rig's placement).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64)]
     pub offset_mm: Option<f64>,
     /// Tilt of the probe axis against the pipe axis, degrees (overrides the rig's placement).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64)]
     pub tilt_deg: Option<f64>,
     /// Deliberate lead error, mm per inch.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::lead_error_mm_per_in)]
     pub lead_error_mm_per_in: f64,
     /// Deliberate taper error on diameter, mm/m.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::taper_error_mm_per_m)]
     pub taper_error_mm_per_m: f64,
-    /// Deliberate thread height error, mm.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    /// Deliberate thread height error, mm (within ±1 mm; the form may allow less).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::height_error_mm)]
     pub height_error_mm: f64,
-    /// A dent of this depth (mm, towards the axis), 1 mm radius, in the middle of face 0's view.
-    #[arg(long)]
+    /// A dent of this depth (mm, towards the axis, at most 5), 1 mm radius, in the middle of
+    /// face 0's view.
+    #[arg(long, value_parser = args::dent_mm, allow_negative_numbers = true)]
     pub dent_mm: Option<f64>,
-    /// Probe rotation about its axis between frames, degrees.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    /// Probe rotation about its axis between frames, degrees (within ±360).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::angle_deg)]
     pub rotate_deg_per_frame: f64,
     /// Laser state: on, off or alternate.
     #[arg(long, value_enum, default_value_t = LaserArg::On)]
@@ -88,10 +90,10 @@ pub struct SimulateArgs {
     pub target: Option<TargetArg>,
     /// Render a plain setting ring of this bore diameter (mm) instead of the thread, for
     /// `calib faces`; --offset-mm, --tilt-deg and --rotate-deg-per-frame place the probe in it.
-    #[arg(long, value_name = "DIAMETER_MM", conflicts_with = "target")]
+    #[arg(long, value_name = "DIAMETER_MM", conflicts_with = "target", value_parser = args::positive_f64, allow_negative_numbers = true)]
     pub ring: Option<f64>,
     /// Output capture directory (must not hold a capture yet).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_empty_path)]
     pub out: PathBuf,
     /// Print the result as JSON.
     #[arg(long)]
