@@ -94,6 +94,9 @@ fn write_capture(
     dir.to_path_buf()
 }
 
+/// A change to a valid rig's or calibration's JSON.
+type JsonChange = fn(&mut serde_json::Value);
+
 fn rig_json(change: impl FnOnce(&mut serde_json::Value)) -> serde_json::Value {
     let mut v = serde_json::to_value(reference_rig()).expect("rig json");
     change(&mut v);
@@ -242,7 +245,7 @@ fn a_bad_rig_is_refused_from_a_file_and_from_a_manifest_naming_the_key() {
         refused(&o, &["bad.toml", "stereo.alpha_deg"]);
     }
     // The manifest's embedded rig (replay uses it without --rig).
-    let cases: [(&str, fn(&mut serde_json::Value), &str); 3] = [
+    let cases: [(&str, JsonChange, &str); 3] = [
         (
             "alpha",
             |v| v["stereo"]["alpha_deg"] = 95.0.into(),
@@ -273,7 +276,7 @@ fn a_bad_calibration_is_refused_naming_the_field() {
     let base: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&good).expect("calib")).expect("json");
     let cap = write_capture(&tmp.path().join("cap"), Some(rig_json(|_| {})), [16, 16], 0);
-    let cases: [(&str, fn(&mut serde_json::Value), &str); 4] = [
+    let cases: [(&str, JsonChange, &str); 4] = [
         (
             "columns",
             |v| v["left"]["columns"] = serde_json::json!([1000, 10]),

@@ -281,6 +281,9 @@ impl Calibration {
 mod tests {
     use super::*;
 
+    /// A change to a valid calibration.
+    type Change = fn(&mut Calibration);
+
     const REFERENCE: &str = include_str!("../../calib/reference/reference-calib.json");
 
     fn reference() -> Calibration {
@@ -300,7 +303,7 @@ mod tests {
 
     #[test]
     fn out_of_range_values_are_refused_by_field() {
-        let cases: [(&str, fn(&mut Calibration)); 9] = [
+        let cases: [(&str, Change); 9] = [
             ("left.columns", |c| c.left.columns = [1000, 10]),
             ("right.columns", |c| c.right.columns = [0, 1_000_000]),
             ("left.intrinsics.fx", |c| c.left.intrinsics.fx = 0.0),

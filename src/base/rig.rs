@@ -339,6 +339,9 @@ impl Rig {
 mod tests {
     use super::*;
 
+    /// A change to a valid rig.
+    type Change = fn(&mut Rig);
+
     fn reference() -> Rig {
         Rig::reference().expect("the reference rig is valid")
     }
@@ -356,7 +359,7 @@ mod tests {
 
     #[test]
     fn out_of_range_values_are_refused_by_key() {
-        let cases: [(&str, fn(&mut Rig)); 8] = [
+        let cases: [(&str, Change); 8] = [
             ("stereo.alpha_deg", |r| r.stereo.alpha_deg = 95.0),
             ("camera.bit_depth", |r| r.camera.bit_depth = 7),
             ("laser.line_width_mm", |r| r.laser.line_width_mm = 1e308),
