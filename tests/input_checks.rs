@@ -348,6 +348,26 @@ fn a_replay_camera_refuses_a_huge_frame_size_before_allocating() {
     assert!(!stderr(&o).contains("memory allocation"), "{}", stderr(&o));
 }
 
+#[test]
+fn calib_capture_of_the_twin_needs_no_relative_rig_path() {
+    // Run from a directory without hw/: the default rig of `--camera sim` is built in.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("cap");
+    let target = Path::new(ROOT).join("calib/targets/twin-dots-7x9-2mm.toml");
+    let o = Command::new(BIN)
+        .args(["calib", "capture", "--camera", "sim", "--target"])
+        .arg(&target)
+        .arg("--out")
+        .arg(&out)
+        .args(["--views", "1", "--max-frames", "2"])
+        .current_dir(tmp.path())
+        .stdin(Stdio::null())
+        .output()
+        .expect("the binary runs");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("manifest.json").is_file());
+}
+
 // ---- Nothing overwritten without --force ----
 
 #[test]

@@ -758,3 +758,35 @@ impl TriggerFailures {
         self.reason.as_deref()
     }
 }
+
+#[cfg(test)]
+mod trigger_failure_tests {
+    use super::*;
+    use crate::acquire::AcqEvent;
+
+    #[test]
+    fn five_trigger_failures_in_a_row_stop_and_a_frame_resets_the_count() {
+        let refused = || {
+            AcqEvent::CameraError(
+                "frame 0: laser TRIGGER: laser controller on /dev/x refused TRIGGER: interlock \
+                 open"
+                    .into(),
+            )
+        };
+        let mut t = TriggerFailures::default();
+        for _ in 0..MAX_TRIGGER_FAILURES_IN_A_ROW - 1 {
+            assert!(!t.note(&refused()));
+        }
+        t.frame();
+        for _ in 0..MAX_TRIGGER_FAILURES_IN_A_ROW - 1 {
+            assert!(!t.note(&refused()));
+        }
+        // Other camera errors do not count.
+        assert!(!t.note(&AcqEvent::CameraError("frame 3: timeout".into())));
+        assert!(t.reason().is_none());
+        assert!(t.note(&refused()));
+        assert!(t.reason().is_some_and(|r| r.contains("interlock open")));
+        // Said once.
+        assert!(!t.note(&refused()));
+    }
+}
