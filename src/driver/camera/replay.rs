@@ -202,6 +202,14 @@ impl Camera for ReplayCamera {
             return Err(unsupported("hardware trigger"));
         }
         if let Some(hz) = config.frame_rate_hz {
+            // The pacing divides by the rate: a non-finite or non-positive one is refused.
+            if !(hz.is_finite() && hz > 0.0) {
+                return Err(CameraError::Unsupported {
+                    id: self.id.clone(),
+                    what: format!("frame_rate_hz {hz}"),
+                    detail: "expected a finite rate above 0 frames per second".into(),
+                });
+            }
             self.options.pacing = Pacing::FixedRate(hz);
         }
         if let Some(f) = config.pixel_format {
