@@ -63,11 +63,6 @@ pub fn positive_f64(s: &str) -> Result<f64, String> {
     }
 }
 
-/// A finite number of zero or more (at most 1e9).
-pub fn non_negative_f64(s: &str) -> Result<f64, String> {
-    within(number(s)?, 0.0, 1e9, "")
-}
-
 /// A probability, 0 to 1.
 pub fn probability(s: &str) -> Result<f64, String> {
     within(number(s)?, 0.0, 1.0, " (a probability)")
@@ -130,11 +125,6 @@ fn symmetric(s: &str, limit: f64, unit: &str) -> Result<f64, String> {
 /// An angle in degrees within ±360.
 pub fn angle_deg(s: &str) -> Result<f64, String> {
     symmetric(s, 360.0, " degrees")
-}
-
-/// A length in mm within ±1000 (probe offsets, errors, diameters' sign-free inputs).
-pub fn length_mm(s: &str) -> Result<f64, String> {
-    symmetric(s, 1000.0, " mm")
 }
 
 /// A lead error, mm per inch, within ±1.
