@@ -168,7 +168,12 @@ fn record_writes_a_complete_capture_with_the_emulated_laser_on() {
     assert!(m.complete && s.complete);
     assert_eq!(s.frames_recorded, m.frames.len() as u64);
     assert_eq!(s.frames_failed, m.frames_failed);
-    assert_eq!(s.frames_recorded + s.frames_failed, 4, "{s:?}");
+    assert_eq!(s.dropped_writer, m.dropped_writer);
+    assert_eq!(
+        s.frames_recorded + s.frames_failed + s.dropped_writer,
+        4,
+        "{s:?}"
+    );
     assert_eq!(
         s.accounting.processed + s.accounting.dropped,
         s.accounting.acquired
@@ -309,7 +314,7 @@ fn run_and_record_json_read_back_into_the_app_types() {
     );
     let s: RecordSummary = serde_json::from_slice(&out.stdout).expect("a RecordSummary");
     assert_eq!(s.format_version, 1);
-    assert_eq!(s.frames_recorded + s.frames_failed, 3);
+    assert_eq!(s.frames_recorded + s.frames_failed + s.dropped_writer, 3);
     assert_eq!(s.out, rec);
     assert!(s.complete);
 }

@@ -13,7 +13,7 @@ use threadgauge::app::measure::{self, MeasureOptions, MeasureReport, Setup};
 use threadgauge::app::output::OUTPUT_FORMAT_VERSION;
 use threadgauge::app::replay::{self, ReplayFrame, ReplayOptions, SummaryLine};
 use threadgauge::app::simulate::{self, CaptureKind, LaserMode, SimulateOptions};
-use threadgauge::capture::{read_json, Truth};
+use threadgauge::capture::{Capture, Truth};
 
 const BIN: &str = env!("CARGO_BIN_EXE_threadgauge");
 const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
@@ -45,7 +45,10 @@ fn rendered() -> &'static Rendered {
         assert_eq!(r.format_version, OUTPUT_FORMAT_VERSION);
         assert_eq!(r.kind, CaptureKind::Thread);
         assert_eq!(r.frames, 3);
-        let truth: Truth = read_json(&capture.join("truth.json")).expect("truth.json");
+        let truth: Truth = Capture::open(&capture)
+            .and_then(|c| c.read_truth())
+            .expect("truth.jsonl parses")
+            .expect("truth.jsonl");
         Rendered {
             _dir: dir,
             root,
@@ -232,7 +235,7 @@ fn demo_renders_and_measures_within_tolerance() {
     for f in [&r.rig_file, &r.frame_file] {
         assert!(Path::new(f).is_file(), "{f}");
     }
-    assert!(Path::new(&r.capture).join("truth.json").is_file());
+    assert!(Path::new(&r.capture).join("truth.jsonl").is_file());
     let e = r.error.expect("measured");
     assert!(
         e.pitch_mm.abs() < 0.01 && e.thread_height_mm.abs() < 0.015,

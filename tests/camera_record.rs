@@ -65,7 +65,11 @@ fn record_from_replay_writes_a_valid_capture_and_refuses_overwrite() {
     );
     let m = &cap.manifest;
     assert_eq!(m.source, "record");
-    assert_eq!(m.frames.len() as u64 + m.frames_failed, 8, "{m:?}");
+    assert_eq!(
+        m.frames.len() as u64 + m.frames_failed + m.dropped_writer,
+        8,
+        "{m:?}"
+    );
     assert!(!m.frames.is_empty());
     assert_eq!((m.camera.width_px, m.camera.height_px), (40, 30));
     for rec in &m.frames {
@@ -127,7 +131,7 @@ fn record_from_the_aravis_fake_camera() {
         &out,
     );
     assert_eq!(
-        cap.manifest.frames.len() as u64 + cap.manifest.frames_failed,
+        cap.manifest.frames.len() as u64 + cap.manifest.frames_failed + cap.manifest.dropped_writer,
         5
     );
     assert!(!cap.manifest.frames.is_empty());

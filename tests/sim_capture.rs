@@ -75,7 +75,10 @@ fn simulate_writes_a_complete_capture_with_truth_and_calibration() {
     }
     // Deliberate errors are in the truth: pitch 3.175 * (1 + 0.1 / 25.4), taper 70.5 mm/m,
     // height 1.810 - 0.15 mm.
-    let truth: Truth = read_json(&cap.truth_path().expect("truth.json")).expect("truth parses");
+    let truth: Truth = cap
+        .read_truth()
+        .expect("truth parses")
+        .expect("truth.jsonl");
     assert!(
         (truth.pitch_mm - 3.175 * (1.0 + 0.1 / 25.4)).abs() < 1e-9,
         "{}",

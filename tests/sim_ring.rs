@@ -69,7 +69,10 @@ fn ring_capture_truth_lies_on_the_cylinder_and_the_manifest_records_the_ring() {
         .expect("manifest target records the setting ring");
     assert_eq!(ring.diameter_mm, 70.0);
     assert!(cap.manifest.thread.is_none());
-    let truth: Truth = read_json(&r.capture.join("truth.json"));
+    let truth: Truth = cap
+        .read_truth()
+        .expect("truth parses")
+        .expect("truth.jsonl");
     let rt: RingTruth = read_json(&r.capture.join("ring.json"));
     assert_eq!(truth.thread, "setting-ring");
     let axis = &rt.frames[0];

@@ -914,7 +914,10 @@ fn capture_session(
                 thread: None,
                 target: Some(target.to_toml()),
                 frames: Vec::new(),
+                frames_written: 0,
                 frames_failed: 0,
+                dropped_writer: 0,
+                first_error: None,
                 complete: false,
             };
             writer = Some(CaptureWriter::create(&r.out, manifest)?);

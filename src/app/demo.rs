@@ -30,7 +30,7 @@ pub struct DemoReport {
     pub out: String,
     /// The reference rig file written.
     pub rig_file: String,
-    /// The capture directory (manifest.json, frames/, truth.json, calib.json).
+    /// The capture directory (manifest.json, frames.jsonl, frames/, truth.jsonl, calib.json).
     pub capture: String,
     /// The rendered frame.
     pub frame_file: String,

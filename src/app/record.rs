@@ -6,13 +6,15 @@ use crate::app::laser::{EmulatorWiring, LaserSession, LaserSessionError, EMULATO
 use crate::app::output::OUTPUT_FORMAT_VERSION;
 use crate::app::rig::{enable_fake, FrameAccounting};
 use crate::base::{now_iso8601, LaserState};
-use crate::capture::{CameraInfo, CaptureError, CaptureWriter, FrameRecord, Manifest};
+use crate::capture::{
+    check_empty_dir, BackgroundWriter, CameraInfo, CaptureError, CaptureWriter, FrameRecord,
+    Manifest,
+};
 use crate::driver::camera::{CameraConfig, CameraError, Frame, LaserLine, PixelFormat};
 use crate::driver::laser::LaserError;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Errors of a recording.
@@ -81,6 +83,12 @@ pub struct RecordSummary {
     pub frames_recorded: u64,
     /// Frames acquired but not written (dropped by the frame path, or a write error).
     pub frames_failed: u64,
+    /// Frames dropped because the capture writer's queue was full.
+    #[serde(default)]
+    pub dropped_writer: u64,
+    /// The first write error, where there was one.
+    #[serde(default)]
+    pub first_error: Option<String>,
     /// The manifest is marked complete.
     pub complete: bool,
     /// The frame path's accounting.
@@ -112,13 +120,18 @@ pub enum RecordEvent {
     Acquisition(AcqEvent),
 }
 
+/// Frames the capture writer's queue holds: about 128 MiB of frames, 4 to 256.
+pub fn writer_queue_frames(frame_bytes: usize) -> usize {
+    ((128 << 20) / frame_bytes.max(1)).clamp(4, 256)
+}
+
 /// Records `opts.frames` frames into `opts.out` (or fewer, on `stop` or the camera's end).
 pub fn record(
     opts: &RecordOptions,
     stop: &AtomicBool,
     on_event: &mut dyn FnMut(RecordEvent),
 ) -> Result<RecordSummary, RecordError> {
-    if opts.out.join("manifest.json").exists() || opts.out.join("frames").exists() {
+    if check_empty_dir(&opts.out).is_err() {
         return Err(RecordError::Exists(opts.out.clone()));
     }
     if opts.frames == 0 {
@@ -192,17 +205,22 @@ fn record_frames(
         thread: None,
         target: None,
         frames: Vec::new(),
+        frames_written: 0,
         frames_failed: 0,
+        dropped_writer: 0,
+        first_error: None,
         complete: false,
     };
     let writer = CaptureWriter::create(&opts.out, manifest)?;
-    let writer = Arc::new(Mutex::new(Some(writer)));
-    let write_errors = Arc::new(Mutex::new(Vec::<String>::new()));
-    let written = Arc::new(AtomicU64::new(0));
+    let frame_bytes = settings.width_px as usize
+        * settings.height_px as usize
+        * settings.pixel_format.bytes_per_pixel();
+    let writer = BackgroundWriter::start(writer, writer_queue_frames(frame_bytes))?;
+    let feeder = writer.feeder();
     let t0 = Instant::now();
-    let (w, errs, n) = (writer.clone(), write_errors.clone(), written.clone());
-    // The processing thread is the writer thread: PNG encoding of each frame happens there,
-    // and frames it cannot keep up with are dropped by the frame path and counted below.
+    // The processing thread only copies each frame and hands it to the writer's queue (never
+    // blocking: a full queue drops the frame, counted as dropped_writer); PNG encoding, file
+    // writes and syncs happen on the writer's own threads.
     let processor = move |f: &Frame| {
         let m = f.meta();
         let rec = FrameRecord {
@@ -214,21 +232,7 @@ fn record_frames(
             laser: m.laser,
             probe_rotation_deg: m.probe_rotation_deg,
         };
-        let img = f.to_frame_image();
-        if let Ok(mut g) = w.lock() {
-            if let Some(wr) = g.as_mut() {
-                match wr.add_frame(&img, rec) {
-                    Ok(_) => {
-                        n.fetch_add(1, Ordering::Relaxed);
-                    }
-                    Err(e) => {
-                        if let Ok(mut v) = errs.lock() {
-                            v.push(e.to_string());
-                        }
-                    }
-                }
-            }
-        }
+        feeder.push(f.to_frame_image(), rec);
     };
     let path = FramePath::start(
         cam,
@@ -243,7 +247,7 @@ fn record_frames(
     )?;
     let progress = |on: &mut dyn FnMut(RecordEvent)| {
         on(RecordEvent::Progress(RecordProgress {
-            written: written.load(Ordering::Relaxed),
+            written: writer.counts().written,
             requested: opts.frames,
         }))
     };
@@ -260,26 +264,24 @@ fn record_frames(
     }
     let (_, report) = path.stop();
     progress(on_event);
-    let mut g = writer
-        .lock()
-        .map_err(|_| RecordError::Writer("its lock was poisoned"))?;
-    let mut wr = g.take().ok_or(RecordError::Writer("already taken"))?;
-    for _ in 0..report.dropped() {
-        wr.count_failed()?;
-    }
-    let manifest = wr.finish()?;
-    let mut write_errors = write_errors.lock().map(|v| v.clone()).unwrap_or_default();
-    write_errors.truncate(5);
+    // Frames the frame path dropped never reached the writer: counted as failed.
+    let (counts, manifest) = writer.finish(report.dropped())?;
+    on_event(RecordEvent::Progress(RecordProgress {
+        written: counts.written,
+        requested: opts.frames,
+    }));
     Ok(RecordSummary {
         format_version: OUTPUT_FORMAT_VERSION,
         out: opts.out.clone(),
         camera: opts.camera.clone(),
         frames_requested: opts.frames,
-        frames_recorded: manifest.frames.len() as u64,
+        frames_recorded: manifest.frames_written,
         frames_failed: manifest.frames_failed,
+        dropped_writer: manifest.dropped_writer,
+        first_error: manifest.first_error,
         complete: manifest.complete,
         accounting: (&report).into(),
-        write_errors,
+        write_errors: counts.errors,
         stopped,
         report,
     })

@@ -5,7 +5,7 @@ use crate::app::error::AppError;
 use crate::app::measure::{thread_nominal, FrameReport, Margins};
 use crate::app::output::{format_version, Elements};
 use crate::base::{Calibration, LaserState};
-use crate::capture::{Capture, Truth};
+use crate::capture::Capture;
 use crate::thread::params::{combine_frames, lead_error_per_inch};
 use crate::vision::pipeline::{FrameView, Pipeline, PipelineOptions};
 use serde::{Deserialize, Serialize};
@@ -23,7 +23,7 @@ pub struct ReplayOptions {
     pub calib: Option<PathBuf>,
     /// Thread form (default: the manifest's, else api-10rd).
     pub thread: Option<String>,
-    /// Compare each result with the capture's truth.json.
+    /// Compare each result with the capture's truth (truth.jsonl or truth.json).
     pub truth: bool,
     /// Do not subtract laser-off frames from the laser-on frames after them.
     pub no_background: bool,
@@ -212,13 +212,12 @@ pub fn replay(
         .unwrap_or_else(|| "api-10rd".into());
     let nominal = thread_nominal(&thread)?;
     let truth: Option<Elements> = if opts.truth {
-        let p = cap.truth_path().ok_or_else(|| {
+        let t = cap.read_truth_header()?.ok_or_else(|| {
             AppError::Invalid(format!(
-                "--truth: capture {} has no truth.json",
+                "--truth: capture {} has no truth.jsonl (or truth.json)",
                 dir.display()
             ))
         })?;
-        let t: Truth = crate::capture::read_json(&p)?;
         Some(Elements {
             pitch_mm: t.pitch_mm,
             thread_height_mm: t.thread_height_mm,

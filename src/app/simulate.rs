@@ -214,9 +214,15 @@ pub fn simulate(
     let n = o.frames;
     let manifest = write_capture(&sim, &o.out, n, o.laser, |seq| on_frame(seq + 1, n))
         .context_with(|| format!("writing capture {}", o.out.display()))?;
-    let mut files: Vec<String> = ["manifest.json", "frames/", "truth.json", "calib.json"]
-        .map(String::from)
-        .to_vec();
+    let mut files: Vec<String> = [
+        "manifest.json",
+        "frames.jsonl",
+        "frames/",
+        "truth.jsonl",
+        "calib.json",
+    ]
+    .map(String::from)
+    .to_vec();
     let (kind, what) = match o.ring {
         Some(d) => {
             files.push("ring.json".into());
@@ -228,7 +234,7 @@ pub fn simulate(
         format_version: format_version(),
         kind,
         what,
-        frames: manifest.frames.len(),
+        frames: manifest.frames_written as usize,
         out: o.out.display().to_string(),
         files,
         render_s: t0.elapsed().as_secs_f64(),
@@ -285,10 +291,11 @@ fn render_target(o: &SimulateOptions, kind: TargetKind) -> Result<SimulateReport
         format_version: format_version(),
         kind: CaptureKind::Target,
         what: target.describe(),
-        frames: m.frames.len(),
+        frames: m.frames_written as usize,
         out: o.out.display().to_string(),
         files: [
             "manifest.json",
+            "frames.jsonl",
             "frames/",
             "calib.json",
             "target_truth.json",

@@ -33,6 +33,28 @@ pub fn read_frame(path: &Path) -> Result<FrameImage, CaptureError> {
     }
 }
 
+/// Encodes a frame as PNG into `out` (cleared first): fast compression, `Up` filter.
+pub fn encode_png(img: &FrameImage, out: &mut Vec<u8>) -> Result<(), image::ImageError> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    out.clear();
+    let enc = PngEncoder::new_with_quality(&mut *out, CompressionType::Fast, FilterType::Up);
+    match img {
+        FrameImage::Mono8(i) => enc.write_image(
+            i.as_raw(),
+            i.width(),
+            i.height(),
+            image::ExtendedColorType::L8,
+        ),
+        FrameImage::Mono16(i) => enc.write_image(
+            bytemuck::cast_slice(i.as_raw()),
+            i.width(),
+            i.height(),
+            image::ExtendedColorType::L16,
+        ),
+    }
+}
+
 /// Writes a frame as PNG.
 pub fn write_frame(path: &Path, img: &FrameImage) -> Result<(), CaptureError> {
     let res = match img {

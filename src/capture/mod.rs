@@ -1,21 +1,42 @@
 //! The on-disk capture format (docs/capture-format.md): a directory with `manifest.json`,
-//! `frames/NNNNNN.png`, and for simulated captures `truth.json` and `calib.json`.
+//! the append-only frame log `frames.jsonl`, `frames/NNNNNN.png`, and for simulated captures
+//! `truth.jsonl` and `calib.json`.
 //!
-//! Writers never overwrite a recorded frame or an existing capture, and rewrite the manifest
-//! atomically after every frame, so a capture killed mid-session still lists what it holds.
+//! Writers never overwrite a recorded frame or an existing capture; a capture directory is
+//! created exclusively and locked while it is written. The manifest is written at the start
+//! (`complete: false`) and atomically at the finish; each frame is one line appended to the
+//! log after its PNG is synced, so a capture killed mid-session reads up to its last line.
 
 use crate::base::rig::Rig;
 use crate::base::{write_atomic, FrameImage, LaserState};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+mod background;
 mod frame;
+mod log;
 mod truth;
-pub use frame::{read_frame, write_frame};
-pub use truth::{CentrelineTruth, FrameTruth, SectionTruth, Truth};
+mod writer;
+pub use background::{BackgroundWriter, FrameFeeder, WriterCounts};
+pub use frame::{encode_png, read_frame, write_frame};
+pub use log::{read_log, JsonLog, LogRead, TornLine};
+pub use truth::{CentrelineTruth, FrameTruth, SectionTruth, Truth, TruthHeader};
+pub use writer::{check_empty_dir, CaptureWriter, SyncPolicy};
 
-/// Current version of the capture format.
-pub const CAPTURE_FORMAT_VERSION: u32 = 1;
+/// Current version of the capture format (2: frames in `frames.jsonl`).
+pub const CAPTURE_FORMAT_VERSION: u32 = 2;
+
+/// The oldest version still read (1: frames listed in the manifest's `frames` array).
+pub const OLDEST_READABLE_VERSION: u32 = 1;
+
+/// Name of the per-frame log of a version-2 capture.
+pub const FRAME_LOG: &str = "frames.jsonl";
+
+/// Name of the streamed truth of a simulated capture (header line, then one line per frame).
+pub const TRUTH_LOG: &str = "truth.jsonl";
+
+/// Name of the lock file a writer holds (`flock`) for the capture's life.
+pub const LOCK_FILE: &str = ".lock";
 
 /// Errors of the capture format.
 #[derive(Debug, thiserror::Error)]
@@ -45,11 +66,27 @@ pub enum CaptureError {
         message: String,
     },
     /// The output already holds a capture or a frame.
-    #[error("{path} already exists: refusing to overwrite recorded data")]
+    #[error("{path} already exists and is not empty: refusing to overwrite recorded data")]
     Exists {
         /// The path.
         path: PathBuf,
     },
+    /// Another writer holds the capture directory's lock.
+    #[error("{path} is being written by another recording (its {LOCK_FILE} is locked): refusing to share the directory")]
+    Locked {
+        /// The capture directory.
+        path: PathBuf,
+    },
+}
+
+impl CaptureError {
+    /// An I/O error on `path`.
+    pub fn io(path: &Path, source: std::io::Error) -> CaptureError {
+        CaptureError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
 }
 
 /// Camera settings of a capture.
@@ -110,14 +147,46 @@ pub struct Manifest {
     /// Calibration target imaged (target TOML text), for calibration captures.
     #[serde(default)]
     pub target: Option<String>,
-    /// Frames, in acquisition order.
+    /// Frames, in acquisition order: on disk only in version 1 (version 2 keeps them in
+    /// `frames.jsonl`); [`Capture::open`] fills it from either.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub frames: Vec<FrameRecord>,
+    /// Frames written to the capture (version 2; final once `complete`).
+    #[serde(default)]
+    pub frames_written: u64,
     /// Frames that could not be written (counted, never silently lost).
     #[serde(default)]
     pub frames_failed: u64,
+    /// Frames dropped because the writer's queue was full (version 2).
+    #[serde(default)]
+    pub dropped_writer: u64,
+    /// The first write error, where there was one (version 2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub first_error: Option<String>,
     /// True once the writer finished cleanly.
     #[serde(default)]
     pub complete: bool,
+}
+
+impl Manifest {
+    /// A new manifest with no frames yet: the writer fills in the counts.
+    pub fn new(source: &str, camera: CameraInfo) -> Manifest {
+        Manifest {
+            format_version: CAPTURE_FORMAT_VERSION,
+            source: source.into(),
+            created: crate::base::now_iso8601(),
+            rig: None,
+            camera,
+            thread: None,
+            target: None,
+            frames: Vec::new(),
+            frames_written: 0,
+            frames_failed: 0,
+            dropped_writer: 0,
+            first_error: None,
+            complete: false,
+        }
+    }
 }
 
 /// A capture directory opened for reading.
@@ -125,27 +194,67 @@ pub struct Manifest {
 pub struct Capture {
     /// The directory.
     pub dir: PathBuf,
-    /// Its manifest.
+    /// Its manifest, with `frames` filled from the frame log (version 2) or the manifest (1).
     pub manifest: Manifest,
+    /// A torn last line of the frame log (a capture whose finish never came), ignored.
+    pub torn: Option<TornLine>,
 }
 
 impl Capture {
-    /// Opens a capture directory and reads its manifest.
+    /// Opens a capture directory: reads its manifest and, for version 2, its frame log up to
+    /// the last complete line.
     pub fn open(dir: &Path) -> Result<Capture, CaptureError> {
         let path = dir.join("manifest.json");
-        let manifest: Manifest = read_json(&path)?;
-        if manifest.format_version != CAPTURE_FORMAT_VERSION {
+        let mut manifest: Manifest = read_json(&path)?;
+        let v = manifest.format_version;
+        if !(OLDEST_READABLE_VERSION..=CAPTURE_FORMAT_VERSION).contains(&v) {
             return Err(CaptureError::Invalid {
                 path,
                 message: format!(
-                    "format_version {} is not supported (expected {})",
-                    manifest.format_version, CAPTURE_FORMAT_VERSION
+                    "format_version {v} is not supported (expected {OLDEST_READABLE_VERSION} to {CAPTURE_FORMAT_VERSION})"
                 ),
             });
+        }
+        let mut torn = None;
+        if v >= 2 {
+            let log_path = dir.join(FRAME_LOG);
+            let read: LogRead<FrameRecord> = if !log_path.exists() && !manifest.complete {
+                LogRead::default()
+            } else {
+                read_log(&log_path, manifest.complete)?
+            };
+            if manifest.complete && read.items.len() as u64 != manifest.frames_written {
+                return Err(CaptureError::Invalid {
+                    path: log_path,
+                    message: format!(
+                        "{} frame lines, but the complete manifest's frames_written is {}",
+                        read.items.len(),
+                        manifest.frames_written
+                    ),
+                });
+            }
+            manifest.frames = read.items;
+            torn = read.torn;
+        }
+        for rec in &manifest.frames {
+            let p = Path::new(&rec.file);
+            let inside = p.is_relative()
+                && p.components()
+                    .all(|c| matches!(c, std::path::Component::Normal(_)));
+            if !inside {
+                return Err(CaptureError::Invalid {
+                    path: dir.join(if v >= 2 { FRAME_LOG } else { "manifest.json" }),
+                    message: format!(
+                        "frame {}: file {:?} is not a relative path inside the capture",
+                        rec.seq, rec.file
+                    ),
+                });
+            }
         }
         Ok(Capture {
             dir: dir.to_path_buf(),
             manifest,
+            torn,
         })
     }
 
@@ -185,113 +294,34 @@ impl Capture {
         Ok(img)
     }
 
-    /// Path of `truth.json`, if the capture has one.
+    /// Path of the truth (`truth.jsonl`, or `truth.json` of older captures), if there is one.
     pub fn truth_path(&self) -> Option<PathBuf> {
-        let p = self.dir.join("truth.json");
-        p.exists().then_some(p)
+        [TRUTH_LOG, "truth.json"]
+            .iter()
+            .map(|n| self.dir.join(n))
+            .find(|p| p.exists())
+    }
+
+    /// The capture-level truth (thread, pitch, height, taper) without reading the frames'.
+    pub fn read_truth_header(&self) -> Result<Option<TruthHeader>, CaptureError> {
+        match self.truth_path() {
+            None => Ok(None),
+            Some(p) => truth::read_header(&p).map(Some),
+        }
+    }
+
+    /// The whole truth, every frame's included (from `truth.jsonl` or an older `truth.json`).
+    pub fn read_truth(&self) -> Result<Option<Truth>, CaptureError> {
+        match self.truth_path() {
+            None => Ok(None),
+            Some(p) => truth::read_truth(&p).map(Some),
+        }
     }
 
     /// Path of `calib.json`, if the capture has one.
     pub fn calib_path(&self) -> Option<PathBuf> {
         let p = self.dir.join("calib.json");
         p.exists().then_some(p)
-    }
-}
-
-/// Writes a capture directory frame by frame.
-#[derive(Debug)]
-pub struct CaptureWriter {
-    dir: PathBuf,
-    manifest: Manifest,
-}
-
-impl CaptureWriter {
-    /// Creates a new capture directory; fails if it already holds a manifest or frames.
-    pub fn create(dir: &Path, manifest: Manifest) -> Result<CaptureWriter, CaptureError> {
-        if dir.join("manifest.json").exists() || dir.join("frames").exists() {
-            return Err(CaptureError::Exists {
-                path: dir.to_path_buf(),
-            });
-        }
-        let frames = dir.join("frames");
-        std::fs::create_dir_all(&frames).map_err(|source| CaptureError::Io {
-            path: frames.clone(),
-            source,
-        })?;
-        let w = CaptureWriter {
-            dir: dir.to_path_buf(),
-            manifest: Manifest {
-                format_version: CAPTURE_FORMAT_VERSION,
-                frames: Vec::new(),
-                complete: false,
-                ..manifest
-            },
-        };
-        w.flush_manifest()?;
-        Ok(w)
-    }
-
-    /// The capture directory.
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
-    /// The manifest as written so far.
-    pub fn manifest(&self) -> &Manifest {
-        &self.manifest
-    }
-
-    /// File name a frame with this sequence number is stored under.
-    pub fn frame_file(seq: u64) -> String {
-        format!("frames/{seq:06}.png")
-    }
-
-    /// Writes one frame's image and records it; never replaces an existing frame file.
-    pub fn add_frame(
-        &mut self,
-        image: &FrameImage,
-        mut record: FrameRecord,
-    ) -> Result<(), CaptureError> {
-        record.file = Self::frame_file(record.seq);
-        let path = self.dir.join(&record.file);
-        if path.exists() {
-            self.manifest.frames_failed += 1;
-            let _ = self.flush_manifest();
-            return Err(CaptureError::Exists { path });
-        }
-        if let Err(e) = write_frame(&path, image) {
-            self.manifest.frames_failed += 1;
-            let _ = self.flush_manifest();
-            return Err(e);
-        }
-        self.manifest.frames.push(record);
-        self.flush_manifest()
-    }
-
-    /// Counts a frame that could not be written at all (e.g. the writer fell behind).
-    pub fn count_failed(&mut self) -> Result<(), CaptureError> {
-        self.manifest.frames_failed += 1;
-        self.flush_manifest()
-    }
-
-    /// Writes a JSON side file (`truth.json`, `calib.json`, ...) atomically; refuses to replace one.
-    pub fn write_json<T: Serialize>(&self, name: &str, value: &T) -> Result<(), CaptureError> {
-        let path = self.dir.join(name);
-        if path.exists() {
-            return Err(CaptureError::Exists { path });
-        }
-        write_json(&path, value)
-    }
-
-    /// Marks the capture complete and writes the final manifest.
-    pub fn finish(mut self) -> Result<Manifest, CaptureError> {
-        self.manifest.complete = true;
-        self.flush_manifest()?;
-        Ok(self.manifest)
-    }
-
-    fn flush_manifest(&self) -> Result<(), CaptureError> {
-        write_json(&self.dir.join("manifest.json"), &self.manifest)
     }
 }
 
@@ -318,3 +348,6 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), CaptureErr
         source,
     })
 }
+
+#[cfg(test)]
+mod tests;

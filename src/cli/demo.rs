@@ -56,7 +56,7 @@ fn print_text(r: &DemoReport) -> std::io::Result<()> {
         r.frame_file
     );
     outln!(
-        "  {}/truth.json  true pitch, height, taper, 3D profiles and image centrelines",
+        "  {}/truth.jsonl true pitch, height, taper, 3D profiles and image centrelines",
         r.capture
     );
     outln!(

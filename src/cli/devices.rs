@@ -208,17 +208,21 @@ fn print_record(s: &RecordSummary, json: bool) -> anyhow::Result<()> {
     // The frame path's report stays on stderr: it is the run's diagnostics.
     eprintln!("{}", s.report);
     for e in &s.write_errors {
-        tracing::warn!("write error: {e}");
+        eprintln!("write error: {e}");
     }
     if json {
         outln!("{}", serde_json::to_string(s)?);
     } else {
         outln!(
-            "recorded {} frames to {} ({} could not be written)",
+            "recorded {} frames to {} ({} could not be written, {} dropped by the writer)",
             s.frames_recorded,
             s.out.display(),
-            s.frames_failed
+            s.frames_failed,
+            s.dropped_writer
         );
+        if let Some(e) = &s.first_error {
+            outln!("first write error: {e}");
+        }
     }
     Ok(())
 }

@@ -74,7 +74,7 @@ pub struct ReplayArgs {
     /// One JSON line per frame and a final summary line.
     #[arg(long)]
     pub json: bool,
-    /// Add the error of each parameter against the capture's truth.json.
+    /// Add the error of each parameter against the capture's truth (truth.jsonl or truth.json).
     #[arg(long)]
     pub truth: bool,
     /// Do not subtract the capture's laser-off frames from the laser-on frames after them.

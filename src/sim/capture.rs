@@ -1,4 +1,5 @@
-//! Writing simulated captures: frames, manifest, truth.json and calib.json (the rig's exact
+//! Writing simulated captures: frames, manifest, truth.jsonl (streamed: the capture-level
+//! truth at the start, one line per frame) and calib.json (the rig's exact
 //! calibration from `optics::true_calibration`, as built: prism face errors included); for a
 //! setting ring also ring.json (the ring and its axis in the probe frame per frame).
 
@@ -90,15 +91,19 @@ pub fn write_capture(
             .to_target_toml()
         }),
         frames: Vec::new(),
+        frames_written: 0,
         frames_failed: 0,
+        dropped_writer: 0,
+        first_error: None,
         complete: false,
     };
     let mut writer = CaptureWriter::create(dir, manifest)?;
     writer.write_json("calib.json", &crate::optics::true_calibration(rig))?;
-    let mut truths = Vec::new();
+    let mut truth = writer.create_log(crate::capture::TRUTH_LOG)?;
+    truth.append(&sim.truth(Vec::new()).header())?;
     for seq in 0..frames {
         let on = laser.is_on(seq);
-        let (img, truth) = sim.render_frame(seq, on);
+        let (img, frame_truth) = sim.render_frame(seq, on);
         let record = FrameRecord {
             seq,
             file: String::new(),
@@ -109,10 +114,10 @@ pub fn write_capture(
             probe_rotation_deg: Some(sim.pose(seq).rotation_deg),
         };
         writer.add_frame(&img, record)?;
-        truths.push(truth);
+        truth.append(&frame_truth)?;
         progress(seq);
     }
-    writer.write_json("truth.json", &sim.truth(truths))?;
+    truth.sync()?;
     if let Some(r) = sim.ring() {
         let frames = (0..frames)
             .map(|seq| {

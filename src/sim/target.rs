@@ -339,7 +339,10 @@ pub fn render_target_capture(
         thread: None,
         target: Some(target.to_toml()),
         frames: Vec::new(),
+        frames_written: 0,
         frames_failed: 0,
+        dropped_writer: 0,
+        first_error: None,
         complete: false,
     };
     let mut w = CaptureWriter::create(out, manifest)?;

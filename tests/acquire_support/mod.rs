@@ -54,7 +54,10 @@ pub fn write_images(
         thread: None,
         target: None,
         frames: vec![],
+        frames_written: 0,
         frames_failed: 0,
+        dropped_writer: 0,
+        first_error: None,
         complete: false,
     };
     let mut wr = CaptureWriter::create(out, manifest)

@@ -1,0 +1,214 @@
+//! A capture writer on its own threads: the real-time side only hands frames over (never
+//! blocking: a full queue drops the frame and counts it), an encoder thread makes the PNGs and a
+//! writer thread writes, syncs and logs them in acquisition order.
+
+use super::{encode_png, CaptureError, CaptureWriter, FrameRecord, Manifest};
+use crate::base::FrameImage;
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// At most this many write errors are kept as text (the first one is also in the manifest).
+const KEPT_ERRORS: usize = 5;
+
+/// Encoded PNGs waiting for the writer thread.
+const ENCODED_QUEUE: usize = 4;
+
+enum Job {
+    Frame(Box<FrameImage>, FrameRecord),
+    Finish,
+}
+
+enum Encoded {
+    Png(Vec<u8>, FrameRecord),
+    Failed(CaptureError),
+}
+
+#[derive(Debug, Default)]
+struct Shared {
+    written: AtomicU64,
+    failed: AtomicU64,
+    dropped: AtomicU64,
+    errors: Mutex<Vec<String>>,
+}
+
+impl Shared {
+    fn error(&self, e: &CaptureError) {
+        self.failed.fetch_add(1, Ordering::Relaxed);
+        if let Ok(mut v) = self.errors.lock() {
+            if v.len() < KEPT_ERRORS {
+                v.push(e.to_string());
+            }
+        }
+    }
+}
+
+/// Counts of a background writer so far.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct WriterCounts {
+    /// Frames written and logged.
+    pub written: u64,
+    /// Frames that could not be encoded or written.
+    pub failed: u64,
+    /// Frames dropped because the queue was full.
+    pub dropped: u64,
+    /// The first write errors, as text (at most 5).
+    pub errors: Vec<String>,
+}
+
+/// The handing-over side of a [`BackgroundWriter`]: cheap to clone, never blocks.
+#[derive(Debug, Clone)]
+pub struct FrameFeeder {
+    tx: Sender<Job>,
+    shared: Arc<Shared>,
+}
+
+impl FrameFeeder {
+    /// Queues a frame for writing; if the queue is full the frame is dropped, counted as
+    /// `dropped_writer`, and false is returned.
+    pub fn push(&self, image: FrameImage, record: FrameRecord) -> bool {
+        match self.tx.try_send(Job::Frame(Box::new(image), record)) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+}
+
+/// A [`CaptureWriter`] run on an encoder and a writer thread behind a bounded queue.
+#[derive(Debug)]
+pub struct BackgroundWriter {
+    feeder: FrameFeeder,
+    dir: PathBuf,
+    encoder: Option<JoinHandle<()>>,
+    writer: Option<JoinHandle<CaptureWriter>>,
+}
+
+impl BackgroundWriter {
+    /// Starts the threads; `queue_frames` frames can wait (at least 1).
+    pub fn start(
+        writer: CaptureWriter,
+        queue_frames: usize,
+    ) -> Result<BackgroundWriter, CaptureError> {
+        let dir = writer.dir().to_path_buf();
+        let shared = Arc::new(Shared::default());
+        let (tx, rx) = bounded::<Job>(queue_frames.max(1));
+        let (enc_tx, enc_rx) = bounded::<Option<Encoded>>(ENCODED_QUEUE);
+        let spawn_err = |e: std::io::Error| CaptureError::io(&dir, e);
+        let encoder = std::thread::Builder::new()
+            .name("tg-cap-encode".into())
+            .spawn({
+                let dir = dir.clone();
+                move || encode_loop(&dir, rx, enc_tx)
+            })
+            .map_err(spawn_err)?;
+        let writer = std::thread::Builder::new()
+            .name("tg-cap-write".into())
+            .spawn({
+                let shared = shared.clone();
+                move || write_loop(writer, enc_rx, &shared)
+            })
+            .map_err(spawn_err)?;
+        Ok(BackgroundWriter {
+            feeder: FrameFeeder { tx, shared },
+            dir,
+            encoder: Some(encoder),
+            writer: Some(writer),
+        })
+    }
+
+    /// A handle to queue frames with, for the real-time thread.
+    pub fn feeder(&self) -> FrameFeeder {
+        self.feeder.clone()
+    }
+
+    /// Counts so far.
+    pub fn counts(&self) -> WriterCounts {
+        let s = &self.feeder.shared;
+        WriterCounts {
+            written: s.written.load(Ordering::Relaxed),
+            failed: s.failed.load(Ordering::Relaxed),
+            dropped: s.dropped.load(Ordering::Relaxed),
+            errors: s.errors.lock().map(|v| v.clone()).unwrap_or_default(),
+        }
+    }
+
+    /// Writes every queued frame, counts `failed` frames that never reached the writer, and
+    /// finishes the capture (final manifest); the counts and the finished manifest.
+    pub fn finish(mut self, failed: u64) -> Result<(WriterCounts, Manifest), CaptureError> {
+        // A blocking send: the queue drains behind it, in order.
+        let _ = self.feeder.tx.send(Job::Finish);
+        let lost = |what: &str| CaptureError::Io {
+            path: self.dir.clone(),
+            source: std::io::Error::other(format!("the capture {what} thread panicked")),
+        };
+        if let Some(h) = self.encoder.take() {
+            h.join().map_err(|_| lost("encoder"))?;
+        }
+        let mut writer = self
+            .writer
+            .take()
+            .ok_or_else(|| lost("writer"))?
+            .join()
+            .map_err(|_| lost("writer"))?;
+        let counts = self.counts();
+        writer.count_dropped(counts.dropped);
+        writer.count_failed(failed);
+        let manifest = writer.finish()?;
+        Ok((counts, manifest))
+    }
+}
+
+fn encode_loop(dir: &std::path::Path, rx: Receiver<Job>, tx: Sender<Option<Encoded>>) {
+    while let Ok(job) = rx.recv() {
+        let (image, record) = match job {
+            Job::Frame(i, r) => (i, r),
+            Job::Finish => break,
+        };
+        let mut png = Vec::new();
+        let msg = match encode_png(&image, &mut png) {
+            Ok(()) => Encoded::Png(png, record),
+            Err(e) => Encoded::Failed(CaptureError::Frame {
+                path: dir.join(CaptureWriter::frame_file(record.seq)),
+                message: format!("cannot encode PNG: {e}"),
+            }),
+        };
+        drop(image);
+        if tx.send(Some(msg)).is_err() {
+            return;
+        }
+    }
+    let _ = tx.send(None);
+}
+
+fn write_loop(
+    mut writer: CaptureWriter,
+    rx: Receiver<Option<Encoded>>,
+    shared: &Shared,
+) -> CaptureWriter {
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(Some(Encoded::Png(png, record))) => match writer.add_png(&png, record) {
+                Ok(()) => {
+                    shared.written.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) => shared.error(&e),
+            },
+            Ok(Some(Encoded::Failed(e))) => {
+                shared.error(&e);
+                let _ = writer.fail(e);
+            }
+            Ok(None) | Err(RecvTimeoutError::Disconnected) => break,
+            Err(RecvTimeoutError::Timeout) => {
+                // A quiet spell: make what is logged durable (errors are kept by the writer).
+                let _ = writer.sync_if_due();
+            }
+        }
+    }
+    writer
+}

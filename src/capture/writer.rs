@@ -1,0 +1,316 @@
+//! Writing a capture directory frame by frame, on the caller's thread: the directory created
+//! exclusively and locked, each PNG synced before its line is appended to `frames.jsonl`, the
+//! log synced in batches, the manifest written at the start and atomically at the finish.
+
+use super::log::JsonLog;
+use super::{
+    encode_png, write_json, CaptureError, FrameRecord, Manifest, CAPTURE_FORMAT_VERSION, FRAME_LOG,
+    LOCK_FILE,
+};
+use serde::Serialize;
+use std::fs::File;
+use std::io::Write;
+use std::os::unix::io::AsRawFd;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// When the frame log is synced: after this many frames or this long, whichever comes first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SyncPolicy {
+    /// Frames between syncs.
+    pub every_frames: usize,
+    /// Longest time between syncs.
+    pub every: Duration,
+}
+
+impl Default for SyncPolicy {
+    fn default() -> Self {
+        SyncPolicy {
+            every_frames: 32,
+            every: Duration::from_millis(250),
+        }
+    }
+}
+
+/// Name of the space kept free for the final manifest (removed just before it is written).
+const RESERVE_FILE: &str = ".manifest-reserve";
+
+/// Fails unless `dir` is missing, or empty apart from a capture lock file.
+pub fn check_empty_dir(dir: &Path) -> Result<(), CaptureError> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(CaptureError::io(dir, e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(|e| CaptureError::io(dir, e))?;
+        if entry.file_name() != LOCK_FILE {
+            return Err(CaptureError::Exists {
+                path: dir.to_path_buf(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Writes a capture directory frame by frame.
+#[derive(Debug)]
+pub struct CaptureWriter {
+    dir: PathBuf,
+    manifest: Manifest,
+    log: JsonLog,
+    frames_dir: File,
+    policy: SyncPolicy,
+    last_sync: Instant,
+    png: Vec<u8>,
+    /// Held (with its `flock`) for the writer's life.
+    _lock: File,
+}
+
+impl CaptureWriter {
+    /// Creates a new capture directory and locks it; fails if it is locked by another writer
+    /// or holds anything but a lock file. Syncs the frame log with the default policy.
+    pub fn create(dir: &Path, manifest: Manifest) -> Result<CaptureWriter, CaptureError> {
+        Self::create_with(dir, manifest, SyncPolicy::default())
+    }
+
+    /// [`CaptureWriter::create`] with the given sync policy.
+    pub fn create_with(
+        dir: &Path,
+        manifest: Manifest,
+        policy: SyncPolicy,
+    ) -> Result<CaptureWriter, CaptureError> {
+        // Refused before anything is written into it (naming a recording that holds it);
+        // checked again under the lock.
+        if let Err(e) = check_empty_dir(dir) {
+            return Err(if is_locked(dir) {
+                CaptureError::Locked {
+                    path: dir.to_path_buf(),
+                }
+            } else {
+                e
+            });
+        }
+        std::fs::create_dir_all(dir).map_err(|e| CaptureError::io(dir, e))?;
+        let lock_path = dir.join(LOCK_FILE);
+        let lock = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&lock_path)
+            .map_err(|e| CaptureError::io(&lock_path, e))?;
+        match nix::fcntl::flock(
+            lock.as_raw_fd(),
+            nix::fcntl::FlockArg::LockExclusiveNonblock,
+        ) {
+            Ok(()) => {}
+            Err(nix::errno::Errno::EWOULDBLOCK) => {
+                return Err(CaptureError::Locked {
+                    path: dir.to_path_buf(),
+                })
+            }
+            Err(e) => return Err(CaptureError::io(&lock_path, e.into())),
+        }
+        check_empty_dir(dir)?;
+        let frames = dir.join("frames");
+        std::fs::create_dir(&frames).map_err(|e| CaptureError::io(&frames, e))?;
+        let frames_dir = File::open(&frames).map_err(|e| CaptureError::io(&frames, e))?;
+        let manifest = Manifest {
+            format_version: CAPTURE_FORMAT_VERSION,
+            frames: Vec::new(),
+            frames_written: 0,
+            frames_failed: 0,
+            dropped_writer: 0,
+            first_error: None,
+            complete: false,
+            ..manifest
+        };
+        // Keep room for the final manifest, so that a full disk still gets its counts.
+        let size = serde_json::to_vec_pretty(&manifest).map_or(0, |v| v.len());
+        let reserve = dir.join(RESERVE_FILE);
+        write_zeros(&reserve, (4 * size).max(64 * 1024))
+            .map_err(|e| CaptureError::io(&reserve, e))?;
+        write_json(&dir.join("manifest.json"), &manifest)?;
+        let log = JsonLog::create(&dir.join(FRAME_LOG))?;
+        sync_dir(dir)?;
+        Ok(CaptureWriter {
+            dir: dir.to_path_buf(),
+            manifest,
+            log,
+            frames_dir,
+            policy,
+            last_sync: Instant::now(),
+            png: Vec::new(),
+            _lock: lock,
+        })
+    }
+
+    /// The capture directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The manifest as it stands (counts so far; frames are in the log, not here).
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// File name a frame with this sequence number is stored under.
+    pub fn frame_file(seq: u64) -> String {
+        format!("frames/{seq:06}.png")
+    }
+
+    /// Encodes and writes one frame, then logs it; never replaces an existing frame file.
+    /// A failure is counted in `frames_failed` (the first one kept) and returned.
+    pub fn add_frame(
+        &mut self,
+        image: &crate::base::FrameImage,
+        record: FrameRecord,
+    ) -> Result<(), CaptureError> {
+        let mut png = std::mem::take(&mut self.png);
+        let res = match encode_png(image, &mut png) {
+            Ok(()) => self.add_png(&png, record),
+            Err(e) => {
+                let path = self.dir.join(Self::frame_file(record.seq));
+                self.fail(CaptureError::Frame {
+                    path,
+                    message: format!("cannot encode PNG: {e}"),
+                })
+            }
+        };
+        self.png = png;
+        res
+    }
+
+    /// Writes an encoded PNG as the frame's file, syncs it, then appends its line to the log.
+    /// A failure is counted in `frames_failed` (the first one kept) and returned; the frame's
+    /// file is removed then, so the log never lists a frame that is not wholly on disk.
+    pub fn add_png(&mut self, png: &[u8], mut record: FrameRecord) -> Result<(), CaptureError> {
+        record.file = Self::frame_file(record.seq);
+        let path = self.dir.join(&record.file);
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&path);
+        let mut file = match file {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                return self.fail(CaptureError::Exists { path })
+            }
+            Err(e) => return self.fail(CaptureError::io(&path, e)),
+        };
+        if let Err(e) = file.write_all(png).and_then(|_| file.sync_data()) {
+            drop(file);
+            let _ = std::fs::remove_file(&path);
+            return self.fail(CaptureError::io(&path, e));
+        }
+        drop(file);
+        if let Err(e) = self.log.append(&record) {
+            let _ = std::fs::remove_file(&path);
+            return self.fail(e);
+        }
+        self.manifest.frames_written += 1;
+        // The frame is logged: a failed sync is kept as the first error, not a lost frame.
+        let _ = self.sync_if_due();
+        Ok(())
+    }
+
+    /// Counts frames that were acquired but never reached the writer (`frames_failed`).
+    pub fn count_failed(&mut self, n: u64) {
+        self.manifest.frames_failed += n;
+    }
+
+    /// Counts frames dropped because the writer's queue was full (`dropped_writer`).
+    pub fn count_dropped(&mut self, n: u64) {
+        self.manifest.dropped_writer += n;
+    }
+
+    /// Syncs the log if the policy says it is due.
+    pub fn sync_if_due(&mut self) -> Result<(), CaptureError> {
+        let due = self.log.unsynced() >= self.policy.every_frames
+            || (self.log.unsynced() > 0 && self.last_sync.elapsed() >= self.policy.every);
+        if due {
+            self.sync()
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Makes every logged frame durable: the frames directory's entries, then the log.
+    pub fn sync(&mut self) -> Result<(), CaptureError> {
+        self.last_sync = Instant::now();
+        let frames = self.dir.join("frames");
+        let res = self
+            .frames_dir
+            .sync_all()
+            .map_err(|e| CaptureError::io(&frames, e))
+            .and_then(|_| self.log.sync());
+        if let Err(e) = &res {
+            self.manifest
+                .first_error
+                .get_or_insert_with(|| e.to_string());
+        }
+        res
+    }
+
+    /// Writes a JSON side file (`calib.json`, ...) atomically; refuses to replace one.
+    pub fn write_json<T: Serialize>(&self, name: &str, value: &T) -> Result<(), CaptureError> {
+        let path = self.dir.join(name);
+        if path.exists() {
+            return Err(CaptureError::Exists { path });
+        }
+        write_json(&path, value)
+    }
+
+    /// Creates a JSON-lines side file (`truth.jsonl`, ...); refuses to replace one.
+    pub fn create_log(&self, name: &str) -> Result<JsonLog, CaptureError> {
+        JsonLog::create(&self.dir.join(name))
+    }
+
+    /// Syncs the log and writes the final manifest atomically (`complete: true`, final counts,
+    /// the first error), into the space kept for it.
+    pub fn finish(mut self) -> Result<Manifest, CaptureError> {
+        let synced = self.sync();
+        self.manifest.complete = synced.is_ok();
+        let _ = std::fs::remove_file(self.dir.join(RESERVE_FILE));
+        write_json(&self.dir.join("manifest.json"), &self.manifest)?;
+        sync_dir(&self.dir)?;
+        synced?;
+        Ok(self.manifest)
+    }
+
+    pub(super) fn fail(&mut self, e: CaptureError) -> Result<(), CaptureError> {
+        self.manifest.frames_failed += 1;
+        self.manifest
+            .first_error
+            .get_or_insert_with(|| e.to_string());
+        Err(e)
+    }
+}
+
+/// Whether another writer holds `dir`'s lock file.
+fn is_locked(dir: &Path) -> bool {
+    let Ok(f) = File::open(dir.join(LOCK_FILE)) else {
+        return false;
+    };
+    matches!(
+        nix::fcntl::flock(f.as_raw_fd(), nix::fcntl::FlockArg::LockSharedNonblock),
+        Err(nix::errno::Errno::EWOULDBLOCK)
+    )
+}
+
+fn write_zeros(path: &Path, n: usize) -> std::io::Result<()> {
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)?;
+    f.write_all(&vec![0u8; n])?;
+    f.sync_all()
+}
+
+fn sync_dir(dir: &Path) -> Result<(), CaptureError> {
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| CaptureError::io(dir, e))
+}
