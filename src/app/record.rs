@@ -7,8 +7,7 @@ use crate::app::output::OUTPUT_FORMAT_VERSION;
 use crate::app::rig::{enable_fake, FrameAccounting};
 use crate::base::{now_iso8601, LaserState};
 use crate::capture::{
-    check_empty_dir, BackgroundWriter, CameraInfo, CaptureError, CaptureWriter, FrameRecord,
-    Manifest,
+    check_new_dir, BackgroundWriter, CameraInfo, CaptureError, CaptureWriter, FrameRecord, Manifest,
 };
 use crate::driver::camera::{CameraConfig, CameraError, Frame, LaserLine, PixelFormat};
 use crate::driver::laser::LaserError;
@@ -23,9 +22,6 @@ pub enum RecordError {
     /// The options are out of range or contradict each other.
     #[error("{0}")]
     Options(String),
-    /// The output directory already holds a capture.
-    #[error("{0} already holds a capture: refusing to overwrite recorded data")]
-    Exists(PathBuf),
     /// The camera failed.
     #[error(transparent)]
     Camera(#[from] CameraError),
@@ -38,9 +34,6 @@ pub enum RecordError {
     /// Switching the laser on failed.
     #[error("switching the laser on: {0}")]
     LaserOn(LaserError),
-    /// The writer shared with the processing thread was lost (a panic there).
-    #[error("the capture writer was lost: {0}")]
-    Writer(&'static str),
 }
 
 /// Options of a recording.
@@ -131,9 +124,7 @@ pub fn record(
     stop: &AtomicBool,
     on_event: &mut dyn FnMut(RecordEvent),
 ) -> Result<RecordSummary, RecordError> {
-    if check_empty_dir(&opts.out).is_err() {
-        return Err(RecordError::Exists(opts.out.clone()));
-    }
+    check_new_dir(&opts.out)?;
     if opts.frames == 0 {
         return Err(RecordError::Options("--frames must be at least 1".into()));
     }
@@ -182,7 +173,9 @@ pub fn record(
     Ok(summary)
 }
 
-fn record_frames(
+/// Records from a camera already opened and configured (`settings`), without a laser: what
+/// [`record`] does once its camera is set up (benchmarks use it with a looping replay).
+pub fn record_frames(
     opts: &RecordOptions,
     cam: Box<dyn crate::driver::camera::Camera>,
     settings: &crate::driver::camera::ActiveSettings,

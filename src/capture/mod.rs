@@ -21,7 +21,7 @@ pub use background::{BackgroundWriter, FrameFeeder, WriterCounts};
 pub use frame::{encode_png, read_frame, write_frame};
 pub use log::{read_log, JsonLog, LogRead, TornLine};
 pub use truth::{CentrelineTruth, FrameTruth, SectionTruth, Truth, TruthHeader};
-pub use writer::{check_empty_dir, CaptureWriter, SyncPolicy};
+pub use writer::{check_empty_dir, check_new_dir, CaptureWriter, SyncPolicy};
 
 /// Current version of the capture format (2: frames in `frames.jsonl`).
 pub const CAPTURE_FORMAT_VERSION: u32 = 2;

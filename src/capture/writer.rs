@@ -53,6 +53,20 @@ pub fn check_empty_dir(dir: &Path) -> Result<(), CaptureError> {
     Ok(())
 }
 
+/// Fails unless `dir` can become a new capture: [`CaptureError::Locked`] while another
+/// writer holds it, [`CaptureError::Exists`] if it holds anything but a lock file.
+pub fn check_new_dir(dir: &Path) -> Result<(), CaptureError> {
+    check_empty_dir(dir).map_err(|e| {
+        if is_locked(dir) {
+            CaptureError::Locked {
+                path: dir.to_path_buf(),
+            }
+        } else {
+            e
+        }
+    })
+}
+
 /// Writes a capture directory frame by frame.
 #[derive(Debug)]
 pub struct CaptureWriter {
@@ -80,17 +94,8 @@ impl CaptureWriter {
         manifest: Manifest,
         policy: SyncPolicy,
     ) -> Result<CaptureWriter, CaptureError> {
-        // Refused before anything is written into it (naming a recording that holds it);
-        // checked again under the lock.
-        if let Err(e) = check_empty_dir(dir) {
-            return Err(if is_locked(dir) {
-                CaptureError::Locked {
-                    path: dir.to_path_buf(),
-                }
-            } else {
-                e
-            });
-        }
+        // Refused before anything is written into it; checked again under the lock.
+        check_new_dir(dir)?;
         std::fs::create_dir_all(dir).map_err(|e| CaptureError::io(dir, e))?;
         let lock_path = dir.join(LOCK_FILE);
         let lock = std::fs::OpenOptions::new()
