@@ -208,7 +208,8 @@ pub fn record_frames(
     let frame_bytes = settings.width_px as usize
         * settings.height_px as usize
         * settings.pixel_format.bytes_per_pixel();
-    let writer = BackgroundWriter::start(writer, writer_queue_frames(frame_bytes))?;
+    let encoders = std::thread::available_parallelism().map_or(1, |n| n.get().min(4));
+    let writer = BackgroundWriter::start(writer, writer_queue_frames(frame_bytes), encoders)?;
     let feeder = writer.feeder();
     let t0 = Instant::now();
     // The processing thread only copies each frame and hands it to the writer's queue (never

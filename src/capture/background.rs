@@ -11,9 +11,6 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// At most this many write errors are kept as text (the first one is also in the manifest).
-const KEPT_ERRORS: usize = 5;
-
 /// Encoded PNGs waiting for the writer thread.
 const ENCODED_QUEUE: usize = 4;
 
@@ -36,11 +33,13 @@ struct Shared {
 }
 
 impl Shared {
-    fn error(&self, e: &CaptureError) {
-        self.failed.fetch_add(1, Ordering::Relaxed);
-        if let Ok(mut v) = self.errors.lock() {
-            if v.len() < KEPT_ERRORS {
-                v.push(e.to_string());
+    /// Copies the writer's counts, for [`BackgroundWriter::counts`] while it runs.
+    fn update(&self, w: &CaptureWriter) {
+        let m = w.manifest();
+        self.written.store(m.frames_written, Ordering::Relaxed);
+        if self.failed.swap(m.frames_failed, Ordering::Relaxed) != m.frames_failed {
+            if let Ok(mut v) = self.errors.lock() {
+                *v = w.errors().to_vec();
             }
         }
     }
@@ -85,39 +84,45 @@ impl FrameFeeder {
 pub struct BackgroundWriter {
     feeder: FrameFeeder,
     dir: PathBuf,
-    encoder: Option<JoinHandle<()>>,
+    encoders: Vec<JoinHandle<()>>,
     writer: Option<JoinHandle<CaptureWriter>>,
 }
 
 impl BackgroundWriter {
-    /// Starts the threads; `queue_frames` frames can wait (at least 1).
+    /// Starts `encoders` PNG encoder threads (at least 1) and the writer thread;
+    /// `queue_frames` frames can wait (at least 1).
     pub fn start(
         writer: CaptureWriter,
         queue_frames: usize,
+        encoders: usize,
     ) -> Result<BackgroundWriter, CaptureError> {
         let dir = writer.dir().to_path_buf();
         let shared = Arc::new(Shared::default());
         let (tx, rx) = bounded::<Job>(queue_frames.max(1));
         let (enc_tx, enc_rx) = bounded::<Option<Encoded>>(ENCODED_QUEUE);
         let spawn_err = |e: std::io::Error| CaptureError::io(&dir, e);
-        let encoder = std::thread::Builder::new()
-            .name("tg-cap-encode".into())
-            .spawn({
-                let dir = dir.clone();
-                move || encode_loop(&dir, rx, enc_tx)
-            })
-            .map_err(spawn_err)?;
+        let n = encoders.max(1);
+        let mut handles = Vec::with_capacity(n);
+        for k in 0..n {
+            let (dir, rx, enc_tx) = (dir.clone(), rx.clone(), enc_tx.clone());
+            handles.push(
+                std::thread::Builder::new()
+                    .name(format!("tg-cap-encode{k}"))
+                    .spawn(move || encode_loop(&dir, rx, enc_tx))
+                    .map_err(spawn_err)?,
+            );
+        }
         let writer = std::thread::Builder::new()
             .name("tg-cap-write".into())
             .spawn({
                 let shared = shared.clone();
-                move || write_loop(writer, enc_rx, &shared)
+                move || write_loop(writer, enc_rx, n, &shared)
             })
             .map_err(spawn_err)?;
         Ok(BackgroundWriter {
             feeder: FrameFeeder { tx, shared },
             dir,
-            encoder: Some(encoder),
+            encoders: handles,
             writer: Some(writer),
         })
     }
@@ -141,13 +146,15 @@ impl BackgroundWriter {
     /// Writes every queued frame, counts `failed` frames that never reached the writer, and
     /// finishes the capture (final manifest); the counts and the finished manifest.
     pub fn finish(mut self, failed: u64) -> Result<(WriterCounts, Manifest), CaptureError> {
-        // A blocking send: the queue drains behind it, in order.
-        let _ = self.feeder.tx.send(Job::Finish);
+        // Blocking sends, one per encoder: the queue drains ahead of them.
+        for _ in 0..self.encoders.len() {
+            let _ = self.feeder.tx.send(Job::Finish);
+        }
         let lost = |what: &str| CaptureError::Io {
             path: self.dir.clone(),
             source: std::io::Error::other(format!("the capture {what} thread panicked")),
         };
-        if let Some(h) = self.encoder.take() {
+        for h in std::mem::take(&mut self.encoders) {
             h.join().map_err(|_| lost("encoder"))?;
         }
         let mut writer = self
@@ -156,7 +163,15 @@ impl BackgroundWriter {
             .ok_or_else(|| lost("writer"))?
             .join()
             .map_err(|_| lost("writer"))?;
-        let counts = self.counts();
+        // The last batch, counted before the frames that never reached the writer.
+        let _ = writer.sync();
+        let m = writer.manifest();
+        let counts = WriterCounts {
+            written: m.frames_written,
+            failed: m.frames_failed,
+            dropped: self.feeder.shared.dropped.load(Ordering::Relaxed),
+            errors: writer.errors().to_vec(),
+        };
         writer.count_dropped(counts.dropped);
         writer.count_failed(failed);
         let manifest = writer.finish()?;
@@ -164,7 +179,17 @@ impl BackgroundWriter {
     }
 }
 
+/// Niceness of the encoder threads: below the frame path's, so that on a busy machine frames
+/// are dropped (and counted) at the writer's queue rather than starve the acquisition.
+const ENCODER_NICE: i32 = 5;
+
 fn encode_loop(dir: &std::path::Path, rx: Receiver<Job>, tx: Sender<Option<Encoded>>) {
+    // SAFETY: gettid and setpriority take plain integers and only change this thread's
+    // scheduling niceness; a failure leaves the default priority, which is harmless.
+    unsafe {
+        let tid = libc::gettid();
+        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, ENCODER_NICE);
+    }
     while let Ok(job) = rx.recv() {
         let (image, record) = match job {
             Job::Frame(i, r) => (i, r),
@@ -189,26 +214,27 @@ fn encode_loop(dir: &std::path::Path, rx: Receiver<Job>, tx: Sender<Option<Encod
 fn write_loop(
     mut writer: CaptureWriter,
     rx: Receiver<Option<Encoded>>,
+    encoders: usize,
     shared: &Shared,
 ) -> CaptureWriter {
-    loop {
-        match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(Some(Encoded::Png(png, record))) => match writer.add_png(&png, record) {
-                Ok(()) => {
-                    shared.written.fetch_add(1, Ordering::Relaxed);
-                }
-                Err(e) => shared.error(&e),
-            },
+    let mut ended = 0;
+    while ended < encoders {
+        match rx.recv_timeout(Duration::from_millis(20)) {
+            // Errors are counted and kept by the writer.
+            Ok(Some(Encoded::Png(png, record))) => {
+                let _ = writer.add_png(&png, record);
+            }
             Ok(Some(Encoded::Failed(e))) => {
-                shared.error(&e);
                 let _ = writer.fail(e);
             }
-            Ok(None) | Err(RecvTimeoutError::Disconnected) => break,
+            Ok(None) => ended += 1,
+            Err(RecvTimeoutError::Disconnected) => break,
             Err(RecvTimeoutError::Timeout) => {
-                // A quiet spell: make what is logged durable (errors are kept by the writer).
+                // A quiet spell: log what is due.
                 let _ = writer.sync_if_due();
             }
         }
+        shared.update(&writer);
     }
     writer
 }

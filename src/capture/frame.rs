@@ -33,12 +33,13 @@ pub fn read_frame(path: &Path) -> Result<FrameImage, CaptureError> {
     }
 }
 
-/// Encodes a frame as PNG into `out` (cleared first): fast compression, `Up` filter.
+/// Encodes a frame as PNG into `out` (cleared first): fast compression, `Sub` filter (the
+/// quickest of the filtered encodings on twin frames: docs/capture-format.md).
 pub fn encode_png(img: &FrameImage, out: &mut Vec<u8>) -> Result<(), image::ImageError> {
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     use image::ImageEncoder;
     out.clear();
-    let enc = PngEncoder::new_with_quality(&mut *out, CompressionType::Fast, FilterType::Up);
+    let enc = PngEncoder::new_with_quality(&mut *out, CompressionType::Fast, FilterType::Sub);
     match img {
         FrameImage::Mono8(i) => enc.write_image(
             i.as_raw(),

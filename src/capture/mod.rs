@@ -21,7 +21,7 @@ pub use background::{BackgroundWriter, FrameFeeder, WriterCounts};
 pub use frame::{encode_png, read_frame, write_frame};
 pub use log::{read_log, JsonLog, LogRead, TornLine};
 pub use truth::{CentrelineTruth, FrameTruth, SectionTruth, Truth, TruthHeader};
-pub use writer::{check_empty_dir, check_new_dir, CaptureWriter, SyncPolicy};
+pub use writer::{check_empty_dir, check_new_dir, CaptureWriter, SyncPolicy, KEPT_ERRORS};
 
 /// Current version of the capture format (2: frames in `frames.jsonl`).
 pub const CAPTURE_FORMAT_VERSION: u32 = 2;
@@ -234,6 +234,8 @@ impl Capture {
                 });
             }
             manifest.frames = read.items;
+            // Frames encoded in parallel may be logged a little out of order.
+            manifest.frames.sort_by_key(|r| r.seq);
             torn = read.torn;
         }
         for rec in &manifest.frames {

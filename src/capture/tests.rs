@@ -137,6 +137,12 @@ fn a_capture_whose_finish_never_came_reads_up_to_its_last_complete_line() {
     for i in 0..3 {
         w.add_frame(&image(i), record(i)).expect("frame");
     }
+    w.sync().expect("the batch is logged");
+    // Two more written but their batch not yet synced: on disk, not listed.
+    for i in 3..5 {
+        w.add_frame(&image(i), record(i)).expect("frame");
+    }
+    assert_eq!(w.pending(), 2);
     // Killed: no finish; half a line was being written.
     drop(w);
     let mut f = std::fs::OpenOptions::new()
@@ -249,7 +255,7 @@ fn the_background_writer_drops_and_counts_what_its_queue_cannot_hold() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path().join("cap");
     let w = CaptureWriter::create(&dir, Manifest::new("record", camera(16, 8))).expect("create");
-    let bg = BackgroundWriter::start(w, 1).expect("start");
+    let bg = BackgroundWriter::start(w, 1, 2).expect("start");
     let feeder = bg.feeder();
     let n = 2000u64;
     let mut accepted = 0;

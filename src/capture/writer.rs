@@ -75,11 +75,27 @@ pub struct CaptureWriter {
     log: JsonLog,
     frames_dir: File,
     policy: SyncPolicy,
-    last_sync: Instant,
+    /// Frames written but not yet synced and logged, in arrival order.
+    pending: Vec<Pending>,
+    /// When the oldest pending frame arrived.
+    oldest: Option<Instant>,
+    /// The first write errors, as text (at most [`KEPT_ERRORS`]).
+    errors: Vec<String>,
     png: Vec<u8>,
     /// Held (with its `flock`) for the writer's life.
     _lock: File,
 }
+
+/// A frame file written, waiting for its batch's sync before its line is logged.
+#[derive(Debug)]
+struct Pending {
+    file: File,
+    path: PathBuf,
+    record: FrameRecord,
+}
+
+/// At most this many write errors are kept as text (the first one is also in the manifest).
+pub const KEPT_ERRORS: usize = 5;
 
 impl CaptureWriter {
     /// Creates a new capture directory and locks it; fails if it is locked by another writer
@@ -145,7 +161,9 @@ impl CaptureWriter {
             log,
             frames_dir,
             policy,
-            last_sync: Instant::now(),
+            pending: Vec::new(),
+            oldest: None,
+            errors: Vec::new(),
             png: Vec::new(),
             _lock: lock,
         })
@@ -188,9 +206,11 @@ impl CaptureWriter {
         res
     }
 
-    /// Writes an encoded PNG as the frame's file, syncs it, then appends its line to the log.
-    /// A failure is counted in `frames_failed` (the first one kept) and returned; the frame's
-    /// file is removed then, so the log never lists a frame that is not wholly on disk.
+    /// Writes an encoded PNG as the frame's file (its write-back started at once). The frame
+    /// is logged when its batch is synced (see [`SyncPolicy`]): every file of the batch
+    /// `fdatasync`ed, the frames directory synced, then their lines appended and the log
+    /// synced, so the log never lists a frame that is not wholly on disk. A failure is counted
+    /// in `frames_failed` (the first one kept), the frame's file removed, and returned.
     pub fn add_png(&mut self, png: &[u8], mut record: FrameRecord) -> Result<(), CaptureError> {
         record.file = Self::frame_file(record.seq);
         let path = self.dir.join(&record.file);
@@ -205,20 +225,15 @@ impl CaptureWriter {
             }
             Err(e) => return self.fail(CaptureError::io(&path, e)),
         };
-        if let Err(e) = file.write_all(png).and_then(|_| file.sync_data()) {
+        if let Err(e) = file.write_all(png) {
             drop(file);
             let _ = std::fs::remove_file(&path);
             return self.fail(CaptureError::io(&path, e));
         }
-        drop(file);
-        if let Err(e) = self.log.append(&record) {
-            let _ = std::fs::remove_file(&path);
-            return self.fail(e);
-        }
-        self.manifest.frames_written += 1;
-        // The frame is logged: a failed sync is kept as the first error, not a lost frame.
-        let _ = self.sync_if_due();
-        Ok(())
+        start_writeback(&file);
+        self.oldest.get_or_insert_with(Instant::now);
+        self.pending.push(Pending { file, path, record });
+        self.sync_if_due()
     }
 
     /// Counts frames that were acquired but never reached the writer (`frames_failed`).
@@ -231,10 +246,22 @@ impl CaptureWriter {
         self.manifest.dropped_writer += n;
     }
 
-    /// Syncs the log if the policy says it is due.
+    /// The first write errors, as text (at most [`KEPT_ERRORS`]).
+    pub fn errors(&self) -> &[String] {
+        &self.errors
+    }
+
+    /// Frames written but not yet logged.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Syncs and logs the pending batch if the policy says it is due.
     pub fn sync_if_due(&mut self) -> Result<(), CaptureError> {
-        let due = self.log.unsynced() >= self.policy.every_frames
-            || (self.log.unsynced() > 0 && self.last_sync.elapsed() >= self.policy.every);
+        let due = self.pending.len() >= self.policy.every_frames.max(1)
+            || self
+                .oldest
+                .is_some_and(|t| t.elapsed() >= self.policy.every);
         if due {
             self.sync()
         } else {
@@ -242,21 +269,62 @@ impl CaptureWriter {
         }
     }
 
-    /// Makes every logged frame durable: the frames directory's entries, then the log.
+    /// Makes every pending frame durable and logs it: each file synced, the frames
+    /// directory's entries synced, the lines appended, the log synced. The first error of the
+    /// batch is returned; failed frames are counted and their files removed.
     pub fn sync(&mut self) -> Result<(), CaptureError> {
-        self.last_sync = Instant::now();
-        let frames = self.dir.join("frames");
-        let res = self
-            .frames_dir
-            .sync_all()
-            .map_err(|e| CaptureError::io(&frames, e))
-            .and_then(|_| self.log.sync());
-        if let Err(e) = &res {
-            self.manifest
-                .first_error
-                .get_or_insert_with(|| e.to_string());
+        self.oldest = None;
+        let mut first: Option<CaptureError> = None;
+        let mut synced = Vec::with_capacity(self.pending.len());
+        for p in std::mem::take(&mut self.pending) {
+            match p.file.sync_data() {
+                Ok(()) => synced.push((p.path, p.record)),
+                Err(e) => {
+                    let _ = std::fs::remove_file(&p.path);
+                    let _ = self.fail(CaptureError::io(&p.path, e));
+                    first.get_or_insert(CaptureError::Io {
+                        path: p.path,
+                        source: std::io::Error::other("fdatasync failed"),
+                    });
+                }
+            }
         }
-        res
+        if !synced.is_empty() {
+            let frames = self.dir.join("frames");
+            if let Err(e) = self.frames_dir.sync_all() {
+                let msg = e.to_string();
+                for (path, _) in synced.drain(..) {
+                    let _ = std::fs::remove_file(&path);
+                    let _ = self.fail(CaptureError::io(
+                        &frames,
+                        std::io::Error::other(msg.clone()),
+                    ));
+                }
+                first.get_or_insert(CaptureError::io(&frames, e));
+            }
+        }
+        for (path, record) in synced {
+            match self.log.append(&record) {
+                Ok(()) => self.manifest.frames_written += 1,
+                Err(e) => {
+                    let _ = std::fs::remove_file(&path);
+                    let text = e.to_string();
+                    let _ = self.fail(e);
+                    first.get_or_insert(CaptureError::io(
+                        self.log.path(),
+                        std::io::Error::other(text),
+                    ));
+                }
+            }
+        }
+        if let Err(e) = self.log.sync() {
+            self.note(&e);
+            first.get_or_insert(e);
+        }
+        match first {
+            None => Ok(()),
+            Some(e) => Err(e),
+        }
     }
 
     /// Writes a JSON side file (`calib.json`, ...) atomically; refuses to replace one.
@@ -273,24 +341,36 @@ impl CaptureWriter {
         JsonLog::create(&self.dir.join(name))
     }
 
-    /// Syncs the log and writes the final manifest atomically (`complete: true`, final counts,
+    /// Syncs and logs the pending frames and writes the final manifest atomically (`complete: true`, final counts,
     /// the first error), into the space kept for it.
     pub fn finish(mut self) -> Result<Manifest, CaptureError> {
-        let synced = self.sync();
-        self.manifest.complete = synced.is_ok();
+        // Frames that fail in the last batch are counted like any other; the capture is
+        // complete when its log is durable.
+        let _ = self.sync();
+        let log = self.log.sync();
+        if let Err(e) = &log {
+            self.note(e);
+        }
+        self.manifest.complete = log.is_ok();
         let _ = std::fs::remove_file(self.dir.join(RESERVE_FILE));
         write_json(&self.dir.join("manifest.json"), &self.manifest)?;
         sync_dir(&self.dir)?;
-        synced?;
+        log?;
         Ok(self.manifest)
     }
 
     pub(super) fn fail(&mut self, e: CaptureError) -> Result<(), CaptureError> {
         self.manifest.frames_failed += 1;
-        self.manifest
-            .first_error
-            .get_or_insert_with(|| e.to_string());
+        self.note(&e);
         Err(e)
+    }
+
+    fn note(&mut self, e: &CaptureError) {
+        let text = e.to_string();
+        if self.errors.len() < KEPT_ERRORS {
+            self.errors.push(text.clone());
+        }
+        self.manifest.first_error.get_or_insert(text);
     }
 }
 
@@ -303,6 +383,15 @@ fn is_locked(dir: &Path) -> bool {
         nix::fcntl::flock(f.as_raw_fd(), nix::fcntl::FlockArg::LockSharedNonblock),
         Err(nix::errno::Errno::EWOULDBLOCK)
     )
+}
+
+/// Starts writing a file's dirty pages back without waiting (its `fdatasync` comes later).
+fn start_writeback(file: &File) {
+    // SAFETY: sync_file_range only reads the descriptor, which `file` keeps open; offset 0 and
+    // length 0 mean the whole file. A failure only loses the head start: fdatasync follows.
+    unsafe {
+        libc::sync_file_range(file.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE);
+    }
 }
 
 fn write_zeros(path: &Path, n: usize) -> std::io::Result<()> {
