@@ -198,7 +198,12 @@ fn record_writes_a_complete_capture_with_the_emulated_laser_on() {
     );
     // A second recording into the same directory is refused.
     let again = record::record(&opts, &stop, &mut |_| {});
-    assert!(matches!(again, Err(record::RecordError::Exists(_))));
+    assert!(matches!(
+        again,
+        Err(record::RecordError::Capture(
+            threadgauge::capture::CaptureError::Exists { .. }
+        ))
+    ));
 }
 
 #[test]
