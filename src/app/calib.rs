@@ -966,7 +966,7 @@ fn capture_session(
         ended_by: end,
         frames,
         target_found: found,
-        views_kept: m.frames.len(),
+        views_kept: m.frames_written as usize,
         enough: cov.enough(),
         coverage: cov.summary(),
     })
