@@ -925,7 +925,10 @@ fn capture_session(
                 thread: None,
                 target: Some(target.to_toml()),
                 frames: Vec::new(),
+                frames_written: 0,
                 frames_failed: 0,
+                dropped_writer: 0,
+                first_error: None,
                 complete: false,
             };
             writer = Some(CaptureWriter::create(&r.out, manifest)?);
@@ -974,7 +977,7 @@ fn capture_session(
         ended_by: end,
         frames,
         target_found: found,
-        views_kept: m.frames.len(),
+        views_kept: m.frames_written as usize,
         enough: cov.enough(),
         coverage: cov.summary(),
     })
