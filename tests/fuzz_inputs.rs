@@ -78,6 +78,60 @@ fn the_frame_loader_refuses_broken_pngs_without_panicking() {
     let _ = std::fs::remove_file(&path);
 }
 
+/// CRC-32 (PNG chunks).
+fn crc32(data: &[u8]) -> u32 {
+    let mut c = 0xFFFF_FFFFu32;
+    for &b in data {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+#[test]
+fn a_png_declaring_a_giant_frame_is_refused_before_allocating() {
+    let mut png = fz::png_bytes();
+    // IHDR: length (4) type (4) at byte 8, width and height at 16..24, CRC at 29..33.
+    png[16..20].copy_from_slice(&60_000u32.to_be_bytes());
+    png[20..24].copy_from_slice(&60_000u32.to_be_bytes());
+    let crc = crc32(&png[12..29]);
+    png[29..33].copy_from_slice(&crc.to_be_bytes());
+    let path = fz::scratch("giant.png");
+    std::fs::write(&path, &png).unwrap();
+    let err = threadgauge::capture::read_frame(&path).expect_err("a 3.6 Gpx frame");
+    let _ = std::fs::remove_file(&path);
+    let msg = err.to_string();
+    assert!(msg.contains("giant.png"), "{msg}");
+    assert!(msg.to_lowercase().contains("limit"), "{msg}");
+}
+
+#[test]
+fn the_capture_readers_refuse_mutated_manifests_logs_and_truth_without_panicking() {
+    let seed = fz::capture_seed();
+    let dir = fz::scratch("capture");
+    // The seed itself reads: two frames and the truth's header.
+    fz::capture(&seed, &dir, 9, &fz::Mutation::DropLine(usize::MAX));
+    let c = threadgauge::capture::Capture::open(&dir).expect("the seed capture reads");
+    assert_eq!(c.manifest.frames.len(), 2);
+    c.read_frame(&c.manifest.frames[1])
+        .expect("its frame reads");
+    assert!(c.read_truth_header().expect("truth header").is_some());
+    fz::run(
+        CASES / 3,
+        None,
+        (fz::mutation(), 0usize..3),
+        |(m, which)| fz::capture(&seed, &dir, which, &m),
+    )
+    .unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn number_replacement_finds_the_numbers() {
     assert_eq!(

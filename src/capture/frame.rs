@@ -4,18 +4,30 @@ use super::CaptureError;
 use crate::base::FrameImage;
 use std::path::Path;
 
-/// Reads a greyscale PNG frame; colour or other formats are refused with the reason.
+/// The largest frame side a capture may hold, pixels.
+pub const MAX_FRAME_SIDE_PX: u32 = 16_384;
+/// The most a frame's decoding may allocate, bytes (a 100 Mpx 16-bit frame is 200 MB).
+pub const MAX_FRAME_ALLOC_BYTES: u64 = 256 << 20;
+
+/// Reads a greyscale PNG frame; colour or other formats are refused with the reason, and so is
+/// a file declaring a frame larger than [`MAX_FRAME_SIDE_PX`] or [`MAX_FRAME_ALLOC_BYTES`]
+/// (before anything is allocated for it).
 pub fn read_frame(path: &Path) -> Result<FrameImage, CaptureError> {
     let reader = image::ImageReader::open(path).map_err(|source| CaptureError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    let reader = reader
+    let mut reader = reader
         .with_guessed_format()
         .map_err(|source| CaptureError::Io {
             path: path.to_path_buf(),
             source,
         })?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_FRAME_SIDE_PX);
+    limits.max_image_height = Some(MAX_FRAME_SIDE_PX);
+    limits.max_alloc = Some(MAX_FRAME_ALLOC_BYTES);
+    reader.limits(limits);
     let img = reader.decode().map_err(|e| CaptureError::Frame {
         path: path.to_path_buf(),
         message: format!("not a readable image: {e}"),

@@ -183,6 +183,93 @@ pub fn png(bytes: &[u8], path: &Path) {
     }
 }
 
+/// The texts of a small valid capture (format 2): manifest, frame log, truth log (a header
+/// line and a cut frame line), and its one frame's PNG.
+#[derive(Debug, Clone)]
+pub struct CaptureSeed {
+    /// manifest.json.
+    pub manifest: String,
+    /// frames.jsonl.
+    pub log: String,
+    /// truth.jsonl.
+    pub truth: String,
+    /// frames/000000.png.
+    pub png: Vec<u8>,
+}
+
+/// A capture written by the capture writer, read back as text.
+pub fn capture_seed() -> CaptureSeed {
+    use threadgauge::capture::{CameraInfo, CaptureWriter, FrameRecord, Manifest};
+    let dir = scratch("seed");
+    let _ = std::fs::remove_dir_all(&dir);
+    let img = threadgauge::base::FrameImage::Mono8(image::GrayImage::new(24, 16));
+    let cam = CameraInfo {
+        id: "fuzz".into(),
+        width_px: 24,
+        height_px: 16,
+        bit_depth: 8,
+        exposure_us: 500.0,
+        gain_db: 0.0,
+    };
+    let mut w = CaptureWriter::create(&dir, Manifest::new("fuzz", cam)).expect("writer");
+    for seq in 0..2 {
+        let rec = FrameRecord {
+            seq,
+            file: String::new(),
+            timestamp_us: seq * 1000,
+            device_timestamp_ns: Some(seq * 1_000_000),
+            exposure_us: 500.0,
+            laser: threadgauge::base::LaserState::On,
+            probe_rotation_deg: Some(1.5),
+        };
+        w.add_frame(&img, rec).expect("frame");
+    }
+    w.finish().expect("finish");
+    let read = |f: &str| std::fs::read_to_string(dir.join(f)).unwrap_or_default();
+    let seed = CaptureSeed {
+        manifest: read("manifest.json"),
+        log: read("frames.jsonl"),
+        truth: format!(
+            "{}\n{{\"seq\":0,\"sections\":[{{\"face\":0,\"points\":[[1.0,2.0",
+            serde_json::to_string(&threadgauge::capture::TruthHeader {
+                thread: "api-10rd".into(),
+                pitch_mm: 2.54,
+                thread_height_mm: 1.412,
+                taper_mm_per_m: 62.5,
+            })
+            .unwrap_or_default()
+        ),
+        png: std::fs::read(dir.join("frames/000000.png")).unwrap_or_default(),
+    };
+    let _ = std::fs::remove_dir_all(&dir);
+    seed
+}
+
+/// The capture reader on a capture whose manifest (`which` 0), frame log (1) or truth log (2)
+/// is mutated: open it, read its truth and its frames.
+pub fn capture(seed: &CaptureSeed, dir: &Path, which: usize, m: &Mutation) {
+    let _ = std::fs::create_dir_all(dir.join("frames"));
+    let pick = |k: usize, s: &str| {
+        if k == which {
+            m.apply(s)
+        } else {
+            s.to_string()
+        }
+    };
+    let _ = std::fs::write(dir.join("manifest.json"), pick(0, &seed.manifest));
+    let _ = std::fs::write(dir.join("frames.jsonl"), pick(1, &seed.log));
+    let _ = std::fs::write(dir.join("truth.jsonl"), pick(2, &seed.truth));
+    let _ = std::fs::write(dir.join("frames/000000.png"), &seed.png);
+    let _ = std::fs::write(dir.join("frames/000001.png"), &seed.png);
+    if let Ok(c) = threadgauge::capture::Capture::open(dir) {
+        let _ = c.read_truth_header();
+        let _ = c.read_truth();
+        for rec in c.manifest.frames.iter().take(4) {
+            let _ = c.read_frame(rec);
+        }
+    }
+}
+
 /// Byte mutations of a binary file: flips, cuts, and random tails.
 pub fn byte_mutation() -> impl Strategy<Value = (usize, u8, usize)> {
     (any::<usize>(), any::<u8>(), any::<usize>())
