@@ -161,3 +161,34 @@ fn verify_json_reports_the_distances_and_writes_the_histogram() {
     let png = image::open(&plot).expect("histogram PNG");
     assert!(png.width() > 100 && png.height() > 100);
 }
+
+#[test]
+fn one_bad_image_is_skipped_and_named_not_the_end_of_the_solve() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = folder(tmp.path(), "mixed", &[1, 2, 3, 4]);
+    std::fs::write(dir.join("broken.png"), b"not a PNG at all").expect("write");
+    image::GrayImage::new(32, 24)
+        .save(dir.join("small.png"))
+        .expect("write a small image");
+    let out = tmp.path().join("cal.json");
+    let o = run(&[
+        "calib",
+        "solve",
+        "--images",
+        s(&dir),
+        "--checkerboard",
+        "9x6",
+        "--square",
+        "25",
+        "--out",
+        s(&out),
+        "--json",
+    ]);
+    let e = stderr(&o);
+    assert!(o.status.success(), "{e}");
+    assert!(e.contains("broken.png") && e.contains("skipped"), "{e}");
+    assert!(e.contains("small.png") && e.contains("differs"), "{e}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON report");
+    assert_eq!(v["images_used"].as_u64(), Some(4), "{v}");
+    assert!(out.exists());
+}

@@ -38,6 +38,7 @@ fn a_checkerboard_capture_is_refused_by_verify() {
         target: None,
         rig: None,
         size: [64, 48],
+        unreadable: Vec::new(),
     };
     let e = verify::verify_dots(&set, &dots, &true_calibration(&rig)).expect_err("no dots");
     assert!(e.to_string().contains("none of 1 images"), "{e}");

@@ -111,6 +111,10 @@ pub fn verify_dots(
     let mut used = Vec::new();
     let mut rejected = Vec::new();
     for (name, img) in set.names.iter().zip(&set.images) {
+        if let Some(why) = set.unreadable_reason(name) {
+            rejected.push((name.clone(), why.to_string()));
+            continue;
+        }
         let l = detect_target(img, &target, Some(cal.left.columns));
         let r = detect_target(img, &target, Some(cal.right.columns));
         let (mut pl, mut pr) = match (l, r) {

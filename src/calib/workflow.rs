@@ -33,6 +33,28 @@ pub struct ImageSet {
     pub rig: Option<Rig>,
     /// Image size [width, height].
     pub size: [u32; 2],
+    /// Images that could not be used (unreadable, or another size than the first): (name,
+    /// reason). Each keeps its place in `names` with an empty image, so left and right sets
+    /// still pair by position; detection reports them as rejected.
+    pub unreadable: Vec<(String, String)>,
+}
+
+impl ImageSet {
+    /// Why image `name` could not be used, if it could not.
+    pub fn unreadable_reason(&self, name: &str) -> Option<&str> {
+        self.unreadable
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, r)| r.as_str())
+    }
+
+    /// Keeps `name` in its place without an image, for `reason`.
+    fn skip(&mut self, name: String, reason: String) {
+        tracing::warn!("{}: {name} skipped: {reason}", self.dir.display());
+        self.names.push(name.clone());
+        self.images.push(GreyImage::new(0, 0, Vec::new()));
+        self.unreadable.push((name, reason));
+    }
 }
 
 const EXTS: [&str; 5] = ["png", "jpg", "jpeg", "bmp", "tif"];
@@ -46,6 +68,7 @@ pub fn load_image_set(dir: &Path) -> Result<ImageSet, CalibError> {
         target: None,
         rig: None,
         size: [0, 0],
+        unreadable: Vec::new(),
     };
     if dir.join("manifest.json").exists() {
         let cap = Capture::open(dir).map_err(|e| CalibError::NoUsableImages {
@@ -57,10 +80,13 @@ pub fn load_image_set(dir: &Path) -> Result<ImageSet, CalibError> {
         }
         set.rig = cap.manifest.rig.clone();
         for rec in &cap.manifest.frames {
-            let img = cap.read_frame(rec).map_err(|e| CalibError::Image {
-                path: cap.frame_path(rec),
-                message: e.to_string(),
-            })?;
+            let img = match cap.read_frame(rec) {
+                Ok(img) => img,
+                Err(e) => {
+                    set.skip(rec.file.clone(), e.to_string());
+                    continue;
+                }
+            };
             let (w, h) = (img.width() as usize, img.height() as usize);
             let scale = if img.is_16bit() { 255.0 / 65535.0 } else { 1.0 };
             set.images.push(GreyImage::new(
@@ -85,32 +111,52 @@ pub fn load_image_set(dir: &Path) -> Result<ImageSet, CalibError> {
             .collect();
         files.sort();
         for f in files {
-            set.images.push(GreyImage::load(&f)?);
-            set.names.push(
-                f.file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-            );
+            let name = f
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            match GreyImage::load(&f) {
+                Ok(img) => {
+                    set.images.push(img);
+                    set.names.push(name);
+                }
+                // One bad image does not end the session: it is skipped, named and counted.
+                Err(e) => set.skip(name, e.to_string()),
+            }
         }
     }
-    let Some(first) = set.images.first() else {
+    let Some(first) = set.images.iter().find(|i| i.width > 0) else {
+        let detail = match set.unreadable.first() {
+            Some((n, r)) => format!(
+                "none of {} images could be read (first: {n}: {r})",
+                set.unreadable.len()
+            ),
+            None => {
+                "no image files (.png, .jpg, .jpeg, .bmp, .tif) and no capture manifest.json".into()
+            }
+        };
         return Err(CalibError::NoUsableImages {
             dir: dir.to_path_buf(),
-            detail: "no image files (.png, .jpg, .jpeg, .bmp, .tif) and no capture manifest.json"
-                .into(),
+            detail,
         });
     };
     set.size = [first.width as u32, first.height as u32];
-    for (n, i) in set.names.iter().zip(&set.images) {
-        if [i.width as u32, i.height as u32] != set.size {
-            return Err(CalibError::Image {
-                path: dir.join(n),
-                message: format!(
+    let mut other_size = Vec::new();
+    for (k, i) in set.images.iter().enumerate() {
+        if i.width > 0 && [i.width as u32, i.height as u32] != set.size {
+            other_size.push((
+                k,
+                format!(
                     "size {}x{} differs from the first image's {}x{}",
                     i.width, i.height, set.size[0], set.size[1]
                 ),
-            });
+            ));
         }
+    }
+    for (k, reason) in other_size {
+        tracing::warn!("{}: {} skipped: {reason}", dir.display(), set.names[k]);
+        set.images[k] = GreyImage::new(0, 0, Vec::new());
+        set.unreadable.push((set.names[k].clone(), reason));
     }
     Ok(set)
 }
@@ -153,6 +199,10 @@ pub fn detect_views(
     let mut views = Vec::new();
     let mut rejected = Vec::new();
     for (n, img) in set.names.iter().zip(&set.images) {
+        if let Some(why) = set.unreadable_reason(n) {
+            rejected.push((n.clone(), why.to_string()));
+            continue;
+        }
         match detect_target(img, target, columns) {
             Ok(p) => views.push(View {
                 name: n.clone(),
