@@ -917,19 +917,9 @@ fn capture_session(
         }
         if writer.is_none() {
             let manifest = Manifest {
-                format_version: crate::capture::CAPTURE_FORMAT_VERSION,
-                source: "calib-capture".into(),
-                created: crate::base::now_iso8601(),
                 rig: rig.cloned(),
-                camera: info.clone(),
-                thread: None,
                 target: Some(target.to_toml()),
-                frames: Vec::new(),
-                frames_written: 0,
-                frames_failed: 0,
-                dropped_writer: 0,
-                first_error: None,
-                complete: false,
+                ..Manifest::new("calib-capture", info.clone())
             };
             writer = Some(CaptureWriter::create(&r.out, manifest)?);
         }

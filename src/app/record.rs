@@ -5,7 +5,7 @@ use crate::acquire::{AcqEvent, AcquireConfig, FramePath, StatsReport};
 use crate::app::laser::{EmulatorWiring, LaserSession, LaserSessionError, EMULATOR_PORT};
 use crate::app::output::OUTPUT_FORMAT_VERSION;
 use crate::app::rig::{enable_fake, FrameAccounting};
-use crate::base::{now_iso8601, LaserState};
+use crate::base::LaserState;
 use crate::capture::{
     check_new_dir, BackgroundWriter, CameraInfo, CaptureError, CaptureWriter, FrameRecord, Manifest,
 };
@@ -182,12 +182,9 @@ pub fn record_frames(
     stop: &AtomicBool,
     on_event: &mut dyn FnMut(RecordEvent),
 ) -> Result<RecordSummary, RecordError> {
-    let manifest = Manifest {
-        format_version: crate::capture::CAPTURE_FORMAT_VERSION,
-        source: "record".into(),
-        created: now_iso8601(),
-        rig: None,
-        camera: CameraInfo {
+    let manifest = Manifest::new(
+        "record",
+        CameraInfo {
             id: opts.camera.clone(),
             width_px: settings.width_px,
             height_px: settings.height_px,
@@ -195,15 +192,7 @@ pub fn record_frames(
             exposure_us: settings.exposure_us,
             gain_db: settings.gain_db,
         },
-        thread: None,
-        target: None,
-        frames: Vec::new(),
-        frames_written: 0,
-        frames_failed: 0,
-        dropped_writer: 0,
-        first_error: None,
-        complete: false,
-    };
+    );
     let writer = CaptureWriter::create(&opts.out, manifest)?;
     let frame_bytes = settings.width_px as usize
         * settings.height_px as usize

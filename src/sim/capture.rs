@@ -66,19 +66,16 @@ pub fn write_capture(
     mut progress: impl FnMut(u64),
 ) -> Result<Manifest, CaptureError> {
     let rig = sim.rig();
+    let camera = CameraInfo {
+        id: "sim".into(),
+        width_px: rig.camera.width_px,
+        height_px: rig.camera.height_px,
+        bit_depth: rig.camera.bit_depth,
+        exposure_us: sim.options().exposure_us,
+        gain_db: 0.0,
+    };
     let manifest = Manifest {
-        format_version: crate::capture::CAPTURE_FORMAT_VERSION,
-        source: "simulate".into(),
-        created: crate::base::now_iso8601(),
         rig: Some(rig.clone()),
-        camera: CameraInfo {
-            id: "sim".into(),
-            width_px: rig.camera.width_px,
-            height_px: rig.camera.height_px,
-            bit_depth: rig.camera.bit_depth,
-            exposure_us: sim.options().exposure_us,
-            gain_db: 0.0,
-        },
         thread: match sim.ring() {
             Some(_) => None,
             None => Some(sim.thread().spec.form.name().to_string()),
@@ -90,12 +87,7 @@ pub fn write_capture(
             }
             .to_target_toml()
         }),
-        frames: Vec::new(),
-        frames_written: 0,
-        frames_failed: 0,
-        dropped_writer: 0,
-        first_error: None,
-        complete: false,
+        ..Manifest::new("simulate", camera)
     };
     let mut writer = CaptureWriter::create(dir, manifest)?;
     writer.write_json("calib.json", &crate::optics::true_calibration(rig))?;

@@ -331,19 +331,9 @@ pub fn render_target_capture(
     let probe = Probe::new(rig);
     let field = RayField::new(&probe);
     let manifest = Manifest {
-        format_version: crate::capture::CAPTURE_FORMAT_VERSION,
-        source: "simulate".into(),
-        created: crate::base::now_iso8601(),
         rig: Some(rig.clone()),
-        camera: sim_camera_info(&probe),
-        thread: None,
         target: Some(target.to_toml()),
-        frames: Vec::new(),
-        frames_written: 0,
-        frames_failed: 0,
-        dropped_writer: 0,
-        first_error: None,
-        complete: false,
+        ..Manifest::new("simulate", sim_camera_info(&probe))
     };
     let mut w = CaptureWriter::create(out, manifest)?;
     for (k, pose) in poses.iter().enumerate() {
