@@ -239,6 +239,7 @@ fn a_frames_directory_that_cannot_be_written_counts_every_frame_failed() {
             exposure_us: 1.0,
             laser: LaserState::On,
             probe_rotation_deg: None,
+            stage: None,
         };
         assert!(w
             .add_frame(&FrameImage::Mono8(image::GrayImage::new(8, 8)), rec)

@@ -934,6 +934,7 @@ fn capture_session(
                     exposure_us: info.exposure_us,
                     laser: laser_state,
                     probe_rotation_deg: None,
+                    stage: None,
                 },
             )?;
         }

@@ -214,6 +214,7 @@ pub fn record_frames(
             exposure_us: m.exposure_us,
             laser: m.laser,
             probe_rotation_deg: m.probe_rotation_deg,
+            stage: None,
         };
         feeder.push(f.to_frame_image(), rec);
     };

@@ -8,6 +8,7 @@
 //! pinning and SCHED_FIFO).
 
 pub mod calibration;
+pub mod connection;
 pub mod frame;
 pub mod fs;
 pub mod geom;
@@ -15,6 +16,7 @@ pub mod lens;
 pub mod lm;
 pub mod par;
 pub mod rig;
+pub mod stage;
 pub mod stats;
 
 pub use calibration::{

@@ -8,6 +8,7 @@
 //! log after its PNG is synced, so a capture killed mid-session reads up to its last line.
 
 use crate::base::rig::Rig;
+use crate::base::stage::StagePosition;
 use crate::base::{write_atomic, FrameImage, LaserState};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -125,6 +126,9 @@ pub struct FrameRecord {
     /// Probe rotation about its axis at this frame, degrees (simulated or from an encoder).
     #[serde(default)]
     pub probe_rotation_deg: Option<f64>,
+    /// Axial stage position of a scan frame (commanded and reported); None outside scans.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage: Option<StagePosition>,
 }
 
 /// `manifest.json` of a capture directory.

@@ -30,6 +30,7 @@ fn record(seq: u64) -> FrameRecord {
         exposure_us: 100.0,
         laser: LaserState::On,
         probe_rotation_deg: None,
+        stage: None,
     }
 }
 
@@ -318,6 +319,7 @@ fn truth_is_streamed_and_read_back_up_to_its_last_complete_frame() {
         pitch_mm: 3.175,
         thread_height_mm: 1.81,
         taper_mm_per_m: 62.5,
+        connection: None,
     };
     let mut log = w.create_log(TRUTH_LOG).expect("truth log");
     log.append(&header).expect("header");
@@ -330,6 +332,7 @@ fn truth_is_streamed_and_read_back_up_to_its_last_complete_frame() {
                 points_mm: vec![[1.0, 2.0, seq as f64]],
             }],
             centrelines: vec![],
+            carriage: None,
         };
         log.append(&ft).expect("frame truth");
     }

@@ -4,6 +4,8 @@
 
 use super::log::parse_lines;
 use super::CaptureError;
+use crate::base::connection::ConnectionFigures;
+use crate::base::stage::CarriagePose;
 use crate::base::View;
 use serde::{Deserialize, Serialize};
 use std::io::BufRead;
@@ -20,6 +22,9 @@ pub struct TruthHeader {
     pub thread_height_mm: f64,
     /// True taper on diameter as rendered, mm/m.
     pub taper_mm_per_m: f64,
+    /// The whole connection's figures, for a scan of its threaded length.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub connection: Option<ConnectionFigures>,
 }
 
 impl Truth {
@@ -30,6 +35,7 @@ impl Truth {
             pitch_mm: self.pitch_mm,
             thread_height_mm: self.thread_height_mm,
             taper_mm_per_m: self.taper_mm_per_m,
+            connection: self.connection.clone(),
         }
     }
 }
@@ -75,6 +81,7 @@ pub(super) fn read_truth(path: &Path) -> Result<Truth, CaptureError> {
         pitch_mm: h.pitch_mm,
         thread_height_mm: h.thread_height_mm,
         taper_mm_per_m: h.taper_mm_per_m,
+        connection: h.connection,
         frames,
     })
 }
@@ -90,6 +97,9 @@ pub struct Truth {
     pub thread_height_mm: f64,
     /// True taper on diameter as rendered, mm/m.
     pub taper_mm_per_m: f64,
+    /// The whole connection's figures, for a scan of its threaded length.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub connection: Option<ConnectionFigures>,
     /// Per-frame truth, in manifest order.
     pub frames: Vec<FrameTruth>,
 }
@@ -103,6 +113,9 @@ pub struct FrameTruth {
     pub sections: Vec<SectionTruth>,
     /// True image-plane centrelines of every laser profile.
     pub centrelines: Vec<CentrelineTruth>,
+    /// True pose of the stage carriage, for a scan frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub carriage: Option<CarriagePose>,
 }
 
 /// True 3D profile lit on the wall through one prism face.

@@ -104,6 +104,7 @@ pub fn write_capture(
             exposure_us: sim.options().exposure_us,
             laser: if on { LaserState::On } else { LaserState::Off },
             probe_rotation_deg: Some(sim.pose(seq).rotation_deg),
+            stage: None,
         };
         writer.add_frame(&img, record)?;
         truth.append(&frame_truth)?;

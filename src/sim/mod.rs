@@ -7,6 +7,7 @@ pub mod camera;
 pub mod capture;
 pub mod render;
 pub mod sensor;
+pub mod stage;
 pub mod surface;
 pub mod target;
 

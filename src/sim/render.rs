@@ -266,6 +266,7 @@ impl Simulator {
                 pitch_mm: 0.0,
                 thread_height_mm: 0.0,
                 taper_mm_per_m: 0.0,
+                connection: None,
                 frames,
             };
         }
@@ -274,6 +275,7 @@ impl Simulator {
             pitch_mm: self.thread.pitch_mm(),
             thread_height_mm: self.thread.thread_height_mm(),
             taper_mm_per_m: self.thread.taper_mm_per_m(),
+            connection: None,
             frames,
         }
     }
@@ -490,6 +492,7 @@ impl Simulator {
                 })
                 .collect(),
             centrelines,
+            carriage: None,
         };
         (img, truth)
     }

@@ -348,6 +348,7 @@ pub fn render_target_capture(
                 exposure_us: 1000.0,
                 laser: LaserState::Off,
                 probe_rotation_deg: None,
+                stage: None,
             },
         )?;
     }

@@ -74,6 +74,7 @@ pub fn write_images(
                 exposure_us,
                 laser: laser(i),
                 probe_rotation_deg: None,
+                stage: None,
             },
         )
         .unwrap_or_else(|e| panic!("writing frame {i} to {}: {e}", out.display()));

@@ -221,6 +221,7 @@ pub fn capture_seed() -> CaptureSeed {
             exposure_us: 500.0,
             laser: threadgauge::base::LaserState::On,
             probe_rotation_deg: Some(1.5),
+            stage: None,
         };
         w.add_frame(&img, rec).expect("frame");
     }
@@ -236,6 +237,7 @@ pub fn capture_seed() -> CaptureSeed {
                 pitch_mm: 2.54,
                 thread_height_mm: 1.412,
                 taper_mm_per_m: 62.5,
+                connection: None,
             })
             .unwrap_or_default()
         ),
