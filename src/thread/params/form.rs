@@ -123,6 +123,8 @@ pub struct ThreadNominal {
     pub taper_mm_per_m: f64,
     /// Tolerance of the lead error per inch, mm.
     pub lead_per_inch_tol_mm: Tolerance,
+    /// Tolerance of the cumulative lead error over the full-crest length, mm.
+    pub lead_cumulative_tol_mm: Tolerance,
     /// Tolerance of the taper around nominal, mm/m.
     pub taper_tol_mm_per_m: Tolerance,
     /// Tolerance of the thread height around nominal, mm.
@@ -173,6 +175,10 @@ impl ThreadNominal {
                 minus: -t.lead_per_in_mm,
                 plus: t.lead_per_in_mm,
             },
+            lead_cumulative_tol_mm: Tolerance {
+                minus: -t.lead_cumulative_mm,
+                plus: t.lead_cumulative_mm,
+            },
             taper_tol_mm_per_m: Tolerance {
                 minus: -t.taper_minus_mm_per_m,
                 plus: t.taper_plus_mm_per_m,
@@ -204,6 +210,10 @@ impl ThreadNominal {
             lead_per_inch_tol_mm: Tolerance {
                 minus: -0.003 * inch,
                 plus: 0.003 * inch,
+            },
+            lead_cumulative_tol_mm: Tolerance {
+                minus: -0.006 * inch,
+                plus: 0.006 * inch,
             },
             taper_tol_mm_per_m: Tolerance {
                 minus: -2.6,

@@ -79,12 +79,15 @@ pub fn fit_section(
     let half = 0.5 * (al_a + al_b);
     for (f, k) in [(&mut fa, ka), (&mut fb, kb)] {
         f.pitch_mm *= k;
-        for z in f.tooth_z_mm.iter_mut() {
+        for z in f.tooth_z_mm.iter_mut().chain(f.deviation_z_mm.iter_mut()) {
             *z *= k;
         }
         // Envelopes measured perpendicular to the meridian rather than to the probe axis.
         let scale = f.slope.atan().cos() / (f.slope.atan() - tau).cos();
         f.thread_height_mm *= scale;
+        for h in f.tooth_height_mm.iter_mut() {
+            *h *= scale;
+        }
     }
     fa.slope = half.tan();
     fb.slope = half.tan();

@@ -151,6 +151,18 @@ pub struct WallFit {
     /// Axial positions of the individual teeth found (crest apexes), mm, ascending (at most
     /// [`MAX_WALL_TEETH`]).
     pub tooth_z_mm: WallTeeth,
+    /// Thread height of each tooth of `tooth_z_mm` (its root zone's mean residual less its crest
+    /// zone's, added to the fitted height), mm; NaN where a zone has too few points.
+    pub tooth_height_mm: WallTeeth,
+    /// Mean residual of each tooth's crest zone (of `tooth_z_mm`), mm: positive where the crest
+    /// lies farther from the axis than the fitted form (a truncated or vanishing crest).
+    pub tooth_crest_offset_mm: WallTeeth,
+    /// Axial position of the worst eighth of every tooth period with points (kept or not),
+    /// mm, ascending.
+    pub deviation_z_mm: WallTeeth,
+    /// Largest departure of each tooth of `deviation_z_mm` from the fitted form (signed mean
+    /// residual of the worst eighth of its period; negative = wall nearer the axis), mm.
+    pub deviation_mm: WallTeeth,
     /// RMS residual of the fit, micrometres.
     pub rms_um: f64,
     /// Points used after outlier rejection.
@@ -532,9 +544,12 @@ pub fn fit_wall(
     }
 
     // Per-tooth positions: shift of each tooth's form alone along z.
-    let tooth_z = tooth_positions(&shape, pts, keep, &th, z_ref);
-
     let (crest_l, root_l) = shape.levels(form, &th);
+    let teeth = tooth_positions(&shape, pts, keep, &th, z_ref, (crest_l, root_l));
+    let mut tooth_height = teeth.height_offset_mm;
+    for h in tooth_height.iter_mut() {
+        *h += root_l - crest_l;
+    }
     let crest_env = th[P_CENTRE] + crest_l;
     let root_env = th[P_CENTRE] + root_l;
     // d(height)/d(p, q4, q5) for its standard uncertainty.
@@ -571,7 +586,11 @@ pub fn fit_wall(
         thread_height_mm: root_env - crest_env,
         crest_envelope_mm: crest_env,
         root_envelope_mm: root_env,
-        tooth_z_mm: tooth_z,
+        tooth_z_mm: teeth.z_mm,
+        tooth_height_mm: tooth_height,
+        tooth_crest_offset_mm: teeth.crest_offset_mm,
+        deviation_z_mm: teeth.deviation_z_mm,
+        deviation_mm: teeth.deviation_mm,
         rms_um: rms * 1e3,
         points_used: used,
         length_mm: length,
@@ -690,7 +709,8 @@ fn tooth_positions(
     keep: &[bool],
     th: &Params,
     z_ref: f64,
-) -> WallTeeth {
+    levels: (f64, f64),
+) -> ToothScan {
     let p = th[P_PITCH];
     // Group points by tooth index (a tooth = one period centred on its crest apex).
     let idx = |z: f64| ((z - th[P_PHASE]) / p).round() as i64;
@@ -700,10 +720,40 @@ fn tooth_positions(
         lo = lo.min(i);
         hi = hi.max(i);
     }
-    let mut out = WallTeeth::default();
+    let mut out = ToothScan::default();
     if lo > hi {
         return out;
     }
+    // Every tooth with points, kept or not (a dent's points are outliers of the form fit):
+    // its largest departure from the form, as the mean residual of an eighth of the period.
+    let (mut all_lo, mut all_hi) = (i64::MAX, i64::MIN);
+    for q in pts {
+        let i = idx(q[0]);
+        all_lo = all_lo.min(i);
+        all_hi = all_hi.max(i);
+    }
+    for t in all_lo..=all_hi {
+        let centre = th[P_PHASE] + t as f64 * p;
+        let (mut sum, mut cnt) = ([0.0f64; DEVIATION_BINS], [0usize; DEVIATION_BINS]);
+        for q in pts.iter().filter(|q| idx(q[0]) == t) {
+            let x = (q[0] - centre) / p + 0.5;
+            let b = ((x * DEVIATION_BINS as f64) as usize).min(DEVIATION_BINS - 1);
+            sum[b] += residual(shape, th, q);
+            cnt[b] += 1;
+        }
+        let dev = (0..DEVIATION_BINS)
+            .filter(|&b| cnt[b] >= 3)
+            .map(|b| (b, sum[b] / cnt[b] as f64))
+            .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()));
+        if let Some((b, d)) = dev {
+            let z_bin = centre + p * ((b as f64 + 0.5) / DEVIATION_BINS as f64 - 0.5);
+            if out.deviation_z_mm.push(z_ref + z_bin) {
+                out.deviation_mm.push(d);
+            }
+        }
+    }
+    let (crest_l, root_l) = levels;
+    let band = 0.1 * (root_l - crest_l).abs();
     for t in lo..=hi {
         let centre = th[P_PHASE] + t as f64 * p;
         // Coverage: need points on both flanks across most of the period.
@@ -745,7 +795,47 @@ fn tooth_positions(
                 break;
             }
         }
-        out.push(z_ref + centre + delta);
+        // The tooth's own height: the fitted height plus the mean residuals of its root zone
+        // less those of its crest zone (points within a tenth of the height of each level).
+        let (mut rc, mut nc, mut rr, mut nr) = (0.0, 0usize, 0.0, 0usize);
+        for (q, _) in pts.iter().zip(keep).filter(|(_, &k)| k) {
+            if idx(q[0]) != t {
+                continue;
+            }
+            let zeta = q[0] - th[P_PHASE] - delta;
+            let v = shape.value(zeta, p, th[P_FORM_A], th[P_FORM_B]);
+            let e = q[1] - (th[P_CENTRE] + th[P_SLOPE] * q[0] + v);
+            if (v - crest_l).abs() < band {
+                rc += e;
+                nc += 1;
+            } else if (root_l - v).abs() < band {
+                rr += e;
+                nr += 1;
+            }
+        }
+        let crest = if nc >= 3 { rc / nc as f64 } else { f64::NAN };
+        let dh = if nr >= 3 {
+            rr / nr as f64 - crest
+        } else {
+            f64::NAN
+        };
+        if out.z_mm.push(z_ref + centre + delta) {
+            out.height_offset_mm.push(dh);
+            out.crest_offset_mm.push(crest);
+        }
     }
     out
+}
+
+/// Bins of a tooth's period over which [`WallFit::deviation_mm`] averages residuals.
+const DEVIATION_BINS: usize = 8;
+
+/// Per-tooth results of [`tooth_positions`].
+#[derive(Default)]
+struct ToothScan {
+    z_mm: WallTeeth,
+    height_offset_mm: WallTeeth,
+    crest_offset_mm: WallTeeth,
+    deviation_z_mm: WallTeeth,
+    deviation_mm: WallTeeth,
 }
