@@ -17,5 +17,6 @@ pub mod record;
 pub mod replay;
 pub mod rig;
 pub mod ring;
+pub mod scan;
 pub mod shutdown;
 pub mod simulate;

@@ -4,6 +4,7 @@
 use crate::app::error::AppError;
 use crate::app::measure::{thread_nominal, FrameReport, Margins};
 use crate::app::output::{format_version, Elements};
+use crate::app::scan::{compare, ConnectionReport, ScanCollector};
 use crate::base::{Calibration, LaserState};
 use crate::capture::Capture;
 use crate::thread::params::{combine_frames, lead_error_per_inch};
@@ -27,6 +28,10 @@ pub struct ReplayOptions {
     pub truth: bool,
     /// Do not subtract laser-off frames from the laser-on frames after them.
     pub no_background: bool,
+    /// A scan capture: write the stitched surface here (PLY).
+    pub ply: Option<PathBuf>,
+    /// Overwrite an existing PLY file.
+    pub force: bool,
 }
 
 /// A laser-off frame of a replay.
@@ -138,6 +143,9 @@ pub struct ReplaySummary {
     /// With `--truth`: the true values.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Elements>,
+    /// A scan capture: the whole connection, stitched (its verdict is the summary's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub connection: Option<ConnectionReport>,
 }
 
 /// The last JSON line of `replay --json`.
@@ -214,21 +222,43 @@ pub fn replay(
         .or_else(|| cap.manifest.thread.clone())
         .unwrap_or_else(|| "api-10rd".into());
     let nominal = thread_nominal(&thread)?;
-    let truth: Option<Elements> = if opts.truth {
-        let t = cap.read_truth_header()?.ok_or_else(|| {
+    let truth_header = if opts.truth {
+        Some(cap.read_truth_header()?.ok_or_else(|| {
             AppError::Invalid(format!(
                 "--truth: capture {} has no truth.jsonl (or truth.json)",
                 dir.display()
             ))
-        })?;
-        Some(Elements {
-            pitch_mm: t.pitch_mm,
-            thread_height_mm: t.thread_height_mm,
-            taper_mm_per_m: t.taper_mm_per_m,
-        })
+        })?)
     } else {
         None
     };
+    let truth: Option<Elements> = truth_header.as_ref().map(|t| Elements {
+        pitch_mm: t.pitch_mm,
+        thread_height_mm: t.thread_height_mm,
+        taper_mm_per_m: t.taper_mm_per_m,
+    });
+    let scan = cap.manifest.scan.clone();
+    let is_scan = scan.is_some() || cap.manifest.frames.iter().any(|r| r.stage.is_some());
+    if let Some(ply) = &opts.ply {
+        if !is_scan {
+            return Err(AppError::Invalid(format!(
+                "--ply: capture {} is not a scan (no frame has a stage position)",
+                dir.display()
+            )));
+        }
+        if ply.exists() && !opts.force {
+            return Err(AppError::exists("PLY file", ply));
+        }
+    }
+    let mut collector = is_scan.then(|| {
+        ScanCollector::new(
+            scan.as_ref()
+                .and_then(|s| s.probe_origin_at_home_mm)
+                .unwrap_or(0.0),
+            scan.as_ref().map(|s| s.positions_mm.len() as u32),
+            opts.ply.is_some(),
+        )
+    });
     let mut pipe = Pipeline::new(&calib, &rig, &nominal, PipelineOptions::default())?;
     let n = cap.manifest.frames.len();
     let mut frames = Vec::with_capacity(n);
@@ -287,6 +317,9 @@ pub fn replay(
                         failed(rec.seq, &e)
                     }
                     Ok(res) => {
+                        if let (Some(c), Some(st)) = (collector.as_mut(), rec.stage.as_ref()) {
+                            c.add(rec.seq, st, rec.probe_rotation_deg, &res, &pipe);
+                        }
                         totals.push(res.timing.total);
                         let mut r = FrameReport::new(rec.seq, &res, decode_us);
                         r.background_frame = background;
@@ -303,7 +336,21 @@ pub fn replay(
         frames.push(line);
     }
     let combined = combine_frames(&results, &nominal);
-    let summary = match &combined {
+    let connection = match &collector {
+        Some(c) => {
+            let result = c.finish(&nominal)?;
+            if let Some(ply) = &opts.ply {
+                c.write_ply(ply, &result)?;
+            }
+            let error = truth_header
+                .as_ref()
+                .and_then(|t| t.connection.as_ref())
+                .map(|t| compare(&result.figures, t, nominal.form.pitch_mm));
+            Some(ConnectionReport { result, error })
+        }
+        None => None,
+    };
+    let mut summary = match &combined {
         Some(s) => {
             let value = Elements {
                 pitch_mm: s.pitch.value,
@@ -348,6 +395,7 @@ pub fn replay(
                 }),
                 error: truth.map(|tr| value.minus(&tr)),
                 truth,
+                connection: None,
             }
         }
         None => ReplaySummary {
@@ -358,8 +406,18 @@ pub fn replay(
             combined: None,
             error: None,
             truth: None,
+            connection: None,
         },
     };
+    if let Some(c) = connection {
+        summary.verdict = if c.result.verdict.pass {
+            "pass"
+        } else {
+            "fail"
+        }
+        .into();
+        summary.connection = Some(c);
+    }
     Ok(ReplayReport {
         format_version: format_version(),
         capture: dir.display().to_string(),

@@ -131,6 +131,24 @@ pub struct FrameRecord {
     pub stage: Option<StagePosition>,
 }
 
+/// What an axial scan capture scanned.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScanInfo {
+    /// The stage id (`sim`, `tgc:/dev/ttyACM0`, `grbl:/dev/ttyUSB0`).
+    pub stage: String,
+    /// Commanded stage positions in scan order, mm of travel.
+    pub positions_mm: Vec<f64>,
+    /// Frames taken at each position.
+    pub frames_per_position: u32,
+    /// Pipe z (mm from the box face) of the probe frame's origin with the stage at travel 0,
+    /// where known (the twin knows it; a rig learns it from its setting of the box face).
+    #[serde(default)]
+    pub probe_origin_at_home_mm: Option<f64>,
+    /// Why the scan ended before its last position, where it did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped: Option<String>,
+}
+
 /// `manifest.json` of a capture directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
@@ -151,6 +169,9 @@ pub struct Manifest {
     /// Calibration target imaged (target TOML text), for calibration captures.
     #[serde(default)]
     pub target: Option<String>,
+    /// What a scan capture scanned (stage, positions, where the probe sits at home).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scan: Option<ScanInfo>,
     /// Frames, in acquisition order: on disk only in version 1 (version 2 keeps them in
     /// `frames.jsonl`); [`Capture::open`] fills it from either.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -183,6 +204,7 @@ impl Manifest {
             camera,
             thread: None,
             target: None,
+            scan: None,
             frames: Vec::new(),
             frames_written: 0,
             frames_failed: 0,

@@ -83,6 +83,12 @@ pub struct ReplayArgs {
     /// Do not subtract the capture's laser-off frames from the laser-on frames after them.
     #[arg(long)]
     pub no_background: bool,
+    /// A scan capture: write the stitched surface (pipe frame) as a PLY point cloud.
+    #[arg(long, value_parser = args::non_empty_path)]
+    pub ply: Option<PathBuf>,
+    /// Overwrite an existing PLY file.
+    #[arg(long, requires = "ply")]
+    pub force: bool,
 }
 
 /// Runs `measure`.
@@ -173,6 +179,8 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
         thread: args.thread.clone(),
         truth: args.truth,
         no_background: args.no_background,
+        ply: args.ply.clone(),
+        force: args.force,
     };
     let mut bar: Option<Progress> = None;
     let mut print_error: Option<anyhow::Error> = None;
@@ -234,6 +242,97 @@ fn print_summary(s: &ReplaySummary) -> std::io::Result<()> {
     print_margins(&c.margins)?;
     if let Some(e) = &s.error {
         outln!("  {}", error_text(e));
+    }
+    if let Some(c) = &s.connection {
+        print_connection(c)?;
+    }
+    Ok(())
+}
+
+/// Text of an element verdict: value, pass/fail and the smaller margin.
+fn verdict_text(v: &Option<crate::app::scan::ElementVerdict>, unit: &str) -> String {
+    match v {
+        Some(v) => format!(
+            "{:+.4} {unit} {} (margin {:.4})",
+            v.deviation,
+            if v.pass { "pass" } else { "FAIL" },
+            v.margin_low.min(v.margin_high)
+        ),
+        None => "not judged".into(),
+    }
+}
+
+/// Prints the connection of a scan capture.
+pub fn print_connection(c: &crate::app::scan::ConnectionReport) -> std::io::Result<()> {
+    let r = &c.result;
+    let f = &r.figures;
+    outln!(
+        "connection: {}{}; full-crest threads {:.1} mm from z {:.1} mm, {} teeth stitched from {} positions (registration RMS {:.1} um)",
+        if r.verdict.pass { "PASS" } else { "FAIL" },
+        if r.incomplete { " (incomplete)" } else { "" },
+        f.full_crest_length_mm,
+        f.full_crest_from_mm,
+        r.teeth.len(),
+        r.registration.positions.len(),
+        r.registration.rms_um
+    );
+    outln!(
+        "  lead over 1 in (worst): {}",
+        verdict_text(&r.verdict.lead_1in, "mm")
+    );
+    for w in &f.lead_1in {
+        outln!(
+            "    {:6.1}-{:6.1} mm: {:+.4} mm",
+            w.z_from_mm,
+            w.z_to_mm,
+            w.value
+        );
+    }
+    outln!(
+        "  cumulative lead: {}",
+        verdict_text(&r.verdict.lead_cumulative, "mm")
+    );
+    outln!(
+        "  taper {:.2} mm/m over the full-crest length: {}",
+        f.taper_mm_per_m,
+        verdict_text(&r.verdict.taper, "mm/m")
+    );
+    for w in &f.taper_1in {
+        outln!(
+            "    {:6.1}-{:6.1} mm: {:.2} mm/m",
+            w.z_from_mm,
+            w.z_to_mm,
+            w.value
+        );
+    }
+    outln!(
+        "  thread height (worst tooth): {}",
+        verdict_text(&r.verdict.height, "mm")
+    );
+    outln!("  ovality (largest): {:.4} mm", f.ovality_mm);
+    for a in &r.anomalies {
+        outln!(
+            "  anomaly at z {:.1} mm, azimuth {:.0} deg: {:+.3} mm",
+            a.z_mm,
+            a.azimuth_deg,
+            a.depth_mm
+        );
+    }
+    for n in &r.notes {
+        outln!("  note: {n}");
+    }
+    if let Some(e) = &c.error {
+        outln!(
+            "  error vs truth: lead 1 in max {:?} mm, cumulative {:?} mm, taper {:?} mm/m, taper 1 in max {:?} mm/m, height RMS {:?} mm, PD max {:?} mm, ovality {:+.4} mm, full-crest length {:+.2} mm",
+            e.lead_1in_max_abs_mm,
+            e.cumulative_lead_mm,
+            e.taper_mm_per_m,
+            e.taper_1in_max_abs_mm_per_m,
+            e.thread_height_rms_mm,
+            e.pitch_diameter_max_abs_mm,
+            e.ovality_mm,
+            e.full_crest_length_mm
+        );
     }
     Ok(())
 }

@@ -192,7 +192,7 @@ pub struct OvalityAt {
 }
 
 /// Verdicts of the connection's elements.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ConnectionVerdict {
     /// Worst lead error over any 1 in of full-crest threads (sliding), mm.
     pub lead_1in: Option<ElementVerdict>,
@@ -229,7 +229,7 @@ pub struct ConnectionUncertainty {
 }
 
 /// The result of a whole connection.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ConnectionResult {
     /// The figures, with the keys of a simulated capture's truth.
     #[serde(flatten)]

@@ -59,12 +59,18 @@ impl Triangulator {
 
 /// Writes 3D profiles as an ASCII PLY point cloud with a `face` property per vertex (mm).
 pub fn write_ply(path: &Path, profiles: &[(u8, &[[f64; 3]])]) -> std::io::Result<()> {
+    write_ply_points(path, "3D tooth profiles, probe frame, mm", profiles)
+}
+
+/// Writes point sets (tagged with their prism face) as an ASCII PLY, `what` in its comment.
+pub fn write_ply_points(
+    path: &Path,
+    what: &str,
+    profiles: &[(u8, &[[f64; 3]])],
+) -> std::io::Result<()> {
     let n: usize = profiles.iter().map(|(_, p)| p.len()).sum();
     let mut text = Vec::with_capacity(64 + n * 40);
-    writeln!(
-        text,
-        "ply\nformat ascii 1.0\ncomment threadgauge 3D tooth profiles, probe frame, mm"
-    )?;
+    writeln!(text, "ply\nformat ascii 1.0\ncomment threadgauge {what}")?;
     writeln!(text, "element vertex {n}\nproperty double x\nproperty double y\nproperty double z\nproperty uchar face\nend_header")?;
     for (face, pts) in profiles {
         for p in pts.iter() {

@@ -53,6 +53,7 @@ pub fn write_images(
         },
         thread: None,
         target: None,
+        scan: None,
         frames: vec![],
         frames_written: 0,
         frames_failed: 0,

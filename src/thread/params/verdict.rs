@@ -4,7 +4,7 @@ use super::form::{ThreadNominal, Tolerance};
 use super::section::lead_error_per_inch;
 
 /// Pass/fail of one element with the margin to each tolerance limit.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ElementVerdict {
     /// Measured deviation from nominal (for lead: the lead error per inch itself).
     pub deviation: f64,
@@ -31,7 +31,7 @@ impl ElementVerdict {
 }
 
 /// The verdict on the three elements.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Verdict {
     /// Lead error per inch against its tolerance, mm.
     pub lead: ElementVerdict,
