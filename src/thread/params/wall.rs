@@ -157,11 +157,12 @@ pub struct WallFit {
     /// Mean residual of each tooth's crest zone (of `tooth_z_mm`), mm: positive where the crest
     /// lies farther from the axis than the fitted form (a truncated or vanishing crest).
     pub tooth_crest_offset_mm: WallTeeth,
-    /// Axial position of the worst eighth of every tooth period with points (kept or not),
-    /// mm, ascending.
+    /// Axial position of the worst quarter of every tooth period the wall covers (kept points
+    /// or not), mm, ascending.
     pub deviation_z_mm: WallTeeth,
     /// Largest departure of each tooth of `deviation_z_mm` from the fitted form (signed mean
-    /// residual of the worst eighth of its period; negative = wall nearer the axis), mm.
+    /// residual of the worst two adjacent eighths of its period; negative = wall nearer the
+    /// axis), mm.
     pub deviation_mm: WallTeeth,
     /// RMS residual of the fit, micrometres.
     pub rms_um: f64,
@@ -724,8 +725,9 @@ fn tooth_positions(
     if lo > hi {
         return out;
     }
-    // Every tooth with points, kept or not (a dent's points are outliers of the form fit):
-    // its largest departure from the form, as the mean residual of an eighth of the period.
+    // Every tooth whose period the wall covers (kept points or not: a dent's points are
+    // outliers of the form fit): its largest departure from the form, as the mean residual of
+    // the worst two adjacent eighths of the period (one stray point cannot make it).
     let (mut all_lo, mut all_hi) = (i64::MAX, i64::MIN);
     for q in pts {
         let i = idx(q[0]);
@@ -741,12 +743,14 @@ fn tooth_positions(
             sum[b] += residual(shape, th, q);
             cnt[b] += 1;
         }
-        let dev = (0..DEVIATION_BINS)
-            .filter(|&b| cnt[b] >= 3)
-            .map(|b| (b, sum[b] / cnt[b] as f64))
+        if cnt.iter().any(|&c| c < 3) {
+            continue; // the wall's end: the period is not covered
+        }
+        let dev = (0..DEVIATION_BINS - 1)
+            .map(|b| (b, (sum[b] + sum[b + 1]) / (cnt[b] + cnt[b + 1]) as f64))
             .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()));
         if let Some((b, d)) = dev {
-            let z_bin = centre + p * ((b as f64 + 0.5) / DEVIATION_BINS as f64 - 0.5);
+            let z_bin = centre + p * ((b as f64 + 1.0) / DEVIATION_BINS as f64 - 0.5);
             if out.deviation_z_mm.push(z_ref + z_bin) {
                 out.deviation_mm.push(d);
             }
