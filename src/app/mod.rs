@@ -18,5 +18,6 @@ pub mod replay;
 pub mod rig;
 pub mod ring;
 pub mod scan;
+pub mod scan_live;
 pub mod shutdown;
 pub mod simulate;

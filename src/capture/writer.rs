@@ -341,6 +341,14 @@ impl CaptureWriter {
         JsonLog::create(&self.dir.join(name))
     }
 
+    /// Records why a scan ended early, for the final manifest (no-op for a capture that is
+    /// not a scan).
+    pub fn set_scan_stopped(&mut self, why: &str) {
+        if let Some(s) = self.manifest.scan.as_mut() {
+            s.stopped = Some(why.to_string());
+        }
+    }
+
     /// Syncs and logs the pending frames and writes the final manifest atomically (`complete: true`, final counts,
     /// the first error), into the space kept for it.
     pub fn finish(mut self) -> Result<Manifest, CaptureError> {

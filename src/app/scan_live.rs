@@ -1,0 +1,412 @@
+//! The live axial scan (`threadgauge scan`): the stage steps the probe along the box, at each
+//! position the laser is switched on and a few frames are taken, each frame is measured and
+//! written to a scan capture with its commanded and reported stage position, a line per
+//! position is reported as it is done, and the connection is stitched at the end.
+//!
+//! A stage fault, a limit switch or a stop request ends the scan: the laser goes off, the
+//! frames already recorded are kept (the capture is finished, with why it stopped), and what
+//! was measured is still stitched, marked incomplete.
+
+use crate::acquire::{AcquireConfig, FramePath};
+use crate::app::error::AppError;
+use crate::app::output::format_version;
+use crate::app::scan::{ConnectionReport, ScanCollector};
+use crate::base::rig::Rig;
+use crate::base::stage::StagePosition;
+use crate::base::{Calibration, FrameImage, LaserState};
+use crate::capture::{CameraInfo, CaptureWriter, FrameRecord, Manifest, ScanInfo};
+use crate::driver::camera::{Camera, Frame, FrameMeta, LaserLine};
+use crate::driver::laser::LaserController;
+use crate::driver::stage::Stage;
+use crate::thread::params::ThreadNominal;
+use crate::vision::pipeline::{Pipeline, PipelineOptions};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Most positions a scan may have.
+pub const MAX_SCAN_POSITIONS: usize = 10_000;
+
+/// The commanded positions of a scan from `from_mm` to `to_mm` (both included, the last one
+/// clamped to `to_mm`) in steps of `step_mm`.
+pub fn scan_positions(from_mm: f64, to_mm: f64, step_mm: f64) -> Result<Vec<f64>, AppError> {
+    if !(from_mm.is_finite() && to_mm.is_finite()) {
+        return Err(AppError::Invalid(format!(
+            "--from {from_mm} / --to {to_mm}: expected finite positions in mm"
+        )));
+    }
+    if !(step_mm.is_finite() && step_mm > 0.0) {
+        return Err(AppError::Invalid(format!(
+            "--step {step_mm}: expected a step above 0 mm"
+        )));
+    }
+    let span = (to_mm - from_mm).abs();
+    let n = (span / step_mm - 1e-9).ceil() as usize + 1;
+    if n > MAX_SCAN_POSITIONS {
+        return Err(AppError::Invalid(format!(
+            "--from {from_mm} --to {to_mm} --step {step_mm}: {n} positions, more than the \
+             {MAX_SCAN_POSITIONS} a scan may have"
+        )));
+    }
+    let dir = if to_mm >= from_mm { 1.0 } else { -1.0 };
+    Ok((0..n)
+        .map(|k| {
+            let z = from_mm + dir * step_mm * k as f64;
+            if dir > 0.0 {
+                z.min(to_mm)
+            } else {
+                z.max(to_mm)
+            }
+        })
+        .collect())
+}
+
+/// Options of a live scan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LiveScanOptions {
+    /// Stage id (for the manifest).
+    pub stage_id: String,
+    /// Camera id (for the manifest).
+    pub camera_id: String,
+    /// Commanded positions, in scan order, mm of travel.
+    pub positions_mm: Vec<f64>,
+    /// Frames taken at each position.
+    pub frames_per_position: u32,
+    /// Output capture directory (must not hold a capture).
+    pub out: PathBuf,
+    /// Pipe z of the probe frame's origin at stage travel 0, where known, mm.
+    pub probe_origin_at_home_mm: Option<f64>,
+    /// Longest a move may take.
+    pub move_timeout: Duration,
+    /// Longest a frame may take to arrive.
+    pub frame_timeout: Duration,
+    /// Write the stitched surface here.
+    pub ply: Option<PathBuf>,
+}
+
+/// One position of a live scan, reported when its frames are measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PositionLine {
+    /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
+    #[serde(default = "format_version")]
+    pub format_version: u32,
+    /// Position index.
+    pub position: u32,
+    /// Commanded travel, mm.
+    pub commanded_mm: f64,
+    /// Travel the stage reported after the move, mm.
+    pub reported_mm: Option<f64>,
+    /// Frames recorded here.
+    pub frames: u32,
+    /// Frames measured (at least one section).
+    pub measured: u32,
+    /// Teeth found over the frames (all faces).
+    pub teeth: usize,
+    /// Mean pitch of the measured frames, mm.
+    pub pitch_mm: Option<f64>,
+    /// Frame errors, in words.
+    pub errors: Vec<String>,
+}
+
+/// The result of a live scan (`scan --json`'s last line).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScanSummary {
+    /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
+    #[serde(default = "format_version")]
+    pub format_version: u32,
+    /// The capture written.
+    pub out: PathBuf,
+    /// Positions planned and done.
+    pub positions_planned: usize,
+    /// Positions whose frames were recorded.
+    pub positions_done: usize,
+    /// Frames recorded.
+    pub frames_recorded: u64,
+    /// Why the scan ended early, where it did (stage fault, limit, stop request).
+    pub stopped: Option<String>,
+    /// `pass`, `fail` or `no measurement`.
+    pub verdict: String,
+    /// The stitched connection (absent when nothing could be stitched).
+    pub connection: Option<ConnectionReport>,
+    /// Why nothing could be stitched, where so.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stitch_error: Option<String>,
+}
+
+/// What a live scan reports while it runs.
+#[derive(Debug, Clone)]
+pub enum ScanEvent {
+    /// The stage is moving to a position.
+    Moving {
+        /// Position index.
+        position: u32,
+        /// Target, mm.
+        target_mm: f64,
+    },
+    /// A position is done.
+    Position(PositionLine),
+}
+
+/// The devices a live scan drives.
+pub struct ScanDevices<'a> {
+    /// The stage.
+    pub stage: &'a mut dyn Stage,
+    /// The camera, configured.
+    pub camera: Box<dyn Camera>,
+    /// Its laser line (what the camera records as the laser state).
+    pub laser_line: LaserLine,
+    /// The laser controller, where one is used (on for each position's frames, off for moves).
+    pub laser: Option<Arc<LaserController>>,
+}
+
+/// Frames a position's acquisition handed over.
+type Grabbed = Arc<Mutex<Vec<(FrameImage, FrameMeta)>>>;
+
+/// Runs a live scan with `devices`, measuring with `rig`, `calib` and `nominal`.
+pub fn live_scan(
+    opts: &LiveScanOptions,
+    devices: ScanDevices<'_>,
+    rig: &Rig,
+    calib: &Calibration,
+    nominal: &ThreadNominal,
+    stop: &AtomicBool,
+    on_event: &mut dyn FnMut(&ScanEvent),
+) -> Result<ScanSummary, AppError> {
+    if opts.positions_mm.is_empty() {
+        return Err(AppError::Invalid("the scan has no position".into()));
+    }
+    if opts.frames_per_position == 0 {
+        return Err(AppError::Invalid(
+            "--frames-per-position must be at least 1".into(),
+        ));
+    }
+    let ScanDevices {
+        stage,
+        camera,
+        laser_line,
+        laser,
+    } = devices;
+    let settings = camera.settings();
+    let mut pipe = Pipeline::new(calib, rig, nominal, PipelineOptions::default())?;
+    let manifest = Manifest {
+        rig: Some(rig.clone()),
+        thread: Some(nominal.name.clone()),
+        scan: Some(ScanInfo {
+            stage: opts.stage_id.clone(),
+            positions_mm: opts.positions_mm.clone(),
+            frames_per_position: opts.frames_per_position,
+            probe_origin_at_home_mm: opts.probe_origin_at_home_mm,
+            stopped: None,
+        }),
+        ..Manifest::new(
+            "scan",
+            CameraInfo {
+                id: opts.camera_id.clone(),
+                width_px: settings.width_px,
+                height_px: settings.height_px,
+                bit_depth: settings.pixel_format.bit_depth(),
+                exposure_us: settings.exposure_us,
+                gain_db: settings.gain_db,
+            },
+        )
+    };
+    let mut writer = CaptureWriter::create(&opts.out, manifest)?;
+    writer.write_json("calib.json", calib)?;
+    let mut collector = ScanCollector::new(
+        opts.probe_origin_at_home_mm.unwrap_or(0.0),
+        Some(opts.positions_mm.len() as u32),
+        opts.ply.is_some(),
+    );
+    let t0 = Instant::now();
+    let mut camera = Some(camera);
+    let mut stopped: Option<String> = None;
+    let mut done = 0usize;
+    let mut frames_recorded = 0u64;
+    let laser_off = |why: &str, stopped: &mut Option<String>| {
+        laser_line.set(LaserState::Off);
+        if let Some(l) = &laser {
+            if let Err(e) = l.off() {
+                stopped.get_or_insert_with(|| format!("{why}; switching the laser off: {e}"));
+            }
+        }
+    };
+    for (k, &target) in opts.positions_mm.iter().enumerate() {
+        if stop.load(Ordering::Relaxed) {
+            stopped = Some(format!("stop requested before position {k}"));
+            break;
+        }
+        on_event(&ScanEvent::Moving {
+            position: k as u32,
+            target_mm: target,
+        });
+        laser_off("moving", &mut stopped);
+        let status = match stage.move_to(target, opts.move_timeout) {
+            Ok(s) => s,
+            Err(e) => {
+                let _ = stage.stop();
+                stopped = Some(format!("position {k} ({target:.3} mm): {e}"));
+                break;
+            }
+        };
+        let stage_pos = StagePosition {
+            index: k as u32,
+            commanded_mm: target,
+            reported_mm: status.position_mm,
+        };
+        // Frames at this position, laser on.
+        if let Some(l) = &laser {
+            if let Err(e) = l.on() {
+                stopped = Some(format!("position {k}: switching the laser on: {e}"));
+                break;
+            }
+        }
+        laser_line.set(LaserState::On);
+        let grabbed: Grabbed = Arc::new(Mutex::new(Vec::new()));
+        let sink = grabbed.clone();
+        let processor = move |f: &Frame| {
+            if let Ok(mut v) = sink.lock() {
+                v.push((f.to_frame_image(), *f.meta()));
+            }
+        };
+        let Some(cam) = camera.take() else {
+            stopped = Some(format!("position {k}: the camera was lost"));
+            break;
+        };
+        let path = match FramePath::start(
+            cam,
+            processor,
+            AcquireConfig {
+                max_frames: Some(u64::from(opts.frames_per_position)),
+                channel_capacity: 8,
+                frame_timeout: opts.frame_timeout,
+                ..AcquireConfig::default()
+            },
+            None,
+        ) {
+            Ok(p) => p,
+            Err(e) => {
+                stopped = Some(format!("position {k}: the camera did not start: {e}"));
+                break;
+            }
+        };
+        while !path.acquisition_finished() && !stop.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let (cam, _report) = if stop.load(Ordering::Relaxed) {
+            path.abort()
+        } else {
+            path.stop()
+        };
+        camera = cam;
+        laser_off("position done", &mut stopped);
+        let frames: Vec<(FrameImage, FrameMeta)> = match grabbed.lock() {
+            Ok(mut v) => std::mem::take(&mut *v),
+            Err(_) => Vec::new(),
+        };
+        let mut line = PositionLine {
+            format_version: format_version(),
+            position: k as u32,
+            commanded_mm: target,
+            reported_mm: status.position_mm,
+            frames: 0,
+            measured: 0,
+            teeth: 0,
+            pitch_mm: None,
+            errors: Vec::new(),
+        };
+        let mut pitches = Vec::new();
+        for (img, meta) in frames {
+            let rec = FrameRecord {
+                seq: meta.seq,
+                file: String::new(),
+                timestamp_us: meta
+                    .host_timestamp
+                    .saturating_duration_since(t0)
+                    .as_micros() as u64,
+                device_timestamp_ns: meta.device_timestamp_ns,
+                exposure_us: meta.exposure_us,
+                laser: meta.laser,
+                probe_rotation_deg: meta.probe_rotation_deg,
+                stage: Some(stage_pos),
+            };
+            writer.add_frame(&img, rec)?;
+            frames_recorded += 1;
+            line.frames += 1;
+            match pipe.measure_frame(&img) {
+                Ok(res) => {
+                    if let Some(p) = &res.params {
+                        line.measured += 1;
+                        line.teeth += p.teeth;
+                        pitches.push(p.pitch_mm);
+                    }
+                    collector.add(meta.seq, &stage_pos, meta.probe_rotation_deg, &res, &pipe);
+                }
+                Err(e) => line.errors.push(format!("frame {}: {e}", meta.seq)),
+            }
+        }
+        if !pitches.is_empty() {
+            line.pitch_mm = Some(pitches.iter().sum::<f64>() / pitches.len() as f64);
+        }
+        done += 1;
+        on_event(&ScanEvent::Position(line));
+        if stop.load(Ordering::Relaxed) {
+            stopped = Some(format!("stop requested at position {k}"));
+            break;
+        }
+    }
+    laser_off("scan ended", &mut stopped);
+    if let Some(why) = &stopped {
+        writer.set_scan_stopped(why);
+    }
+    writer.finish()?;
+    let (connection, stitch_error) = match collector.finish(nominal) {
+        Ok(result) => {
+            if let Some(ply) = &opts.ply {
+                collector.write_ply(ply, &result)?;
+            }
+            (
+                Some(ConnectionReport {
+                    result,
+                    error: None,
+                }),
+                None,
+            )
+        }
+        Err(e) => (None, Some(e.to_string())),
+    };
+    let verdict = match &connection {
+        Some(c) if c.result.verdict.pass && stopped.is_none() => "pass",
+        Some(_) => "fail",
+        None => "no measurement",
+    };
+    Ok(ScanSummary {
+        format_version: format_version(),
+        out: opts.out.clone(),
+        positions_planned: opts.positions_mm.len(),
+        positions_done: done,
+        frames_recorded,
+        stopped,
+        verdict: verdict.into(),
+        connection,
+        stitch_error,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn positions_cover_the_range_and_end_on_its_end() {
+        let p = scan_positions(0.0, 20.0, 6.0).expect("positions");
+        assert_eq!(p, vec![0.0, 6.0, 12.0, 18.0, 20.0]);
+        let p = scan_positions(10.0, 0.0, 5.0).expect("positions");
+        assert_eq!(p, vec![10.0, 5.0, 0.0]);
+        assert_eq!(scan_positions(3.0, 3.0, 1.0).expect("one"), vec![3.0]);
+        assert!(scan_positions(0.0, 1.0, 0.0).is_err());
+        assert!(scan_positions(0.0, 1e9, 1e-3).is_err());
+        assert!(scan_positions(f64::NAN, 1.0, 1.0).is_err());
+    }
+}
