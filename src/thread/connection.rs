@@ -172,7 +172,8 @@ pub struct Anomaly {
     pub z_mm: f64,
     /// Azimuth about the pipe axis, degrees (0-360).
     pub azimuth_deg: f64,
-    /// Signed size, mm (negative: wall nearer the axis, a dent; positive: a torn crest).
+    /// Signed size, mm (positive: the wall nearer the axis, a dent; negative: material
+    /// missing, a torn crest), as the truth's defects.
     pub depth_mm: f64,
     /// Observations merged into it.
     pub seen: usize,
@@ -667,7 +668,7 @@ pub fn stitch(
             raw.push(Anomaly {
                 z_mm: zp,
                 azimuth_deg: w.azimuth_deg.rem_euclid(360.0),
-                depth_mm: dev,
+                depth_mm: -dev,
                 seen: 1,
             });
         }

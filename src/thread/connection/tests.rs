@@ -274,7 +274,7 @@ fn a_dent_is_found_and_located_and_nothing_else_is() {
         ((a.azimuth_deg - 150.0 + 180.0).rem_euclid(360.0) - 180.0).abs() < 10.0,
         "{a:?}"
     );
-    assert!(a.depth_mm < -0.04);
+    assert!(a.depth_mm > 0.04, "{a:?}");
     assert!(!r.verdict.no_anomaly && !r.verdict.pass);
 }
 
