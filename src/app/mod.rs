@@ -19,3 +19,5 @@ pub mod rig;
 pub mod ring;
 pub mod shutdown;
 pub mod simulate;
+pub mod stage;
+pub mod stages;

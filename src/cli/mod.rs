@@ -25,6 +25,7 @@ pub mod laser;
 pub mod measure;
 pub mod progress;
 pub mod simulate;
+pub mod stage;
 
 /// threadgauge: laser stereo-vision gauging of internal oilfield pipe threads.
 #[derive(Debug, Parser)]
@@ -58,6 +59,10 @@ pub enum Command {
     Laser(laser::LaserArgs),
     /// Emulate the laser/trigger controller on a pseudo-terminal.
     LaserEmulator(laser::EmulatorArgs),
+    /// Home, move or query the probe's axial stage.
+    Stage(stage::StageArgs),
+    /// Emulate a stage controller (GRBL, or the controller board's axis) on a pseudo-terminal.
+    StageEmulator(stage::StageEmulatorArgs),
     /// Extract the laser lines of any image (no rig or calibration needed).
     Extract(extract::ExtractArgs),
     /// Calibration: capture, solve, verify.
@@ -79,6 +84,8 @@ pub fn main() -> ExitCode {
         Command::Run(a) => devices::run_rig(a),
         Command::Laser(a) => laser::run_laser(a),
         Command::LaserEmulator(a) => laser::run_emulator(a),
+        Command::Stage(a) => stage::run_stage(a),
+        Command::StageEmulator(a) => stage::run_emulator(a),
         Command::Extract(a) => extract::run(a),
         Command::Calib(c) => calib::run(c),
     };

@@ -8,6 +8,7 @@ pub mod capture;
 pub mod render;
 pub mod sensor;
 pub mod stage;
+pub mod stage_driver;
 pub mod surface;
 pub mod target;
 

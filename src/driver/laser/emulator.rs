@@ -3,9 +3,11 @@
 //! faults ([`Emulator`]). Section numbers (§) refer to hw/PROTOCOL.md.
 
 use super::protocol::{
-    caps, faults, Event, Frame, FrameDecoder, HelloInfo, Reason, Request, StatusCode, StatusReport,
-    PROTOCOL_VERSION, RESPONSE_FLAG, SEQ_UNSOLICITED, TYPE_EVENT,
+    axis_flags, caps, faults, AxisConfig, AxisEvent, AxisFault, AxisMode, AxisReport, Event, Frame,
+    FrameDecoder, HelloInfo, Reason, Request, StatusCode, StatusReport, PROTOCOL_VERSION,
+    RESPONSE_FLAG, SEQ_UNSOLICITED, TYPE_AXIS_EVENT, TYPE_EVENT,
 };
+use crate::driver::stage::axis::{AxisMechanics, AxisPhysics};
 use crossbeam_channel::{Receiver, Sender};
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::poll::{poll, PollFd, PollFlags};
@@ -62,6 +64,8 @@ pub struct EmulatorConfig {
     pub seed: u64,
     /// Symlink created (or replaced) pointing at the pty, like the udev rule's /dev/threadgauge/laser.
     pub link: Option<PathBuf>,
+    /// The stepper axis fitted to the board (§11), None for a board without one.
+    pub axis: Option<AxisMechanics>,
 }
 
 impl Default for EmulatorConfig {
@@ -79,6 +83,7 @@ impl Default for EmulatorConfig {
             delay_ms: 0,
             seed: 1,
             link: None,
+            axis: Some(AxisMechanics::default()),
         }
     }
 }
@@ -116,6 +121,24 @@ pub enum EmulatorEvent {
         /// Connected after the change.
         connected: bool,
     },
+    /// The axis stopped abnormally (§11.4).
+    AxisStop {
+        /// Emulator time, ms.
+        t_ms: f64,
+        /// Why (`limit_high`, `interlock`, `watchdog`, ...).
+        fault: &'static str,
+        /// Step counter where it stopped.
+        position_steps: i32,
+    },
+    /// The axis finished homing or a move, standing.
+    AxisIdle {
+        /// Emulator time, ms.
+        t_ms: f64,
+        /// Step counter, steps from home.
+        position_steps: i32,
+        /// Where the carriage really is, mm from the home switch.
+        carriage_mm: f64,
+    },
     /// A new pty was created (at start and after a simulated USB re-enumeration).
     Pty {
         /// Emulator time, ms.
@@ -140,6 +163,21 @@ impl EmulatorEvent {
             }),
             EmulatorEvent::Host { t_ms, connected } => serde_json::json!({
                 "t_ms": round1(*t_ms), "host": if *connected { "connected" } else { "disconnected" }
+            }),
+            EmulatorEvent::AxisStop {
+                t_ms,
+                fault,
+                position_steps,
+            } => serde_json::json!({
+                "t_ms": round1(*t_ms), "axis": "stopped", "fault": fault, "position_steps": position_steps
+            }),
+            EmulatorEvent::AxisIdle {
+                t_ms,
+                position_steps,
+                carriage_mm,
+            } => serde_json::json!({
+                "t_ms": round1(*t_ms), "axis": "idle", "position_steps": position_steps,
+                "carriage_mm": (carriage_mm * 1e6).round() / 1e6
             }),
             EmulatorEvent::Pty { t_ms, path } => {
                 serde_json::json!({"t_ms": round1(*t_ms), "pty": path.display().to_string()})
@@ -182,6 +220,7 @@ pub struct ControllerCore {
     memo: Option<(Frame, Frame)>,
     events: Vec<EmulatorEvent>,
     sink: Option<Sender<EmulatorEvent>>,
+    axis: Option<AxisCore>,
 }
 
 fn ms(t_us: u64) -> f64 {
@@ -196,7 +235,11 @@ impl ControllerCore {
             hello: HelloInfo {
                 protocol: PROTOCOL_VERSION,
                 firmware: cfg.firmware,
-                caps: caps::ALL,
+                caps: match &cfg.axis {
+                    Some(m) if m.encoder => caps::ALL | caps::AXIS | caps::ENCODER,
+                    Some(_) => caps::ALL | caps::AXIS,
+                    None => caps::ALL,
+                },
                 watchdog_ms: cfg.watchdog_ms,
                 serial: cfg.serial.clone(),
             },
@@ -218,6 +261,32 @@ impl ControllerCore {
             memo: None,
             events: Vec::new(),
             sink: None,
+            axis: cfg.axis.clone().map(|m| AxisCore::new(m, now_us)),
+        }
+    }
+
+    fn record_axis_stop(&mut self, now_us: u64, ev: AxisEvent) {
+        self.record(EmulatorEvent::AxisStop {
+            t_ms: ms(now_us),
+            fault: ev.fault.name(),
+            position_steps: ev.position_steps,
+        });
+    }
+
+    /// The axis's AXIS STATUS fields, if an axis is fitted.
+    pub fn axis_report(&self) -> Option<AxisReport> {
+        self.axis.as_ref().map(AxisCore::report)
+    }
+
+    /// Ground truth: where the carriage really is, mm from the home switch.
+    pub fn axis_carriage_mm(&self) -> Option<f64> {
+        self.axis.as_ref().map(|a| a.phys.carriage_mm())
+    }
+
+    /// The next `n` steps the axis issues do not move the motor.
+    pub fn axis_miss_steps(&mut self, n: u32) {
+        if let Some(a) = self.axis.as_mut() {
+            a.phys.miss_steps(n);
         }
     }
 
@@ -252,6 +321,12 @@ impl ControllerCore {
         self.reset_us = now_us;
         self.last_rx_us = now_us;
         self.memo = None;
+        // The carriage stays where it is; the board forgets its position and configuration.
+        if let Some(a) = self.axis.as_mut() {
+            let mut mech = a.phys.mechanics().clone();
+            mech.start_mm = a.phys.carriage_mm();
+            *a = AxisCore::new(mech, now_us);
+        }
         self.banner()
     }
 
@@ -347,6 +422,11 @@ impl ControllerCore {
             open,
         });
         if open {
+            // The axis stops at once too; its AXIS EVENT goes out with the next tick.
+            if let Some(a) = self.axis.as_mut() {
+                a.advance_clock(now_us);
+                a.fault_stop(AxisFault::Interlock);
+            }
             self.safety_off(now_us, Reason::Interlock)
         } else {
             None
@@ -381,11 +461,30 @@ impl ControllerCore {
     /// Advances time: watchdog (§8), ends of pulses and strobes, camera line; returns EVENT frames.
     pub fn tick(&mut self, now_us: u64) -> Vec<Frame> {
         let mut out = Vec::new();
-        if self.continuous
-            && now_us.saturating_sub(self.last_rx_us) > u64::from(self.hello.watchdog_ms) * 1000
-        {
+        let starved =
+            now_us.saturating_sub(self.last_rx_us) > u64::from(self.hello.watchdog_ms) * 1000;
+        if self.continuous && starved {
             self.watchdog_tripped = true;
             out.extend(self.safety_off(now_us, Reason::Watchdog));
+        }
+        // §11.5: the watchdog and the interlock stop the axis too.
+        let interlock_open = self.interlock_open;
+        let mut axis_events = Vec::new();
+        let mut idle = None;
+        if let Some(a) = self.axis.as_mut() {
+            axis_events.extend(a.tick(now_us, interlock_open, starved));
+            idle = a.take_idle();
+        }
+        for ev in axis_events {
+            self.record_axis_stop(now_us, ev);
+            out.push(Frame::new(SEQ_UNSOLICITED, TYPE_AXIS_EVENT, ev.to_data()));
+        }
+        if let Some((position_steps, carriage_mm)) = idle {
+            self.record(EmulatorEvent::AxisIdle {
+                t_ms: ms(now_us),
+                position_steps,
+                carriage_mm,
+            });
         }
         if let Some(t) = self.timed {
             if now_us >= t.ends_us {
@@ -547,8 +646,345 @@ impl ControllerCore {
             }
             .to_data(),
             Request::Heartbeat => vec![ok, u8::from(self.laser)],
+            Request::AxisStatus => match self.axis.as_ref() {
+                Some(a) => a.report().to_data(),
+                None => vec![StatusCode::NoAxis.code()],
+            },
+            Request::AxisHome => {
+                let interlock = self.interlock_open;
+                match self.axis.as_mut() {
+                    Some(a) => vec![a.home(now_us, interlock).code()],
+                    None => vec![StatusCode::NoAxis.code()],
+                }
+            }
+            Request::AxisMove { target_steps } => {
+                let interlock = self.interlock_open;
+                match self.axis.as_mut() {
+                    Some(a) => match a.move_to(now_us, target_steps, interlock) {
+                        StatusCode::Ok => {
+                            let mut d = vec![ok];
+                            d.extend_from_slice(&target_steps.to_le_bytes());
+                            d
+                        }
+                        code => vec![code.code()],
+                    },
+                    None => vec![StatusCode::NoAxis.code()],
+                }
+            }
+            Request::AxisStop => match self.axis.as_mut() {
+                Some(a) => {
+                    a.stop(now_us);
+                    vec![ok]
+                }
+                None => vec![StatusCode::NoAxis.code()],
+            },
+            Request::AxisConfig(c) => match self.axis.as_mut() {
+                Some(a) => match a.configure(c) {
+                    StatusCode::Ok => a.cfg.to_response(),
+                    code => vec![code.code()],
+                },
+                None => vec![StatusCode::NoAxis.code()],
+            },
+            Request::AxisConfigGet => match self.axis.as_ref() {
+                Some(a) => a.cfg.to_response(),
+                None => vec![StatusCode::NoAxis.code()],
+            },
         }
     }
+}
+
+/// Steps the encoder may disagree with the step counter before the axis stops with
+/// POSITION_MISMATCH (§11.5).
+pub const ENCODER_TOLERANCE_STEPS: i64 = 8;
+
+/// Phases of the homing cycle (§11.5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum HomePhase {
+    /// Moving + off a closed home or low limit switch.
+    Release,
+    /// Moving - until the home switch closes.
+    Seek,
+    /// Back to the switch edge (position 0).
+    Return,
+}
+
+/// The board's axis logic of §11 on top of the emulated mechanics.
+#[derive(Debug)]
+struct AxisCore {
+    phys: AxisPhysics,
+    cfg: AxisConfig,
+    homed: bool,
+    /// Raw counter at position 0.
+    origin: i64,
+    /// Motor steps at position 0 (the encoder's zero).
+    enc_origin: i64,
+    mode: AxisMode,
+    fault: AxisFault,
+    target_steps: i32,
+    phase: Option<HomePhase>,
+    last_us: u64,
+    idle: Option<(i32, f64)>,
+    events: Vec<AxisEvent>,
+}
+
+impl AxisCore {
+    fn new(mech: AxisMechanics, now_us: u64) -> AxisCore {
+        let mut cfg = AxisConfig::reference();
+        cfg.step_pm = (mech.mm_per_step * 1e9).round() as u32;
+        AxisCore {
+            phys: AxisPhysics::new(mech),
+            cfg,
+            homed: false,
+            origin: 0,
+            enc_origin: 0,
+            mode: AxisMode::NotHomed,
+            fault: AxisFault::None,
+            target_steps: 0,
+            phase: None,
+            last_us: now_us,
+            idle: None,
+            events: Vec::new(),
+        }
+    }
+
+    fn position(&self) -> i64 {
+        self.phys.counter() - self.origin
+    }
+
+    fn report(&self) -> AxisReport {
+        let sw = self.phys.switches();
+        let mut flags = 0;
+        if self.homed {
+            flags |= axis_flags::HOMED;
+        }
+        if sw.home {
+            flags |= axis_flags::HOME_SWITCH;
+        }
+        if sw.limit_low {
+            flags |= axis_flags::LIMIT_LOW;
+        }
+        if sw.limit_high {
+            flags |= axis_flags::LIMIT_HIGH;
+        }
+        let encoder = if self.phys.mechanics().encoder {
+            self.phys.motor_steps() - self.enc_origin
+        } else {
+            self.position()
+        };
+        AxisReport {
+            mode: self.mode,
+            flags,
+            fault: self.fault,
+            position_steps: clamp_i32(self.position()),
+            target_steps: self.target_steps,
+            encoder_steps: clamp_i32(encoder),
+        }
+    }
+
+    fn busy(&self) -> bool {
+        matches!(
+            self.mode,
+            AxisMode::Homing | AxisMode::Moving | AxisMode::Stopping
+        )
+    }
+
+    fn home(&mut self, now_us: u64, interlock_open: bool) -> StatusCode {
+        self.advance_clock(now_us);
+        if interlock_open {
+            return StatusCode::InterlockOpen;
+        }
+        if self.mode == AxisMode::Homing {
+            // A retry, or a second HOME: the cycle under way goes on.
+            return StatusCode::Ok;
+        }
+        if self.busy() {
+            return StatusCode::BadState;
+        }
+        self.homed = false;
+        self.mode = AxisMode::Homing;
+        let sw = self.phys.switches();
+        if sw.home || sw.limit_low {
+            self.phase = Some(HomePhase::Release);
+            let span = self.span();
+            self.go(self.phys.counter() as f64 + span, self.cfg.home_speed_sps);
+        } else {
+            self.start_seek();
+        }
+        StatusCode::Ok
+    }
+
+    /// Steps the homing cycle may travel looking for a switch: 1.5 times the soft range.
+    fn span(&self) -> f64 {
+        1.5 * (f64::from(self.cfg.soft_max_steps) - f64::from(self.cfg.soft_min_steps)).abs()
+            + 1000.0
+    }
+
+    fn start_seek(&mut self) {
+        self.phase = Some(HomePhase::Seek);
+        let span = self.span();
+        self.go(self.phys.counter() as f64 - span, self.cfg.home_speed_sps);
+    }
+
+    fn go(&mut self, raw_target: f64, speed: u32) {
+        self.phys
+            .go_to(raw_target, f64::from(speed), f64::from(self.cfg.accel_sps2));
+    }
+
+    fn move_to(&mut self, now_us: u64, target: i32, interlock_open: bool) -> StatusCode {
+        self.advance_clock(now_us);
+        if self.mode == AxisMode::Homing {
+            return StatusCode::BadState;
+        }
+        if interlock_open {
+            return StatusCode::InterlockOpen;
+        }
+        if !self.homed {
+            return StatusCode::NotHomed;
+        }
+        if target < self.cfg.soft_min_steps || target > self.cfg.soft_max_steps {
+            return StatusCode::SoftLimit;
+        }
+        self.target_steps = target;
+        self.mode = AxisMode::Moving;
+        self.go((self.origin + i64::from(target)) as f64, self.cfg.speed_sps);
+        StatusCode::Ok
+    }
+
+    fn stop(&mut self, now_us: u64) {
+        self.advance_clock(now_us);
+        if self.mode == AxisMode::Homing {
+            // A homing cycle cut short leaves the axis without a position.
+            self.homed = false;
+            self.phase = None;
+        }
+        if self.busy() {
+            self.phys.decelerate();
+            self.mode = AxisMode::Stopping;
+        }
+    }
+
+    fn configure(&mut self, c: AxisConfig) -> StatusCode {
+        if self.busy() {
+            return StatusCode::BadState;
+        }
+        if c.check(self.phys.mechanics().max_rate_sps).is_err() {
+            return StatusCode::BadArgument;
+        }
+        self.cfg = c;
+        StatusCode::Ok
+    }
+
+    /// An abrupt stop for a fault: the position is lost, an AXIS EVENT is due. Nothing happens
+    /// to an axis standing still, except for a position mismatch (its position is wrong anyway).
+    fn fault_stop(&mut self, fault: AxisFault) {
+        if !self.phys.moving() && !self.busy() && fault != AxisFault::PositionMismatch {
+            return;
+        }
+        self.phys.halt();
+        self.homed = false;
+        self.phase = None;
+        self.mode = AxisMode::NotHomed;
+        self.fault = fault;
+        self.events.push(AxisEvent {
+            fault,
+            position_steps: clamp_i32(self.position()),
+        });
+    }
+
+    /// Advances the mechanics to `now_us` in slices of 0.25 ms, running the axis logic after
+    /// each (as the firmware checks its switches every step); abnormal stops go to `events`.
+    fn advance_clock(&mut self, now_us: u64) {
+        let dt = now_us.saturating_sub(self.last_us) as f64 * 1e-6;
+        self.last_us = now_us;
+        let mut left = dt;
+        while left > 0.0 {
+            let step = left.min(0.000_25);
+            self.phys.advance(step);
+            left -= step;
+            self.logic();
+        }
+    }
+
+    fn take_idle(&mut self) -> Option<(i32, f64)> {
+        self.idle.take()
+    }
+
+    /// Advances to `now_us`, applies the interlock and watchdog stops; returns the AXIS EVENTs
+    /// of abnormal stops since the last call.
+    fn tick(&mut self, now_us: u64, interlock_open: bool, starved: bool) -> Vec<AxisEvent> {
+        self.advance_clock(now_us);
+        if self.phys.moving() || self.busy() {
+            if interlock_open {
+                self.fault_stop(AxisFault::Interlock);
+            } else if starved {
+                self.fault_stop(AxisFault::Watchdog);
+            }
+        }
+        std::mem::take(&mut self.events)
+    }
+
+    /// The homing cycle, hard limits, the encoder check and the end of moves.
+    fn logic(&mut self) {
+        let sw = self.phys.switches();
+        if self.phys.mechanics().encoder && self.homed {
+            let enc = self.phys.motor_steps() - self.enc_origin;
+            if (enc - self.position()).abs() > ENCODER_TOLERANCE_STEPS {
+                self.fault_stop(AxisFault::PositionMismatch);
+                return;
+            }
+        }
+        match (self.mode, self.phase) {
+            (AxisMode::Homing, Some(HomePhase::Release)) => {
+                if sw.limit_high {
+                    self.fault_stop(AxisFault::HomeFailed);
+                } else if !sw.home && !sw.limit_low {
+                    self.start_seek();
+                } else if !self.phys.moving() {
+                    self.fault_stop(AxisFault::HomeFailed);
+                }
+            }
+            (AxisMode::Homing, Some(HomePhase::Seek)) => {
+                if sw.home {
+                    self.origin = self.phys.counter();
+                    self.enc_origin = self.phys.motor_steps();
+                    self.phase = Some(HomePhase::Return);
+                    self.go(self.origin as f64, self.cfg.home_speed_sps);
+                } else if sw.limit_low || !self.phys.moving() {
+                    self.fault_stop(AxisFault::HomeFailed);
+                }
+            }
+            (AxisMode::Homing, _) if !self.phys.moving() => {
+                self.phase = None;
+                self.homed = true;
+                self.fault = AxisFault::None;
+                self.target_steps = 0;
+                self.mode = AxisMode::Idle;
+                self.idle = Some((clamp_i32(self.position()), self.phys.carriage_mm()));
+            }
+            (AxisMode::Moving | AxisMode::Stopping, _) => {
+                if sw.limit_low || sw.limit_high {
+                    let f = if sw.limit_low {
+                        AxisFault::LimitLow
+                    } else {
+                        AxisFault::LimitHigh
+                    };
+                    self.fault_stop(f);
+                } else if !self.phys.moving() {
+                    self.mode = if self.homed {
+                        AxisMode::Idle
+                    } else {
+                        AxisMode::NotHomed
+                    };
+                    self.idle = Some((clamp_i32(self.position()), self.phys.carriage_mm()));
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+fn clamp_i32(v: i64) -> i32 {
+    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
 }
 
 /// Why the emulator could not start or keep running.
@@ -577,12 +1013,16 @@ pub enum EmulatorError {
     Thread(std::io::Error),
 }
 
-struct Pty {
-    master: PtyMaster,
-    path: PathBuf,
+/// A pseudo-terminal in raw mode, master side non-blocking (also serves the GRBL emulator).
+pub(crate) struct Pty {
+    /// The master side the emulator reads and writes.
+    pub(crate) master: PtyMaster,
+    /// The slave path a host opens.
+    pub(crate) path: PathBuf,
 }
 
-fn make_pty() -> Result<Pty, EmulatorError> {
+/// Creates a raw-mode pty whose master is non-blocking.
+pub(crate) fn make_pty() -> Result<Pty, EmulatorError> {
     let pty_err = |step| move |source| EmulatorError::Pty { step, source };
     let master = posix_openpt(OFlag::O_RDWR | OFlag::O_NOCTTY).map_err(pty_err("posix_openpt"))?;
     grantpt(&master).map_err(pty_err("grantpt"))?;
@@ -611,7 +1051,8 @@ fn libc_eio() -> i32 {
     nix::errno::Errno::EIO as i32
 }
 
-fn update_link(link: &Path, target: &Path) -> Result<(), EmulatorError> {
+/// Creates or atomically replaces the symlink `link` -> `target`.
+pub(crate) fn update_link(link: &Path, target: &Path) -> Result<(), EmulatorError> {
     let err = |source| EmulatorError::Link {
         link: link.to_path_buf(),
         target: target.to_path_buf(),
@@ -733,6 +1174,21 @@ impl Emulator {
         let now = self.shared.now_us();
         let ev = self.shared.core().set_interlock_open(now, open);
         self.push_event_frame(ev);
+    }
+
+    /// The axis's AXIS STATUS fields (None without an axis).
+    pub fn axis_report(&self) -> Option<AxisReport> {
+        self.shared.core().axis_report()
+    }
+
+    /// Ground truth: where the carriage really is, mm from the home switch.
+    pub fn axis_carriage_mm(&self) -> Option<f64> {
+        self.shared.core().axis_carriage_mm()
+    }
+
+    /// The next `n` steps the axis issues do not move the motor (a stall).
+    pub fn axis_miss_steps(&self, n: u32) {
+        self.shared.core().axis_miss_steps(n);
     }
 
     /// Sets the diode temperature in °C.

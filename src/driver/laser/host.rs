@@ -5,8 +5,9 @@
 //! (which the binary installs; the driver never exits the process).
 
 use super::protocol::{
-    kind, Event, Frame, FrameDecoder, HelloInfo, Request, StatusCode, StatusReport,
-    PROTOCOL_VERSION, RESPONSE_FLAG, SEQ_UNSOLICITED, TYPE_EVENT,
+    caps, kind, AxisConfig, AxisEvent, AxisReport, Event, Frame, FrameDecoder, HelloInfo, Request,
+    StatusCode, StatusReport, PROTOCOL_VERSION, PROTOCOL_VERSION_MIN, RESPONSE_FLAG,
+    SEQ_UNSOLICITED, TYPE_AXIS_EVENT, TYPE_EVENT,
 };
 use serialport::{SerialPort, SerialPortType};
 use std::io::{ErrorKind, Read, Write};
@@ -141,7 +142,8 @@ pub enum LaserError {
     },
     /// The firmware speaks another protocol version.
     #[error(
-        "laser controller on {port} speaks protocol version {got}, expected {PROTOCOL_VERSION}"
+        "laser controller on {port} speaks protocol version {got}, expected \
+         {PROTOCOL_VERSION_MIN} to {PROTOCOL_VERSION}"
     )]
     Version {
         /// The port.
@@ -280,6 +282,7 @@ struct Inner {
     stats: LinkStats,
     unseen_resets: u32,
     last_event: Option<Event>,
+    last_axis_event: Option<AxisEvent>,
     port_name: String,
     /// The laser state the host last learnt (LASER replies, heartbeats, events).
     believed_on: bool,
@@ -359,6 +362,7 @@ impl LaserController {
                 stats: LinkStats::default(),
                 unseen_resets: 0,
                 last_event: None,
+                last_axis_event: None,
                 port_name: String::new(),
                 believed_on: false,
                 last_sent: None,
@@ -461,6 +465,68 @@ impl LaserController {
         let d = self.shared.command(Request::Heartbeat)?;
         self.shared.need(&d, 2, "HEARTBEAT")?;
         Ok(d[1] != 0)
+    }
+
+    /// Whether the board has a stepper axis (protocol 2 and the AXIS capability, §11).
+    pub fn axis_fitted(&self) -> bool {
+        lock(&self.shared.inner)
+            .hello
+            .as_ref()
+            .is_some_and(|h| h.protocol >= 2 && h.caps & caps::AXIS != 0)
+    }
+
+    /// Reads the axis's position, target, encoder, state, switches and latched fault (§11.3).
+    pub fn axis_status(&self) -> Result<AxisReport, LaserError> {
+        let d = self.shared.command(Request::AxisStatus)?;
+        AxisReport::from_data(&d).map_err(|e| LaserError::Malformed {
+            port: self.port_name(),
+            command: "AXIS STATUS",
+            detail: e.to_string(),
+        })
+    }
+
+    /// Starts the homing cycle (§11.5); poll [`LaserController::axis_status`] for its end.
+    pub fn axis_home(&self) -> Result<(), LaserError> {
+        self.shared.command(Request::AxisHome).map(|_| ())
+    }
+
+    /// Starts a move to `target_steps` from home (§11.5); refused before homing, outside the
+    /// soft limits and while the interlock is open.
+    pub fn axis_move(&self, target_steps: i32) -> Result<(), LaserError> {
+        self.shared
+            .command(Request::AxisMove { target_steps })
+            .map(|_| ())
+    }
+
+    /// Decelerates the axis to a stop (position kept).
+    pub fn axis_stop(&self) -> Result<(), LaserError> {
+        self.shared.command(Request::AxisStop).map(|_| ())
+    }
+
+    /// Sets the axis configuration; returns the configuration in force.
+    pub fn set_axis_config(&self, c: AxisConfig) -> Result<AxisConfig, LaserError> {
+        let d = self.shared.command(Request::AxisConfig(c))?;
+        AxisConfig::from_response(&d).map_err(|e| LaserError::Malformed {
+            port: self.port_name(),
+            command: "AXIS CONFIG",
+            detail: e.to_string(),
+        })
+    }
+
+    /// The axis configuration in force.
+    pub fn axis_config(&self) -> Result<AxisConfig, LaserError> {
+        let d = self.shared.command(Request::AxisConfigGet)?;
+        AxisConfig::from_response(&d).map_err(|e| LaserError::Malformed {
+            port: self.port_name(),
+            command: "AXIS CONFIG GET",
+            detail: e.to_string(),
+        })
+    }
+
+    /// The last AXIS EVENT received (the axis stopped on a limit, the interlock, the watchdog,
+    /// a position mismatch or a failed homing).
+    pub fn last_axis_event(&self) -> Option<AxisEvent> {
+        lock(&self.shared.inner).last_axis_event
     }
 
     /// Link counters.
@@ -837,6 +903,17 @@ impl Shared {
                 inner.last_event = Some(ev);
                 self.learn_laser(inner, ev.laser_on, Some(ev.reason.name()));
             }
+        } else if f.kind == TYPE_AXIS_EVENT {
+            inner.stats.events += 1;
+            if let Ok(ev) = AxisEvent::from_data(&f.data) {
+                tracing::warn!(
+                    "{}: the axis stopped: {} at step {}",
+                    inner.port_name,
+                    ev.fault.name(),
+                    ev.position_steps
+                );
+                inner.last_axis_event = Some(ev);
+            }
         } else if f.kind == kind::HELLO | RESPONSE_FLAG {
             // A banner while connected: the board reset (brown-out, watchdog of its own, re-plug).
             inner.stats.resets += 1;
@@ -917,7 +994,7 @@ impl Shared {
             command: "HELLO",
             detail: e.to_string(),
         })?;
-        if hello.protocol != PROTOCOL_VERSION {
+        if !(PROTOCOL_VERSION_MIN..=PROTOCOL_VERSION).contains(&hello.protocol) {
             inner.link = None;
             return Err(LaserError::Version {
                 port: name,

@@ -4,8 +4,10 @@
 
 use thiserror::Error;
 
-/// Protocol version spoken here (HELLO `proto`, §5).
-pub const PROTOCOL_VERSION: u8 = 1;
+/// Protocol version spoken here (HELLO `proto`, §5): 2 adds the stepper axis (§11).
+pub const PROTOCOL_VERSION: u8 = 2;
+/// Oldest protocol version the host still talks to (a version-1 board has no axis).
+pub const PROTOCOL_VERSION_MIN: u8 = 1;
 /// Largest DATA length of a frame (§2).
 pub const MAX_DATA_LEN: usize = 48;
 /// Bytes collected without a delimiter after which a frame is bad (§3).
@@ -18,6 +20,8 @@ pub const SEQ_UNSOLICITED: u8 = 0;
 pub const RESPONSE_FLAG: u8 = 0x80;
 /// TYPE of the EVENT frame (§6.2).
 pub const TYPE_EVENT: u8 = 0xC0;
+/// TYPE of the AXIS EVENT frame (§11.4, protocol 2).
+pub const TYPE_AXIS_EVENT: u8 = 0xC1;
 
 /// Request TYPE codes (§5).
 pub mod kind {
@@ -35,6 +39,18 @@ pub mod kind {
     pub const STATUS: u8 = 0x06;
     /// HEARTBEAT: feeds the watchdog.
     pub const HEARTBEAT: u8 = 0x07;
+    /// AXIS STATUS: position, target, encoder, state, switches, fault (protocol 2).
+    pub const AXIS_STATUS: u8 = 0x08;
+    /// AXIS HOME: start the homing cycle (protocol 2).
+    pub const AXIS_HOME: u8 = 0x09;
+    /// AXIS MOVE: move to an absolute target in steps (protocol 2).
+    pub const AXIS_MOVE: u8 = 0x0A;
+    /// AXIS STOP: decelerate to a stop, position kept (protocol 2).
+    pub const AXIS_STOP: u8 = 0x0B;
+    /// AXIS CONFIG: set step size, soft limits, speeds, acceleration (protocol 2).
+    pub const AXIS_CONFIG: u8 = 0x0C;
+    /// AXIS CONFIG GET: read the configuration in force (protocol 2).
+    pub const AXIS_CONFIG_GET: u8 = 0x0D;
 }
 
 /// Capability bits of HELLO `caps` (§5).
@@ -51,8 +67,12 @@ pub mod caps {
     pub const INTERLOCK: u16 = 1 << 4;
     /// Temperature sensor.
     pub const TEMPERATURE: u16 = 1 << 5;
-    /// Every capability.
+    /// Every capability of protocol 1.
     pub const ALL: u16 = 0x003F;
+    /// A step/dir stepper axis is fitted: the AXIS messages work (protocol 2).
+    pub const AXIS: u16 = 1 << 6;
+    /// The axis has a motor encoder: AXIS STATUS `encoder_steps` is live and checked (protocol 2).
+    pub const ENCODER: u16 = 1 << 7;
 }
 
 /// Fault bits of STATUS/EVENT `faults` (§8).
@@ -293,6 +313,12 @@ pub enum StatusCode {
     Fault,
     /// Refused in the current state.
     BadState,
+    /// Refused: the axis is not homed (protocol 2).
+    NotHomed,
+    /// Refused: the target is outside the soft limits (protocol 2).
+    SoftLimit,
+    /// Refused: no axis is fitted (protocol 2).
+    NoAxis,
     /// A code this host does not know.
     Other(u8),
 }
@@ -308,6 +334,9 @@ impl StatusCode {
             StatusCode::InterlockOpen => 0x04,
             StatusCode::Fault => 0x05,
             StatusCode::BadState => 0x06,
+            StatusCode::NotHomed => 0x07,
+            StatusCode::SoftLimit => 0x08,
+            StatusCode::NoAxis => 0x09,
             StatusCode::Other(c) => c,
         }
     }
@@ -322,6 +351,9 @@ impl StatusCode {
             0x04 => StatusCode::InterlockOpen,
             0x05 => StatusCode::Fault,
             0x06 => StatusCode::BadState,
+            0x07 => StatusCode::NotHomed,
+            0x08 => StatusCode::SoftLimit,
+            0x09 => StatusCode::NoAxis,
             c => StatusCode::Other(c),
         }
     }
@@ -337,6 +369,9 @@ impl std::fmt::Display for StatusCode {
             StatusCode::InterlockOpen => write!(f, "interlock open"),
             StatusCode::Fault => write!(f, "fault (over-temperature or diode fault)"),
             StatusCode::BadState => write!(f, "not allowed in the current state"),
+            StatusCode::NotHomed => write!(f, "the axis is not homed (home it first)"),
+            StatusCode::SoftLimit => write!(f, "target outside the soft limits"),
+            StatusCode::NoAxis => write!(f, "no axis fitted"),
             StatusCode::Other(c) => write!(f, "unknown status code 0x{c:02X}"),
         }
     }
@@ -432,6 +467,21 @@ pub enum Request {
     Status,
     /// HEARTBEAT.
     Heartbeat,
+    /// AXIS STATUS.
+    AxisStatus,
+    /// AXIS HOME.
+    AxisHome,
+    /// AXIS MOVE to an absolute target, steps from home.
+    AxisMove {
+        /// Target position, steps from home.
+        target_steps: i32,
+    },
+    /// AXIS STOP.
+    AxisStop,
+    /// AXIS CONFIG (set).
+    AxisConfig(AxisConfig),
+    /// AXIS CONFIG GET.
+    AxisConfigGet,
 }
 
 impl Request {
@@ -445,6 +495,12 @@ impl Request {
             Request::Trigger { .. } => kind::TRIGGER,
             Request::Status => kind::STATUS,
             Request::Heartbeat => kind::HEARTBEAT,
+            Request::AxisStatus => kind::AXIS_STATUS,
+            Request::AxisHome => kind::AXIS_HOME,
+            Request::AxisMove { .. } => kind::AXIS_MOVE,
+            Request::AxisStop => kind::AXIS_STOP,
+            Request::AxisConfig(_) => kind::AXIS_CONFIG,
+            Request::AxisConfigGet => kind::AXIS_CONFIG_GET,
         }
     }
 
@@ -459,13 +515,27 @@ impl Request {
             Request::Trigger { .. } => "TRIGGER",
             Request::Status => "STATUS",
             Request::Heartbeat => "HEARTBEAT",
+            Request::AxisStatus => "AXIS STATUS",
+            Request::AxisHome => "AXIS HOME",
+            Request::AxisMove { .. } => "AXIS MOVE",
+            Request::AxisStop => "AXIS STOP",
+            Request::AxisConfig(_) => "AXIS CONFIG",
+            Request::AxisConfigGet => "AXIS CONFIG GET",
         }
     }
 
     /// The request DATA.
     pub fn data(&self) -> Vec<u8> {
         match *self {
-            Request::Hello | Request::Status | Request::Heartbeat => Vec::new(),
+            Request::Hello
+            | Request::Status
+            | Request::Heartbeat
+            | Request::AxisStatus
+            | Request::AxisHome
+            | Request::AxisStop
+            | Request::AxisConfigGet => Vec::new(),
+            Request::AxisMove { target_steps } => target_steps.to_le_bytes().to_vec(),
+            Request::AxisConfig(c) => c.to_bytes().to_vec(),
             Request::Laser(on) => vec![u8::from(on)],
             Request::Power(p) => p.to_le_bytes().to_vec(),
             Request::Pulse { duration_us } => duration_us.to_le_bytes().to_vec(),
@@ -524,6 +594,20 @@ impl Request {
             }
             kind::STATUS => need(0).map(|_| Request::Status),
             kind::HEARTBEAT => need(0).map(|_| Request::Heartbeat),
+            kind::AXIS_STATUS => need(0).map(|_| Request::AxisStatus),
+            kind::AXIS_HOME => need(0).map(|_| Request::AxisHome),
+            kind::AXIS_MOVE => {
+                need(4)?;
+                Ok(Request::AxisMove {
+                    target_steps: read_u32(d, 0) as i32,
+                })
+            }
+            kind::AXIS_STOP => need(0).map(|_| Request::AxisStop),
+            kind::AXIS_CONFIG => {
+                need(AxisConfig::LEN)?;
+                Ok(Request::AxisConfig(AxisConfig::from_bytes(d)))
+            }
+            kind::AXIS_CONFIG_GET => need(0).map(|_| Request::AxisConfigGet),
             _ => Err(StatusCode::UnknownType),
         }
     }
@@ -735,6 +819,324 @@ impl Event {
     }
 }
 
+/// The axis configuration of AXIS CONFIG / AXIS CONFIG GET (§11.2), 24 bytes on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AxisConfig {
+    /// Carriage travel per motor step, picometres (3 125 000 = 3.125 um).
+    pub step_pm: u32,
+    /// Lowest allowed MOVE target, steps from home.
+    pub soft_min_steps: i32,
+    /// Highest allowed MOVE target, steps from home.
+    pub soft_max_steps: i32,
+    /// Cruise speed of MOVE, steps/s.
+    pub speed_sps: u32,
+    /// Acceleration and deceleration, steps/s².
+    pub accel_sps2: u32,
+    /// Speed of the homing cycle, steps/s (at most `speed_sps`).
+    pub home_speed_sps: u32,
+}
+
+impl AxisConfig {
+    /// Bytes of the configuration on the wire.
+    pub const LEN: usize = 24;
+
+    /// The reset configuration of the reference axis: 5 mm lead screw, 200-step motor at 8
+    /// microsteps (3.125 um a step), soft limits 0..300 mm, 20 mm/s, 100 mm/s², homing at 5 mm/s.
+    pub fn reference() -> AxisConfig {
+        AxisConfig {
+            step_pm: 3_125_000,
+            soft_min_steps: 0,
+            soft_max_steps: 96_000,
+            speed_sps: 6_400,
+            accel_sps2: 32_000,
+            home_speed_sps: 1_600,
+        }
+    }
+
+    /// Travel per step, mm.
+    pub fn mm_per_step(&self) -> f64 {
+        f64::from(self.step_pm) * 1e-9
+    }
+
+    /// Why the board refuses this configuration (BAD_ARGUMENT), if it does; `max_rate_sps` is the
+    /// fastest step rate the board can make.
+    pub fn check(&self, max_rate_sps: u32) -> Result<(), &'static str> {
+        if self.step_pm == 0 {
+            return Err("step_pm must be above 0");
+        }
+        if self.soft_min_steps >= self.soft_max_steps {
+            return Err("soft_min_steps must be below soft_max_steps");
+        }
+        if self.speed_sps == 0 || self.speed_sps > max_rate_sps {
+            return Err("speed_sps must be 1..=the board's maximum step rate");
+        }
+        if self.accel_sps2 == 0 {
+            return Err("accel_sps2 must be above 0");
+        }
+        if self.home_speed_sps == 0 || self.home_speed_sps > self.speed_sps {
+            return Err("home_speed_sps must be 1..=speed_sps");
+        }
+        Ok(())
+    }
+
+    /// The 24 wire bytes.
+    pub fn to_bytes(&self) -> [u8; 24] {
+        let mut b = [0u8; 24];
+        b[0..4].copy_from_slice(&self.step_pm.to_le_bytes());
+        b[4..8].copy_from_slice(&self.soft_min_steps.to_le_bytes());
+        b[8..12].copy_from_slice(&self.soft_max_steps.to_le_bytes());
+        b[12..16].copy_from_slice(&self.speed_sps.to_le_bytes());
+        b[16..20].copy_from_slice(&self.accel_sps2.to_le_bytes());
+        b[20..24].copy_from_slice(&self.home_speed_sps.to_le_bytes());
+        b
+    }
+
+    /// From 24 wire bytes (the caller checks the length).
+    pub fn from_bytes(d: &[u8]) -> AxisConfig {
+        AxisConfig {
+            step_pm: read_u32(d, 0),
+            soft_min_steps: read_u32(d, 4) as i32,
+            soft_max_steps: read_u32(d, 8) as i32,
+            speed_sps: read_u32(d, 12),
+            accel_sps2: read_u32(d, 16),
+            home_speed_sps: read_u32(d, 20),
+        }
+    }
+
+    /// DATA of an AXIS CONFIG / AXIS CONFIG GET response (STATUS OK first).
+    pub fn to_response(&self) -> Vec<u8> {
+        let mut d = vec![StatusCode::Ok.code()];
+        d.extend_from_slice(&self.to_bytes());
+        d
+    }
+
+    /// Parses DATA of an AXIS CONFIG / AXIS CONFIG GET response (STATUS byte included).
+    pub fn from_response(d: &[u8]) -> Result<AxisConfig, ShortResponse> {
+        if d.len() != 1 + Self::LEN {
+            return Err(ShortResponse {
+                what: "AXIS CONFIG",
+                got: d.len(),
+                expected: "25",
+            });
+        }
+        Ok(AxisConfig::from_bytes(&d[1..]))
+    }
+}
+
+/// What the axis is doing (AXIS STATUS `state`, §11.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AxisMode {
+    /// Standing, position unknown (after reset, a hard limit, an abrupt stop).
+    NotHomed,
+    /// Homed and standing.
+    Idle,
+    /// Homing cycle under way.
+    Homing,
+    /// Moving to the target.
+    Moving,
+    /// Decelerating after AXIS STOP.
+    Stopping,
+    /// A code this host does not know.
+    Other(u8),
+}
+
+impl AxisMode {
+    /// The wire code.
+    pub fn code(self) -> u8 {
+        match self {
+            AxisMode::NotHomed => 0,
+            AxisMode::Idle => 1,
+            AxisMode::Homing => 2,
+            AxisMode::Moving => 3,
+            AxisMode::Stopping => 4,
+            AxisMode::Other(c) => c,
+        }
+    }
+
+    /// From the wire code.
+    pub fn from_code(c: u8) -> AxisMode {
+        match c {
+            0 => AxisMode::NotHomed,
+            1 => AxisMode::Idle,
+            2 => AxisMode::Homing,
+            3 => AxisMode::Moving,
+            4 => AxisMode::Stopping,
+            c => AxisMode::Other(c),
+        }
+    }
+}
+
+/// Why the axis last stopped abnormally (AXIS STATUS `fault`, AXIS EVENT, §11.3); latched until
+/// the next successful homing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AxisFault {
+    /// None since the last homing.
+    None,
+    /// The low (home-side) hard limit switch closed during a move.
+    LimitLow,
+    /// The high hard limit switch closed during a move.
+    LimitHigh,
+    /// The interlock opened while the axis moved.
+    Interlock,
+    /// No good request for watchdog_ms while the axis moved.
+    Watchdog,
+    /// The encoder disagreed with the step count by more than the tolerance (missed steps).
+    PositionMismatch,
+    /// The homing cycle did not find the home switch (or hit a limit).
+    HomeFailed,
+    /// A code this host does not know.
+    Other(u8),
+}
+
+impl AxisFault {
+    /// The wire code.
+    pub fn code(self) -> u8 {
+        match self {
+            AxisFault::None => 0,
+            AxisFault::LimitLow => 1,
+            AxisFault::LimitHigh => 2,
+            AxisFault::Interlock => 3,
+            AxisFault::Watchdog => 4,
+            AxisFault::PositionMismatch => 5,
+            AxisFault::HomeFailed => 6,
+            AxisFault::Other(c) => c,
+        }
+    }
+
+    /// From the wire code.
+    pub fn from_code(c: u8) -> AxisFault {
+        match c {
+            0 => AxisFault::None,
+            1 => AxisFault::LimitLow,
+            2 => AxisFault::LimitHigh,
+            3 => AxisFault::Interlock,
+            4 => AxisFault::Watchdog,
+            5 => AxisFault::PositionMismatch,
+            6 => AxisFault::HomeFailed,
+            c => AxisFault::Other(c),
+        }
+    }
+
+    /// Lower-case name (`"limit_high"`, `"watchdog"`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            AxisFault::None => "none",
+            AxisFault::LimitLow => "limit_low",
+            AxisFault::LimitHigh => "limit_high",
+            AxisFault::Interlock => "interlock",
+            AxisFault::Watchdog => "watchdog",
+            AxisFault::PositionMismatch => "position_mismatch",
+            AxisFault::HomeFailed => "home_failed",
+            AxisFault::Other(_) => "other",
+        }
+    }
+}
+
+/// AXIS STATUS `flags` bits (§11.3).
+pub mod axis_flags {
+    /// The position is known (homed since the last abrupt stop).
+    pub const HOMED: u8 = 1 << 0;
+    /// The home switch is closed.
+    pub const HOME_SWITCH: u8 = 1 << 1;
+    /// The low hard limit switch is closed.
+    pub const LIMIT_LOW: u8 = 1 << 2;
+    /// The high hard limit switch is closed.
+    pub const LIMIT_HIGH: u8 = 1 << 3;
+}
+
+/// AXIS STATUS response fields (§11.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AxisReport {
+    /// What the axis is doing.
+    pub mode: AxisMode,
+    /// Flag bits ([`axis_flags`]).
+    pub flags: u8,
+    /// Why it last stopped abnormally.
+    pub fault: AxisFault,
+    /// Step counter, steps from home (meaningless unless HOMED).
+    pub position_steps: i32,
+    /// The target of the move under way or last made, steps.
+    pub target_steps: i32,
+    /// Encoder count in steps from home (equal to the position without an encoder).
+    pub encoder_steps: i32,
+}
+
+impl AxisReport {
+    /// Bytes of an AXIS STATUS response DATA, STATUS included.
+    pub const LEN: usize = 16;
+
+    /// Whether the position is known.
+    pub fn homed(&self) -> bool {
+        self.flags & axis_flags::HOMED != 0
+    }
+
+    /// DATA of an AXIS STATUS response (STATUS OK first).
+    pub fn to_data(&self) -> Vec<u8> {
+        let mut d = vec![
+            StatusCode::Ok.code(),
+            self.mode.code(),
+            self.flags,
+            self.fault.code(),
+        ];
+        d.extend_from_slice(&self.position_steps.to_le_bytes());
+        d.extend_from_slice(&self.target_steps.to_le_bytes());
+        d.extend_from_slice(&self.encoder_steps.to_le_bytes());
+        d
+    }
+
+    /// Parses DATA of an AXIS STATUS response (STATUS byte included).
+    pub fn from_data(d: &[u8]) -> Result<AxisReport, ShortResponse> {
+        if d.len() != Self::LEN {
+            return Err(ShortResponse {
+                what: "AXIS STATUS",
+                got: d.len(),
+                expected: "16",
+            });
+        }
+        Ok(AxisReport {
+            mode: AxisMode::from_code(d[1]),
+            flags: d[2],
+            fault: AxisFault::from_code(d[3]),
+            position_steps: read_u32(d, 4) as i32,
+            target_steps: read_u32(d, 8) as i32,
+            encoder_steps: read_u32(d, 12) as i32,
+        })
+    }
+}
+
+/// AXIS EVENT frame fields (§11.4): the axis stopped abnormally.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AxisEvent {
+    /// Why.
+    pub fault: AxisFault,
+    /// The step counter where it stopped, steps.
+    pub position_steps: i32,
+}
+
+impl AxisEvent {
+    /// DATA of an AXIS EVENT frame.
+    pub fn to_data(&self) -> Vec<u8> {
+        let mut d = vec![self.fault.code()];
+        d.extend_from_slice(&self.position_steps.to_le_bytes());
+        d
+    }
+
+    /// Parses DATA of an AXIS EVENT frame.
+    pub fn from_data(d: &[u8]) -> Result<AxisEvent, ShortResponse> {
+        if d.len() != 5 {
+            return Err(ShortResponse {
+                what: "AXIS EVENT",
+                got: d.len(),
+                expected: "5",
+            });
+        }
+        Ok(AxisEvent {
+            fault: AxisFault::from_code(d[0]),
+            position_steps: read_u32(d, 1) as i32,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -770,6 +1172,12 @@ mod tests {
             },
             Request::Status,
             Request::Heartbeat,
+            Request::AxisStatus,
+            Request::AxisHome,
+            Request::AxisMove { target_steps: -7 },
+            Request::AxisStop,
+            Request::AxisConfig(AxisConfig::reference()),
+            Request::AxisConfigGet,
         ];
         let mut dec = FrameDecoder::new();
         for (i, r) in reqs.iter().enumerate() {

@@ -7,6 +7,11 @@
 
 use std::time::Duration;
 
+pub mod axis;
+pub mod grbl;
+pub mod grbl_emulator;
+pub mod tgc;
+
 /// Errors of a stage.
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
@@ -136,6 +141,12 @@ pub trait Stage: Send {
     fn status(&mut self) -> Result<StageStatus, StageError>;
     /// Stops the axis at once (feed hold / quick stop); safe to call in any state.
     fn stop(&mut self) -> Result<(), StageError>;
+    /// Clears a latched alarm or fault (GRBL: soft reset and `$X`) so the stage can be homed
+    /// again; the position stays unknown until it is. Backends whose homing clears their faults
+    /// only report their status.
+    fn unlock(&mut self) -> Result<StageStatus, StageError> {
+        self.status()
+    }
 }
 
 /// A stage backend the registry can open by id prefix.
