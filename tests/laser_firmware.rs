@@ -50,12 +50,22 @@ impl Drop for Board {
 }
 
 fn board(interlock_open: bool) -> Board {
+    board_env(if interlock_open {
+        &[("INTERLOCK_OPEN", "1")]
+    } else {
+        &[]
+    })
+}
+
+/// The harness with environment settings (INTERLOCK_OPEN, INTERLOCK_FILE, AXIS_START_MM,
+/// AXIS_LIMIT_HIGH_MM, MISS_STEPS; hw/firmware/host/harness.cpp).
+fn board_env(env: &[(&str, &str)]) -> Board {
     let dir = tempfile::tempdir().unwrap();
     let link = dir.path().join("laser");
     let mut cmd = Command::new(harness());
     cmd.arg(&link).stdout(Stdio::piped());
-    if interlock_open {
-        cmd.env("INTERLOCK_OPEN", "1");
+    for (k, v) in env {
+        cmd.env(k, v);
     }
     let mut child = cmd.spawn().expect("start firmware harness");
     let stdout = child.stdout.take().unwrap();
@@ -178,4 +188,149 @@ fn firmware_watchdog_switches_off() {
         (500.0..=600.0).contains(&dt),
         "firmware watchdog after {dt} ms"
     );
+}
+
+// ---- the axis of protocol 2 (hw/PROTOCOL.md §11) ---------------------------------------------
+
+use std::sync::Arc;
+use threadgauge::driver::laser::protocol::{AxisConfig, AxisFault, FrameDecoder, Request};
+use threadgauge::driver::stage::tgc::TgcStage;
+use threadgauge::driver::stage::{AxisState, Stage, StageError};
+
+const AXIS_T: Duration = Duration::from_secs(30);
+
+/// 20 mm/s (within the sketch's 8000 steps/s), 200 mm/s², homing at 10 mm/s, 0..`max_mm`.
+fn axis_stage(b: &Board, max_mm: f64) -> TgcStage {
+    let mut s = TgcStage::from_controller(Arc::new(open(b))).expect("the sketch has an axis");
+    s.set_config(AxisConfig {
+        soft_max_steps: (max_mm / 0.003_125).round() as i32,
+        speed_sps: 6_400,
+        accel_sps2: 64_000,
+        home_speed_sps: 3_200,
+        ..AxisConfig::reference()
+    })
+    .expect("AXIS CONFIG");
+    s
+}
+
+#[test]
+fn firmware_homes_moves_and_refuses_outside_the_soft_limits() {
+    let b = board_env(&[("AXIS_START_MM", "3")]);
+    let mut s = axis_stage(&b, 50.0);
+    let h = s.controller().hello().unwrap();
+    assert_eq!((h.protocol, h.caps), (2, 0x00FF));
+    assert_eq!(s.status().unwrap().state, AxisState::NotHomed);
+    let e = s.move_to(5.0, AXIS_T).unwrap_err();
+    assert!(e.to_string().contains("not homed"), "{e}");
+    let st = s.home(AXIS_T).expect("home");
+    assert_eq!(st.position_mm, Some(0.0));
+    let st = s.move_to(5.0, AXIS_T).expect("move");
+    assert_eq!(st.state, AxisState::Idle);
+    assert_eq!(st.position_mm, Some(5.0));
+    let r = s.axis_report().unwrap();
+    assert_eq!((r.position_steps, r.encoder_steps), (1600, 1600));
+    s.move_to(2.5, AXIS_T).unwrap();
+    assert_eq!(s.axis_report().unwrap().encoder_steps, 800);
+    let e = s.move_to(50.5, AXIS_T).unwrap_err();
+    assert!(e.to_string().contains("soft limits"), "{e}");
+    let c = s.set_config(AxisConfig {
+        speed_sps: 9_000,
+        ..s.config()
+    });
+    assert!(c.is_err(), "above the sketch's 8000 steps/s");
+}
+
+#[test]
+fn firmware_stops_on_a_hard_limit_and_on_missed_steps() {
+    let b = board_env(&[("AXIS_START_MM", "2"), ("AXIS_LIMIT_HIGH_MM", "6")]);
+    let mut s = axis_stage(&b, 20.0);
+    s.home(AXIS_T).unwrap();
+    let e = s.move_to(10.0, AXIS_T).unwrap_err();
+    assert!(
+        matches!(&e, StageError::Fault { state: AxisState::Limit { end }, .. } if end == "high"),
+        "{e}"
+    );
+    assert_eq!(s.status().unwrap().position_mm, None);
+    assert_eq!(
+        s.controller().last_axis_event().map(|e| e.fault),
+        Some(AxisFault::LimitHigh)
+    );
+    // After 800 steps sent, 30 are lost: the encoder tells.
+    let b = board_env(&[("AXIS_START_MM", "2"), ("MISS_STEPS", "800:30")]);
+    let mut s = axis_stage(&b, 20.0);
+    s.home(AXIS_T).unwrap();
+    let e = s.move_to(8.0, AXIS_T).unwrap_err();
+    assert!(e.to_string().contains("position mismatch"), "{e}");
+}
+
+#[test]
+fn firmware_axis_obeys_the_interlock_and_the_watchdog() {
+    let dir = tempfile::tempdir().unwrap();
+    let flag = dir.path().join("interlock-open");
+    let flag_s = flag.display().to_string();
+    let b = board_env(&[("AXIS_START_MM", "2"), ("INTERLOCK_FILE", &flag_s)]);
+    let mut s = axis_stage(&b, 100.0);
+    std::fs::write(&flag, b"").unwrap();
+    let e = s.home(AXIS_T).unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            StageError::Fault {
+                state: AxisState::Interlock,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    std::fs::remove_file(&flag).unwrap();
+    // The sketch reads its inputs once a loop pass: wait until it reports the interlock closed.
+    let t0 = Instant::now();
+    while s.controller().status().unwrap().interlock_open {
+        assert!(
+            t0.elapsed() < Duration::from_secs(2),
+            "interlock still open"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    s.home(AXIS_T).unwrap();
+    s.controller().axis_move(25_600).unwrap(); // 80 mm: 4 s
+    std::thread::sleep(Duration::from_millis(300));
+    std::fs::write(&flag, b"").unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let st = s.status().unwrap();
+    assert_eq!(st.state, AxisState::Interlock);
+    assert_eq!(st.position_mm, None);
+    let r = s.axis_report().unwrap();
+    assert!(r.position_steps > 0 && r.position_steps < 25_600, "{r:?}");
+    assert_eq!(r.fault, AxisFault::Interlock);
+    drop(s);
+
+    // A host that homes and falls silent: the watchdog stops the axis.
+    let b = board_env(&[("AXIS_START_MM", "40")]);
+    let mut port = serialport::new(b.link.to_string_lossy(), 115_200)
+        .timeout(Duration::from_millis(50))
+        .open()
+        .expect("open harness pty");
+    std::thread::sleep(Duration::from_millis(200));
+    let mut junk = [0u8; 256];
+    let _ = port.read(&mut junk);
+    port.write_all(&Request::AxisHome.to_frame(1).encode())
+        .unwrap();
+    let t0 = Instant::now();
+    let mut dec = FrameDecoder::new();
+    let mut got = None;
+    while got.is_none() && t0.elapsed() < Duration::from_secs(5) {
+        let mut buf = [0u8; 256];
+        if let Ok(n) = port.read(&mut buf) {
+            got = dec
+                .feed(&buf[..n])
+                .into_iter()
+                .flatten()
+                .find(|f| f.kind == 0xC1)
+                .map(|f| (t0.elapsed(), f));
+        }
+    }
+    let (after, f) = got.expect("an AXIS EVENT");
+    assert_eq!(f.data[0], AxisFault::Watchdog.code());
+    assert!(after >= Duration::from_millis(500), "{after:?}");
 }

@@ -170,7 +170,9 @@ impl AxisPhysics {
         let dt = dt_s.clamp(0.0, 0.05);
         let d = target - self.gen;
         let dir = if d >= 0.0 { 1.0 } else { -1.0 };
-        // The slowest speed the profile uses: one step's worth of braking, so the end is reached.
+        // The slowest speed the profile uses (a stepper's start/stop speed): one step's worth of
+        // braking, so the end is reached; it makes a move up to a few % shorter than the ideal
+        // trapezoid of `move_time_s`.
         let v_min = (2.0 * self.accel * 0.5).sqrt().min(self.speed);
         if d.abs() < 0.5 && self.v.abs() <= v_min * 1.01 {
             let before = self.counter;
@@ -262,8 +264,10 @@ mod tests {
         p.go_to(3200.0, 6400.0, 32_000.0);
         let t = run(&mut p, 0.001);
         assert_eq!(p.counter(), 3200);
+        // The ideal trapezoid, less what the start/stop speed (one step's worth of braking, as a
+        // stepper driver's pull-in speed) saves at both ends: within 5 %.
         let want = move_time_s(3200.0, 6400.0, 32_000.0);
-        assert!((t - want).abs() < 0.02 * want + 0.005, "{t} vs {want}");
+        assert!(t <= want && t > 0.95 * want, "{t} vs {want}");
         // 3200 steps of 3.125 um: 10 mm, pushed from below.
         assert!((p.carriage_mm() - 50.0).abs() < 1e-9, "{}", p.carriage_mm());
     }
