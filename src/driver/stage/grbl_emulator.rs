@@ -165,6 +165,8 @@ pub enum GrblState {
     Run,
     /// Feed hold: 1 decelerating, 0 complete.
     Hold(u8),
+    /// Jogging (`$J=`).
+    Jog,
     /// Homing cycle.
     Home,
     /// Alarm: G-code locked out.
@@ -180,6 +182,7 @@ impl GrblState {
             GrblState::Idle => "Idle".into(),
             GrblState::Run => "Run".into(),
             GrblState::Hold(n) => format!("Hold:{n}"),
+            GrblState::Jog => "Jog".into(),
             GrblState::Home => "Home".into(),
             GrblState::Alarm => "Alarm".into(),
             GrblState::Door(n) => format!("Door:{n}"),
@@ -342,7 +345,7 @@ impl GrblCore {
         if open {
             match self.state {
                 GrblState::Home => self.alarm(7, false),
-                GrblState::Run | GrblState::Hold(_) => {
+                GrblState::Run | GrblState::Hold(_) | GrblState::Jog => {
                     self.phys.decelerate();
                     self.state = GrblState::Door(2);
                 }
@@ -402,9 +405,17 @@ impl GrblCore {
     }
 
     fn feed_hold(&mut self) {
-        if self.state == GrblState::Run {
-            self.phys.decelerate();
-            self.state = GrblState::Hold(1);
+        match self.state {
+            GrblState::Run => {
+                self.phys.decelerate();
+                self.state = GrblState::Hold(1);
+            }
+            // A feed hold cancels a jog: it decelerates and ends idle.
+            GrblState::Jog => {
+                self.phys.decelerate();
+                self.running = None;
+            }
+            _ => {}
         }
     }
 
@@ -522,8 +533,76 @@ impl GrblCore {
                 let target = self.phys.counter() as f64 - self.home_sign() * span;
                 self.phys.go_to(target, v, a);
             }
+            _ if cmd.starts_with("J=") => match self.jog(&cmd[2..]) {
+                Ok(()) => self.out.push("ok".into()),
+                Err(code) => self.out.push(format!("error:{code}")),
+            },
             _ => self.out.push("error:3".into()),
         }
+    }
+
+    /// `$J=` jogging: G90/G91, G20/G21, Z and a required F; a target beyond the travel is
+    /// `error:15` (no alarm). A new jog while jogging takes over its target (GRBL queues it).
+    fn jog(&mut self, words: &str) -> Result<(), u8> {
+        if !matches!(self.state, GrblState::Idle | GrblState::Jog) {
+            return Err(8);
+        }
+        let upper: String = words
+            .chars()
+            .filter(|c| !c.is_whitespace())
+            .collect::<String>()
+            .to_ascii_uppercase();
+        let mut absolute = self.absolute;
+        let mut scale = if self.inches { 25.4 } else { 1.0 };
+        let (mut z, mut f) = (None, None);
+        let b = upper.as_bytes();
+        let mut i = 0;
+        while i < b.len() {
+            let letter = b[i];
+            i += 1;
+            let start = i;
+            while i < b.len() && (b[i].is_ascii_digit() || b"+-.".contains(&b[i])) {
+                i += 1;
+            }
+            let num: f64 = upper[start..i].parse().map_err(|_| 2u8)?;
+            match (letter, num as u32) {
+                (b'G', 90) => absolute = true,
+                (b'G', 91) => absolute = false,
+                (b'G', 20) => scale = 25.4,
+                (b'G', 21) => scale = 1.0,
+                (b'G', 53) => {}
+                (b'Z', _) => z = Some(num),
+                (b'X' | b'Y', _) => {}
+                (b'F', _) if num > 0.0 => f = Some(num),
+                _ => return Err(16),
+            }
+        }
+        let (Some(z), Some(f)) = (z, f) else {
+            return Err(if f.is_none() { 22 } else { 16 });
+        };
+        let target = if absolute {
+            z * scale
+        } else {
+            self.mpos_z() + z * scale
+        };
+        if self.cfg.settings.soft_limits
+            && (target > 0.0 || target < -self.cfg.settings.max_travel_mm)
+        {
+            return Err(15);
+        }
+        let spm = self.cfg.settings.steps_per_mm;
+        let feed = (f * scale).min(self.cfg.settings.max_rate_mm_min);
+        self.phys.go_to(
+            self.zero + target * spm,
+            feed / 60.0 * spm,
+            self.cfg.settings.accel_mm_s2 * spm,
+        );
+        self.running = Some(Block::Line {
+            mpos: target,
+            feed_mm_min: feed,
+        });
+        self.state = GrblState::Jog;
+        Ok(())
     }
 
     /// +1 when Z homes towards Z- (the switch sits at the low end), -1 otherwise.
@@ -722,6 +801,10 @@ impl GrblCore {
                 _ => {}
             },
             GrblState::Idle => self.start_next(),
+            GrblState::Jog if !self.phys.moving() => {
+                self.running = None;
+                self.state = GrblState::Idle;
+            }
             GrblState::Hold(1) if !self.phys.moving() => self.state = GrblState::Hold(0),
             GrblState::Door(2) if !self.phys.moving() => {
                 self.state = GrblState::Door(if self.door_open { 1 } else { 0 })
@@ -977,5 +1060,20 @@ mod tests {
             c.take_output(),
             vec!["[MSG:Caution: Unlocked]".to_string(), "ok".to_string()]
         );
+        // Jogging: beyond the travel is error:15 without an alarm; a feed hold cancels a jog.
+        c.receive(t, b"$J=G91 Z500 F600\n");
+        assert_eq!(c.take_output(), vec!["error:15"]);
+        c.receive(t, b"$J=G91 Z5 F600\n");
+        assert_eq!(c.take_output(), vec!["ok"]);
+        assert_eq!(c.state(), GrblState::Jog);
+        let from = c.mpos_z();
+        for _ in 0..50 {
+            t += 0.002;
+            c.tick(t);
+        }
+        c.receive(t, b"!");
+        run_until(&mut c, &mut t, |c| c.state() == GrblState::Idle);
+        let moved = c.mpos_z() - from;
+        assert!(moved > 0.0 && moved < 5.0, "jog cancelled after {moved} mm");
     }
 }
