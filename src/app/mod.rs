@@ -21,3 +21,5 @@ pub mod scan;
 pub mod scan_live;
 pub mod shutdown;
 pub mod simulate;
+pub mod stage;
+pub mod stages;
