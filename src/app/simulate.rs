@@ -3,7 +3,10 @@
 
 use crate::app::error::{AppError, Context};
 use crate::app::output::format_version;
+use crate::sim::scan::{render_scan, ScanError, ScanOptions, ScanRange};
+use crate::sim::stage::StageErrors;
 use crate::sim::{write_capture, SimOptions, Simulator};
+use crate::thread::connection_form::{BoxGeometry, ConnectionErrors};
 use crate::thread::spec::{Dent, InternalThread, ThreadErrors, ThreadForm};
 /// The laser pattern and pipe size of [`SimulateOptions`].
 pub use crate::{sim::LaserMode, thread::spec::PipeSize};
@@ -54,8 +57,46 @@ pub struct SimulateOptions {
     pub target: Option<TargetKind>,
     /// Render a plain setting ring of this bore diameter (mm) instead of the thread.
     pub ring: Option<f64>,
+    /// Render a scan of a whole box instead of single frames at the rig's placement.
+    pub scan: Option<ScanRequest>,
+    /// Errors along the length of the box (with `scan` only).
+    pub connection_errors: ConnectionErrors,
+    /// Render at this fraction of the rig camera's resolution (pixels binned: the optics stay),
+    /// 0.1 to 1.
+    pub pixel_scale: f64,
     /// Output capture directory (must not hold a capture yet).
     pub out: PathBuf,
+}
+
+/// A scan of a whole box (`simulate --scan`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanRequest {
+    /// The stage positions.
+    pub range: ScanRange,
+    /// Frames rendered at each position (turned `rotate_deg_per_frame` between them).
+    pub frames_per_position: u32,
+    /// The stage's errors.
+    pub stage: StageErrors,
+    /// Pipe z of the prism base plane at stage travel 0, mm.
+    pub home_mm: f64,
+    /// The box's shape (None: [`BoxGeometry::api`] of the form and pipe).
+    pub geometry: Option<BoxGeometry>,
+    /// Azimuth of the truth's connection figures, degrees.
+    pub truth_azimuth_deg: f64,
+}
+
+impl ScanRequest {
+    /// A full scan, one frame per position, a perfect stage, home at the box face.
+    pub fn full() -> ScanRequest {
+        ScanRequest {
+            range: ScanRange::Full,
+            frames_per_position: 1,
+            stage: StageErrors::default(),
+            home_mm: crate::sim::scan::HOME_PRISM_Z_MM,
+            geometry: None,
+            truth_azimuth_deg: 0.0,
+        }
+    }
 }
 
 impl SimulateOptions {
@@ -79,6 +120,9 @@ impl SimulateOptions {
             pipe: PipeSize::Tubing2_7_8,
             target: None,
             ring: None,
+            scan: None,
+            connection_errors: ConnectionErrors::default(),
+            pixel_scale: 1.0,
             out,
         }
     }
@@ -114,11 +158,68 @@ pub struct SimulateReport {
     pub files: Vec<String>,
     /// Wall-clock time of the rendering, seconds.
     pub render_s: f64,
+    /// The scan's layout, for a scan capture.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scan: Option<ScanLayout>,
+}
+
+/// How a scan capture was laid out (`SimulateReport.scan`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScanLayout {
+    /// Stage positions visited.
+    pub positions: usize,
+    /// First and last commanded travel, mm.
+    pub travel_mm: [f64; 2],
+    /// Step between positions, mm.
+    pub step_mm: f64,
+    /// Shortest axial extent of wall one face sees, mm.
+    pub face_view_mm: f64,
+    /// Overlap of successive positions per face, mm.
+    pub overlap_mm: f64,
+    /// Frames per position.
+    pub frames_per_position: u32,
+    /// Full-crest length of the truth, mm (None without a full-crest thread).
+    pub full_crest_length_mm: Option<f64>,
+}
+
+fn scan_error(e: ScanError) -> AppError {
+    match e {
+        ScanError::Invalid(m) => AppError::Invalid(format!("--scan: {m}")),
+        ScanError::Sim(e) => AppError::Sim(e),
+        ScanError::Capture(e) => AppError::Capture(e),
+    }
+}
+
+/// The rig binned to `scale` of its resolution: fewer, larger pixels on the same sensor.
+fn scaled_rig(
+    mut rig: crate::base::rig::Rig,
+    scale: f64,
+) -> Result<crate::base::rig::Rig, AppError> {
+    if !(scale.is_finite() && (0.1..=1.0).contains(&scale)) {
+        return Err(AppError::Invalid(format!(
+            "--pixel-scale {scale}: expected 0.1 to 1"
+        )));
+    }
+    if scale == 1.0 {
+        return Ok(rig);
+    }
+    let c = &mut rig.camera;
+    let w = ((c.width_px as f64 * scale / 2.0).round() * 2.0).max(2.0);
+    let k = w / c.width_px as f64;
+    let h = (c.height_px as f64 * k).round().max(1.0);
+    c.principal_point_px = [
+        (c.principal_point_px[0] + 0.5) * k - 0.5,
+        (c.principal_point_px[1] + 0.5) * k - 0.5,
+    ];
+    c.pixel_pitch_um /= k;
+    c.width_px = w as u32;
+    c.height_px = h as u32;
+    Ok(rig)
 }
 
 /// Builds the simulator the options describe (the thread, with the rig's placement overridden).
 pub fn build_simulator(o: &SimulateOptions) -> Result<Simulator, AppError> {
-    let mut rig = crate::optics::load_rig(&o.rig)?;
+    let mut rig = scaled_rig(crate::optics::load_rig(&o.rig)?, o.pixel_scale)?;
     if let Some(r) = o.offset_mm {
         if !(r.is_finite() && r.abs() <= 5.0) {
             return Err(AppError::Invalid(format!(
@@ -156,6 +257,33 @@ pub fn build_simulator(o: &SimulateOptions) -> Result<Simulator, AppError> {
         rotate_deg_per_frame: o.rotate_deg_per_frame,
         ..SimOptions::default()
     };
+    if let Some(scan) = &o.scan {
+        let geometry = scan
+            .geometry
+            .unwrap_or_else(|| BoxGeometry::api(form, o.pipe));
+        let mut cerr = o.connection_errors.clone();
+        if let Some(depth) = o.dent_mm {
+            // A scan's --dent-mm: mid-way along the full-crest threads, on face 0's fan azimuth.
+            cerr.dents.push(Dent {
+                axial_mm: 0.5 * geometry.full_crest_end_mm,
+                azimuth_deg: rig.laser.fan_azimuths_deg.first().copied().unwrap_or(0.0),
+                depth_mm: depth,
+                radius_mm: 1.0,
+            });
+        }
+        let thread = InternalThread::new(form, o.pipe, errors)?
+            .with_connection(geometry, cerr)
+            .context_with(|| "the box of --scan")?;
+        return Ok(Simulator::new(&rig, thread, options)?);
+    }
+    if o.connection_errors != ConnectionErrors::default() {
+        return Err(AppError::Invalid(
+            "errors along the length (lead drift, local lead, taper change, local height, \
+             dents at z, torn crests, chatter, ovality) need --scan: a single frame renders \
+             a uniform thread"
+                .into(),
+        ));
+    }
     if let Some(depth) = o.dent_mm {
         // Place the dent on face 0's lit curve, in the middle of the view (frame 0).
         let plain = InternalThread::new(form, o.pipe, errors)?;
@@ -219,6 +347,12 @@ fn simulate_into(
         return render_target(o, t);
     }
     let mut sim = build_simulator(o)?;
+    if let Some(scan) = &o.scan {
+        if o.ring.is_some() {
+            return Err(AppError::Invalid("--scan renders a box, not --ring".into()));
+        }
+        return render_scan_capture(o, scan, &sim, on_frame);
+    }
     if let Some(d) = o.ring {
         sim = sim
             .with_ring(crate::sim::SettingRing {
@@ -255,6 +389,59 @@ fn simulate_into(
         out: o.out.display().to_string(),
         files,
         render_s: t0.elapsed().as_secs_f64(),
+        scan: None,
+    })
+}
+
+fn render_scan_capture(
+    o: &SimulateOptions,
+    scan: &ScanRequest,
+    sim: &Simulator,
+    mut on_frame: impl FnMut(u64, u64),
+) -> Result<SimulateReport, AppError> {
+    let opts = ScanOptions {
+        range: scan.range,
+        frames_per_position: scan.frames_per_position,
+        rotate_deg_per_frame: o.rotate_deg_per_frame,
+        stage: scan.stage,
+        home_mm: scan.home_mm,
+        stage_step_mm: crate::sim::scan::STAGE_STEP_MM,
+        laser: o.laser,
+        truth_azimuth_deg: scan.truth_azimuth_deg,
+    };
+    let t0 = std::time::Instant::now();
+    let summary = render_scan(sim, &opts, &o.out, |done, total| on_frame(done, total))
+        .map_err(scan_error)
+        .context_with(|| format!("writing scan capture {}", o.out.display()))?;
+    let p = &summary.plan;
+    Ok(SimulateReport {
+        format_version: format_version(),
+        kind: CaptureKind::Thread,
+        what: format!("{} box, whole threaded length", o.thread),
+        frames: summary.manifest.frames_written as usize,
+        out: o.out.display().to_string(),
+        files: [
+            "manifest.json",
+            "frames.jsonl",
+            "frames/",
+            "truth.jsonl",
+            "calib.json",
+        ]
+        .map(String::from)
+        .to_vec(),
+        render_s: t0.elapsed().as_secs_f64(),
+        scan: Some(ScanLayout {
+            positions: p.positions_mm.len(),
+            travel_mm: [
+                p.positions_mm.first().copied().unwrap_or(0.0),
+                p.positions_mm.last().copied().unwrap_or(0.0),
+            ],
+            step_mm: p.step_mm,
+            face_view_mm: p.face_view_mm,
+            overlap_mm: p.overlap_mm,
+            frames_per_position: scan.frames_per_position,
+            full_crest_length_mm: summary.connection.as_ref().map(|c| c.full_crest_length_mm),
+        }),
     })
 }
 
@@ -320,5 +507,6 @@ fn render_target(o: &SimulateOptions, kind: TargetKind) -> Result<SimulateReport
         .map(String::from)
         .to_vec(),
         render_s: t0.elapsed().as_secs_f64(),
+        scan: None,
     })
 }

@@ -57,14 +57,8 @@ impl LaserMode {
 /// Simulated frame period, microseconds (30 frames per second).
 pub const FRAME_PERIOD_US: u64 = 33_333;
 
-/// Renders `frames` frames into a new capture directory `dir`; calls `progress(seq)` after each.
-pub fn write_capture(
-    sim: &Simulator,
-    dir: &Path,
-    frames: u64,
-    laser: LaserMode,
-    mut progress: impl FnMut(u64),
-) -> Result<Manifest, CaptureError> {
+/// The manifest of a simulated thread or ring capture of `sim` (no frames yet).
+pub(crate) fn thread_manifest(sim: &Simulator) -> Manifest {
     let rig = sim.rig();
     let camera = CameraInfo {
         id: "sim".into(),
@@ -74,7 +68,7 @@ pub fn write_capture(
         exposure_us: sim.options().exposure_us,
         gain_db: 0.0,
     };
-    let manifest = Manifest {
+    Manifest {
         rig: Some(rig.clone()),
         thread: match sim.ring() {
             Some(_) => None,
@@ -88,7 +82,19 @@ pub fn write_capture(
             .to_target_toml()
         }),
         ..Manifest::new("simulate", camera)
-    };
+    }
+}
+
+/// Renders `frames` frames into a new capture directory `dir`; calls `progress(seq)` after each.
+pub fn write_capture(
+    sim: &Simulator,
+    dir: &Path,
+    frames: u64,
+    laser: LaserMode,
+    mut progress: impl FnMut(u64),
+) -> Result<Manifest, CaptureError> {
+    let manifest = thread_manifest(sim);
+    let rig = sim.rig();
     let mut writer = CaptureWriter::create(dir, manifest)?;
     writer.write_json("calib.json", &crate::optics::true_calibration(rig))?;
     let mut truth = writer.create_log(crate::capture::TRUTH_LOG)?;

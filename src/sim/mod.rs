@@ -6,6 +6,7 @@
 pub mod camera;
 pub mod capture;
 pub mod render;
+pub mod scan;
 pub mod sensor;
 pub mod stage;
 pub mod surface;

@@ -254,6 +254,8 @@ impl Simulator {
             radial_offset_mm: p.radial_offset_mm,
             tilt_deg: p.tilt_deg,
             rotation_deg: self.options.rotate_deg_per_frame * seq as f64,
+            offset_y_mm: 0.0,
+            tilt_x_deg: 0.0,
         }
     }
 
@@ -393,7 +395,17 @@ impl Simulator {
 
     /// Renders frame `seq`; with `laser_on` false the frame holds ambient light only.
     pub fn render_frame(&self, seq: u64, laser_on: bool) -> (FrameImage, FrameTruth) {
-        let (signal, truth) = self.render_signal(seq, laser_on);
+        self.render_frame_at(seq, &self.pose(seq), laser_on)
+    }
+
+    /// Renders frame `seq` with the probe at `pose` (a scan frame: the stage places it).
+    pub fn render_frame_at(
+        &self,
+        seq: u64,
+        pose: &ProbePose,
+        laser_on: bool,
+    ) -> (FrameImage, FrameTruth) {
+        let (signal, truth) = self.render_signal_at(seq, pose, laser_on);
         let frame = self.sensor.expose(
             &signal,
             self.probe.width_px,
@@ -406,7 +418,17 @@ impl Simulator {
     /// The irradiance image of frame `seq` in DN of the output depth, before noise,
     /// quantisation and saturation (row-major), with its truth.
     pub fn render_signal(&self, seq: u64, laser_on: bool) -> (Vec<f32>, FrameTruth) {
-        let pose = self.pose(seq);
+        self.render_signal_at(seq, &self.pose(seq), laser_on)
+    }
+
+    /// [`Simulator::render_signal`] with the probe at `pose`.
+    pub fn render_signal_at(
+        &self,
+        seq: u64,
+        pose: &ProbePose,
+        laser_on: bool,
+    ) -> (Vec<f32>, FrameTruth) {
+        let pose = *pose;
         let pipe = pose.pipe_from_probe();
         let sections = self.lit_sections(&pose);
         let centrelines = if laser_on {

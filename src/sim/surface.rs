@@ -18,19 +18,34 @@ pub struct ProbePose {
     pub tilt_deg: f64,
     /// Rotation of the probe about its own axis, degrees.
     pub rotation_deg: f64,
+    /// Offset of the probe axis along pipe +Y, mm (the carriage's `offset_y_mm`).
+    pub offset_y_mm: f64,
+    /// Tilt of the probe axis about pipe +X, degrees (the carriage's `tilt_x_deg`), applied
+    /// after the tilt about +Y.
+    pub tilt_x_deg: f64,
 }
 
 impl ProbePose {
     /// The rigid transform x_pipe = T x_probe.
     ///
     /// The probe is first turned about its own axis, then tilted about the axis through the
-    /// prism base centre, then offset radially and placed axially.
+    /// prism base centre (about +Y, then about +X), then offset radially and placed axially.
     pub fn pipe_from_probe(&self) -> Isometry3<f64> {
         let spin =
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.rotation_deg.to_radians());
-        let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), self.tilt_deg.to_radians());
+        let mut tilt =
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), self.tilt_deg.to_radians());
+        if self.tilt_x_deg != 0.0 {
+            tilt =
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), self.tilt_x_deg.to_radians())
+                    * tilt;
+        }
         let to_base = Translation3::new(0.0, 0.0, -self.prism_base_z_mm);
-        let place = Translation3::new(self.radial_offset_mm, 0.0, self.axial_position_mm);
+        let place = Translation3::new(
+            self.radial_offset_mm,
+            self.offset_y_mm,
+            self.axial_position_mm,
+        );
         Isometry3::from_parts(place, tilt) * Isometry3::from_parts(to_base, spin)
     }
 }
@@ -112,6 +127,10 @@ impl WallMarcher<'_> {
             Wall::Thread(th) => th,
             Wall::Ring(_) => return 1.0 + 1e-9,
         };
+        if let Some(c) = th.connection_wall() {
+            let dxy = (dir.x * dir.x + dir.y * dir.y).sqrt();
+            return c.gap_lipschitz(dir.z.abs(), dxy, rho);
+        }
         let slope = th.max_section_slope();
         let dent = th.max_dent_slope();
         let dz = dir.z.abs();
@@ -127,7 +146,10 @@ impl WallMarcher<'_> {
     /// Smallest radius the wall can have (bounds the Lipschitz estimate), mm.
     fn min_radius_mm(&self) -> f64 {
         match self.wall {
-            Wall::Thread(th) => th.crest_radius_mm(th.length_mm) - 2.0,
+            Wall::Thread(th) => match th.connection_wall() {
+                Some(c) => c.min_radius_mm(),
+                None => th.crest_radius_mm(th.length_mm) - 2.0,
+            },
             Wall::Ring(r) => 0.5 * r.diameter_mm,
         }
     }
@@ -136,13 +158,23 @@ impl WallMarcher<'_> {
     ///
     /// Sphere tracing with a Lipschitz bound of the gap along the ray, so no tooth is skipped
     /// (the first hit is the visible one: shadowing by the teeth is exact), then a bracketed
-    /// secant polish. `None` if the ray leaves the threaded length or never reaches the wall.
+    /// secant polish. `None` if the ray leaves the threaded length or never reaches the wall;
+    /// for a whole box also if it meets the wall's continuation in front of the box face
+    /// (z < 0: open air, the face annulus itself is not modelled).
     pub fn first_hit(
         &self,
         origin: &Point3<f64>,
         dir: &Vector3<f64>,
         t_max: f64,
     ) -> Option<WallHit> {
+        let hit = self.march(origin, dir, t_max)?;
+        match self.wall {
+            Wall::Thread(th) if th.connection_wall().is_some() && hit.point.z < 0.0 => None,
+            _ => Some(hit),
+        }
+    }
+
+    fn march(&self, origin: &Point3<f64>, dir: &Vector3<f64>, t_max: f64) -> Option<WallHit> {
         // Lipschitz bound of g(t) = rho(t) - r_wall(z(t), phi(t)).
         let r_min = self.min_radius_mm();
         let length = self.length_mm();
@@ -152,7 +184,12 @@ impl WallMarcher<'_> {
         if g >= 0.0 {
             return None; // starts inside the metal
         }
-        for _ in 0..MAX_STEPS {
+        // A whole box's bound is looser (lead, height and chatter terms): allow more steps.
+        let max_steps = match self.wall {
+            Wall::Thread(th) if th.connection_wall().is_some() => 10 * MAX_STEPS,
+            _ => MAX_STEPS,
+        };
+        for _ in 0..max_steps {
             let p = origin + dir * t;
             if p.z < 0.0 && dir.z <= 0.0 || p.z > length && dir.z >= 0.0 {
                 return None;
@@ -289,11 +326,26 @@ mod tests {
             radial_offset_mm: 0.5,
             tilt_deg: 0.3,
             rotation_deg: 40.0,
+            offset_y_mm: 0.0,
+            tilt_x_deg: 0.0,
         };
         let t = pose.pipe_from_probe();
         let c = t * Point3::new(0.0, 0.0, 100.0);
         assert!((c - Point3::new(0.5, 0.0, 30.0)).norm() < 1e-12);
         let axis = t * Vector3::z();
         assert!((axis.x - 0.3f64.to_radians().sin()).abs() < 1e-12);
+        // The carriage's y offset and tilt about x move the base centre and the axis too.
+        let p = ProbePose {
+            offset_y_mm: -0.2,
+            tilt_x_deg: 0.5,
+            ..pose
+        };
+        let t = p.pipe_from_probe();
+        let c = t * Point3::new(0.0, 0.0, 100.0);
+        assert!((c - Point3::new(0.5, -0.2, 30.0)).norm() < 1e-12);
+        let axis = t * Vector3::z();
+        // A tilt about +X turns +Z towards -Y.
+        assert!(axis.y < -0.5f64.to_radians().sin() * 0.99, "{axis:?}");
+        assert!(axis.x > 0.0);
     }
 }

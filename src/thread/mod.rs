@@ -2,5 +2,6 @@
 //! ([`params`]: pitch, height, taper, verdict) computed from measured 3D tooth profiles.
 //! Owns no images or optics: it receives wall points in the probe frame.
 
+pub mod connection_form;
 pub mod params;
 pub mod spec;

@@ -5,6 +5,7 @@
 //! source, **[U]** derived or recalled and not confirmed from the standard
 //! (see `../shared/reference/api-threads.md`). Correct a [U] figure there, in one place.
 
+use super::connection_form::{BoxGeometry, ConnectionErrors, ConnectionWall};
 use serde::{Deserialize, Serialize};
 
 /// Millimetres per inch.
@@ -264,6 +265,7 @@ pub struct InternalThread {
     half_taper: f64,
     profile: Profile,
     max_slope: f64,
+    connection: Option<Box<ConnectionWall>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -380,6 +382,7 @@ impl InternalThread {
             half_taper: 0.5 * (spec.taper_mm_per_m + errors.taper_error_mm_per_m) * 1e-3,
             profile,
             max_slope: 0.0,
+            connection: None,
         };
         t.max_slope = t.profile_max_slope();
         if let Some(d) = errors.dent {
@@ -392,6 +395,51 @@ impl InternalThread {
             }
         }
         Ok(t)
+    }
+
+    /// The same thread as the whole threaded length of a box: counterbore, full-crest
+    /// threads, run-out and plain bore of `geometry`, with `errors` along the length
+    /// (see [`super::connection_form`]). Its length becomes the box's modelled length.
+    pub fn with_connection(
+        mut self,
+        geometry: BoxGeometry,
+        errors: ConnectionErrors,
+    ) -> Result<InternalThread, ThreadSpecError> {
+        let c = ConnectionWall::new(&self, geometry, errors)?;
+        self.length_mm = c.length_mm();
+        self.connection = Some(Box::new(c));
+        Ok(self)
+    }
+
+    /// The connection (box geometry and errors along the length), if this is a whole box.
+    pub fn connection_wall(&self) -> Option<&ConnectionWall> {
+        self.connection.as_deref()
+    }
+
+    /// Crest radius of the uniform cone (taper and taper error only) at z, mm.
+    pub fn base_crest_radius_mm(&self, z_mm: f64) -> f64 {
+        self.crest_radius_at_face_mm - self.half_taper * z_mm
+    }
+
+    /// Depth of the pitch line below the crest, mm: where the tooth and the groove are equally
+    /// wide (round: half the sharp-V height less the crest truncation; buttress: half the
+    /// height, [U]).
+    pub fn pitch_line_depth_mm(&self) -> f64 {
+        match self.profile {
+            Profile::Round { rc, half_pitch, .. } => {
+                0.5 * half_pitch / (30f64).to_radians().tan() - rc
+            }
+            Profile::Buttress { height, .. } => 0.5 * height,
+        }
+    }
+
+    /// Axial width of the crest (the crest arc of a round thread, the crest flat of
+    /// buttress), mm.
+    pub fn crest_width_mm(&self) -> f64 {
+        match self.profile {
+            Profile::Round { xc, .. } => 2.0 * xc,
+            Profile::Buttress { crest_w, .. } => crest_w,
+        }
     }
 
     /// True pitch (lead) as rendered, mm.
@@ -411,7 +459,10 @@ impl InternalThread {
 
     /// Crest radius at axial position z, mm.
     pub fn crest_radius_mm(&self, z_mm: f64) -> f64 {
-        self.crest_radius_at_face_mm - self.half_taper * z_mm
+        match &self.connection {
+            Some(c) => c.crest_cone_mm(self, z_mm),
+            None => self.crest_radius_at_face_mm - self.half_taper * z_mm,
+        }
     }
 
     /// Tooth section f(x) for a phase x in [0, pitch): 0 on the crest, h_s at the root, mm.
@@ -509,6 +560,9 @@ impl InternalThread {
 
     /// Wall radius at (z, phi), mm.
     pub fn wall_radius_mm(&self, z_mm: f64, phi_rad: f64) -> f64 {
+        if let Some(c) = &self.connection {
+            return c.wall_radius_mm(self, z_mm, phi_rad);
+        }
         self.crest_radius_mm(z_mm) + self.section_mm(self.phase_mm(z_mm, phi_rad))
             - self.dent_mm(z_mm, phi_rad)
     }
