@@ -397,7 +397,7 @@ fn render_scan_capture(
     o: &SimulateOptions,
     scan: &ScanRequest,
     sim: &Simulator,
-    mut on_frame: impl FnMut(u64, u64),
+    on_frame: impl FnMut(u64, u64),
 ) -> Result<SimulateReport, AppError> {
     let opts = ScanOptions {
         range: scan.range,
@@ -410,7 +410,7 @@ fn render_scan_capture(
         truth_azimuth_deg: scan.truth_azimuth_deg,
     };
     let t0 = std::time::Instant::now();
-    let summary = render_scan(sim, &opts, &o.out, |done, total| on_frame(done, total))
+    let summary = render_scan(sim, &opts, &o.out, on_frame)
         .map_err(scan_error)
         .context_with(|| format!("writing scan capture {}", o.out.display()))?;
     let p = &summary.plan;

@@ -159,59 +159,9 @@ fn parse_ovality(s: &str) -> Result<Ovality, String> {
     })
 }
 
-/// Arguments of `simulate`.
+/// Arguments of `simulate` for a scan of a whole box.
 #[derive(Debug, Args)]
-pub struct SimulateArgs {
-    /// Rig file (hw/rigs/*.toml).
-    #[arg(long, value_parser = args::non_empty_path)]
-    pub rig: PathBuf,
-    /// Thread form: api-10rd, api-8rd or buttress.
-    #[arg(long, default_value = "api-10rd", value_parser = args::non_empty_string)]
-    pub thread: String,
-    /// Number of frames.
-    #[arg(long, default_value_t = 1)]
-    pub frames: u64,
-    /// Seed of noise and speckle (rendering is deterministic per seed).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Read noise, 1-sigma, DN of the output depth.
-    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true, value_parser = args::finite_f64)]
-    pub noise: f64,
-    /// Radial offset of the probe axis from the pipe axis, mm (overrides the rig's placement).
-    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64)]
-    pub offset_mm: Option<f64>,
-    /// Tilt of the probe axis against the pipe axis, degrees (overrides the rig's placement).
-    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64)]
-    pub tilt_deg: Option<f64>,
-    /// Deliberate lead error, mm per inch.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::lead_error_mm_per_in)]
-    pub lead_error_mm_per_in: f64,
-    /// Deliberate taper error on diameter, mm/m.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::taper_error_mm_per_m)]
-    pub taper_error_mm_per_m: f64,
-    /// Deliberate thread height error, mm (within ±1 mm; the form may allow less).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::height_error_mm)]
-    pub height_error_mm: f64,
-    /// A dent of this depth (mm, towards the axis, at most 5), 1 mm radius, in the middle of
-    /// face 0's view.
-    #[arg(long, value_parser = args::dent_mm, allow_negative_numbers = true)]
-    pub dent_mm: Option<f64>,
-    /// Probe rotation about its axis between frames, degrees (within ±360).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::angle_deg)]
-    pub rotate_deg_per_frame: f64,
-    /// Laser state: on, off or alternate.
-    #[arg(long, value_enum, default_value_t = LaserArg::On)]
-    pub laser: LaserArg,
-    /// Pipe size.
-    #[arg(long, value_enum, default_value_t = PipeArg::P278)]
-    pub pipe: PipeArg,
-    /// Render calibration target images instead (laser off).
-    #[arg(long, value_enum)]
-    pub target: Option<TargetArg>,
-    /// Render a plain setting ring of this bore diameter (mm) instead of the thread, for
-    /// `calib faces`; --offset-mm, --tilt-deg and --rotate-deg-per-frame place the probe in it.
-    #[arg(long, value_name = "DIAMETER_MM", conflicts_with = "target", value_parser = args::positive_f64, allow_negative_numbers = true)]
-    pub ring: Option<f64>,
+pub struct ScanArgs {
     /// Scan a whole box: FROM:TO:STEP (mm of stage travel) or `full` (the whole threaded
     /// length, the largest step that keeps one tooth of overlap per face).
     #[arg(long, value_name = "FROM:TO:STEP|full", value_parser = parse_scan, allow_hyphen_values = true, conflicts_with_all = ["target", "ring"])]
@@ -271,6 +221,90 @@ pub struct SimulateArgs {
     /// Render at this fraction of the camera's resolution (binned pixels, same optics), 0.1-1.
     #[arg(long, default_value_t = 1.0, value_parser = args::finite_f64)]
     pub pixel_scale: f64,
+}
+
+impl ScanArgs {
+    /// The stage errors of the preset and the single-term flags (seeded with --seed).
+    fn stage(&self, seed: u64) -> StageErrors {
+        let mut e = match self.stage_errors {
+            StageArg::None => StageErrors {
+                seed,
+                ..StageErrors::default()
+            },
+            StageArg::Reference => StageErrors::reference(seed),
+        };
+        if let Some(b) = self.backlash_um {
+            e.backlash_mm = b * 1e-3;
+        }
+        if let Some(s) = self.step_error_um {
+            e.step_error_mm = s * 1e-3;
+        }
+        if let Some(r) = self.runout_um {
+            e.runout_mm = r * 1e-3;
+        }
+        if let Some(w) = self.wobble_deg {
+            e.wobble_deg = w;
+        }
+        e
+    }
+}
+
+/// Arguments of `simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Rig file (hw/rigs/*.toml).
+    #[arg(long, value_parser = args::non_empty_path)]
+    pub rig: PathBuf,
+    /// Thread form: api-10rd, api-8rd or buttress.
+    #[arg(long, default_value = "api-10rd", value_parser = args::non_empty_string)]
+    pub thread: String,
+    /// Number of frames.
+    #[arg(long, default_value_t = 1)]
+    pub frames: u64,
+    /// Seed of noise and speckle (rendering is deterministic per seed).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Read noise, 1-sigma, DN of the output depth.
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true, value_parser = args::finite_f64)]
+    pub noise: f64,
+    /// Radial offset of the probe axis from the pipe axis, mm (overrides the rig's placement).
+    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64)]
+    pub offset_mm: Option<f64>,
+    /// Tilt of the probe axis against the pipe axis, degrees (overrides the rig's placement).
+    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64)]
+    pub tilt_deg: Option<f64>,
+    /// Deliberate lead error, mm per inch.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::lead_error_mm_per_in)]
+    pub lead_error_mm_per_in: f64,
+    /// Deliberate taper error on diameter, mm/m.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::taper_error_mm_per_m)]
+    pub taper_error_mm_per_m: f64,
+    /// Deliberate thread height error, mm (within ±1 mm; the form may allow less).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::height_error_mm)]
+    pub height_error_mm: f64,
+    /// A dent of this depth (mm, towards the axis, at most 5), 1 mm radius, in the middle of
+    /// face 0's view.
+    #[arg(long, value_parser = args::dent_mm, allow_negative_numbers = true)]
+    pub dent_mm: Option<f64>,
+    /// Probe rotation about its axis between frames, degrees (within ±360).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::angle_deg)]
+    pub rotate_deg_per_frame: f64,
+    /// Laser state: on, off or alternate.
+    #[arg(long, value_enum, default_value_t = LaserArg::On)]
+    pub laser: LaserArg,
+    /// Pipe size.
+    #[arg(long, value_enum, default_value_t = PipeArg::P278)]
+    pub pipe: PipeArg,
+    /// Render calibration target images instead (laser off).
+    #[arg(long, value_enum)]
+    pub target: Option<TargetArg>,
+    /// Render a plain setting ring of this bore diameter (mm) instead of the thread, for
+    /// `calib faces`; --offset-mm, --tilt-deg and --rotate-deg-per-frame place the probe in it.
+    #[arg(long, value_name = "DIAMETER_MM", conflicts_with = "target", value_parser = args::positive_f64, allow_negative_numbers = true)]
+    pub ring: Option<f64>,
+    /// Scan flags and errors along the length of a box.
+    #[command(flatten)]
+    pub box_scan: Box<ScanArgs>,
     /// Output capture directory (must not hold a capture yet).
     #[arg(long, value_parser = args::non_empty_path)]
     pub out: PathBuf,
@@ -309,52 +343,28 @@ impl SimulateArgs {
                 TargetArg::Dots => TargetKind::Dots,
             }),
             ring: self.ring,
-            scan: self.scan.map(|range| ScanRequest {
+            scan: self.box_scan.scan.map(|range| ScanRequest {
                 range,
-                frames_per_position: self.frames_per_position,
-                stage: self.stage(),
-                home_mm: self.home_mm,
+                frames_per_position: self.box_scan.frames_per_position,
+                stage: self.box_scan.stage(self.seed),
+                home_mm: self.box_scan.home_mm,
                 geometry: None,
-                truth_azimuth_deg: self.truth_azimuth_deg,
+                truth_azimuth_deg: self.box_scan.truth_azimuth_deg,
             }),
             connection_errors: ConnectionErrors {
-                lead_drift_mm: self.lead_drift_mm,
-                periodic_lead: self.periodic_lead,
-                local_lead: self.local_lead,
-                taper_change: self.taper_change,
-                local_height: self.local_height,
-                dents: self.dent.clone(),
-                torn_crests: self.torn_crest.clone(),
-                chatter: self.chatter,
-                ovality: self.ovality,
+                lead_drift_mm: self.box_scan.lead_drift_mm,
+                periodic_lead: self.box_scan.periodic_lead,
+                local_lead: self.box_scan.local_lead,
+                taper_change: self.box_scan.taper_change,
+                local_height: self.box_scan.local_height,
+                dents: self.box_scan.dent.clone(),
+                torn_crests: self.box_scan.torn_crest.clone(),
+                chatter: self.box_scan.chatter,
+                ovality: self.box_scan.ovality,
             },
-            pixel_scale: self.pixel_scale,
+            pixel_scale: self.box_scan.pixel_scale,
             out: self.out.clone(),
         }
-    }
-
-    /// The stage errors of the preset and the single-term flags (seeded with --seed).
-    fn stage(&self) -> StageErrors {
-        let mut e = match self.stage_errors {
-            StageArg::None => StageErrors {
-                seed: self.seed,
-                ..StageErrors::default()
-            },
-            StageArg::Reference => StageErrors::reference(self.seed),
-        };
-        if let Some(b) = self.backlash_um {
-            e.backlash_mm = b * 1e-3;
-        }
-        if let Some(s) = self.step_error_um {
-            e.step_error_mm = s * 1e-3;
-        }
-        if let Some(r) = self.runout_um {
-            e.runout_mm = r * 1e-3;
-        }
-        if let Some(w) = self.wobble_deg {
-            e.wobble_deg = w;
-        }
-        e
     }
 }
 

@@ -1,4 +1,5 @@
-//! API Spec 5B threads: thread forms and tolerances ([`spec`]) and the thread parameters
+//! API Spec 5B threads: thread forms and tolerances ([`spec`]), the whole box of a connection
+//! and its exact figures ([`connection_form`]), and the thread parameters
 //! ([`params`]: pitch, height, taper, verdict) computed from measured 3D tooth profiles.
 //! Owns no images or optics: it receives wall points in the probe frame.
 
