@@ -526,4 +526,25 @@ fn bad_scan_flags_are_refused_with_what_was_expected() {
     let o = threadgauge(&["simulate", "--rig", RIG, "--scan", "0:10:0", "--out", out]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("step"));
+    let o = threadgauge(&[
+        "simulate",
+        "--rig",
+        RIG,
+        "--scan",
+        "10:12:1",
+        "--backlash-um",
+        "-5",
+        "--out",
+        out,
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("backlash") && err.contains("expected 0 to"),
+        "{err}"
+    );
+    assert!(
+        !Path::new(out).exists(),
+        "a refused scan leaves nothing behind"
+    );
 }

@@ -3,11 +3,20 @@
 
 use crate::app::error::{AppError, Context};
 use crate::app::output::format_version;
-use crate::sim::scan::{render_scan, ScanError, ScanOptions, ScanRange};
-use crate::sim::stage::StageErrors;
+use crate::sim::scan::{render_scan, ScanError, ScanOptions};
 use crate::sim::{write_capture, SimOptions, Simulator};
-use crate::thread::connection_form::{BoxGeometry, ConnectionErrors};
-use crate::thread::spec::{Dent, InternalThread, ThreadErrors, ThreadForm};
+use crate::thread::connection_form::BoxGeometry;
+use crate::thread::spec::{InternalThread, ThreadErrors, ThreadForm};
+/// The scan range, stage errors and errors along the length of [`SimulateOptions`].
+pub use crate::{
+    sim::scan::{ScanRange, HOME_PRISM_Z_MM},
+    sim::stage::StageErrors,
+    thread::connection_form::{
+        Chatter, ConnectionErrors, LocalHeight, LocalLead, Ovality, PeriodicLead, TaperChange,
+        TornCrest,
+    },
+    thread::spec::Dent,
+};
 /// The laser pattern and pipe size of [`SimulateOptions`].
 pub use crate::{sim::LaserMode, thread::spec::PipeSize};
 use serde::{Deserialize, Serialize};
@@ -92,7 +101,7 @@ impl ScanRequest {
             range: ScanRange::Full,
             frames_per_position: 1,
             stage: StageErrors::default(),
-            home_mm: crate::sim::scan::HOME_PRISM_Z_MM,
+            home_mm: HOME_PRISM_Z_MM,
             geometry: None,
             truth_azimuth_deg: 0.0,
         }

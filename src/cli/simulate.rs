@@ -3,16 +3,10 @@
 use super::args;
 use super::progress::Progress;
 use crate::app::simulate::{
-    self, CaptureKind, LaserMode, PipeSize, ScanRequest, SimulateOptions, SimulateReport,
-    TargetKind,
+    self, CaptureKind, Chatter, ConnectionErrors, Dent, LaserMode, LocalHeight, LocalLead, Ovality,
+    PeriodicLead, PipeSize, ScanRange, ScanRequest, SimulateOptions, SimulateReport, StageErrors,
+    TaperChange, TargetKind, TornCrest, HOME_PRISM_Z_MM,
 };
-use crate::sim::scan::ScanRange;
-use crate::sim::stage::StageErrors;
-use crate::thread::connection_form::{
-    Chatter, ConnectionErrors, LocalHeight, LocalLead, Ovality, PeriodicLead, TaperChange,
-    TornCrest,
-};
-use crate::thread::spec::Dent;
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 
@@ -170,7 +164,7 @@ pub struct ScanArgs {
     #[arg(long, default_value_t = 1, requires = "scan")]
     pub frames_per_position: u32,
     /// Pipe z of the prism base plane at stage travel 0 (home), mm from the box face.
-    #[arg(long, default_value_t = crate::sim::scan::HOME_PRISM_Z_MM, allow_hyphen_values = true, value_parser = args::finite_f64, requires = "scan")]
+    #[arg(long, default_value_t = HOME_PRISM_Z_MM, allow_hyphen_values = true, value_parser = args::finite_f64, requires = "scan")]
     pub home_mm: f64,
     /// The stage's errors: `none` (a perfect stage) or `reference` (30 um backlash, 10 um step
     /// error, 20 um run-out, 0.01 deg wobble); the flags below override single terms.

@@ -200,7 +200,8 @@ pub fn plan(sim: &Simulator, opts: &ScanOptions) -> Result<ScanPlan, ScanError> 
             }
             // Window [home + s + view0, home + s + view1] from just before the face to just
             // past the end of the thread.
-            let s0 = -FULL_SCAN_MARGIN_MM - opts.home_mm - view[0];
+            // The first position in whole hundredths of a millimetre.
+            let s0 = ((-FULL_SCAN_MARGIN_MM - opts.home_mm - view[0]) * 100.0).floor() / 100.0;
             let s1 = c.thread_end_mm() + FULL_SCAN_MARGIN_MM - opts.home_mm - view[1];
             let n = ((s1 - s0) / step).ceil().max(0.0) as usize + 1;
             ((0..n).map(|k| s0 + step * k as f64).collect(), step)
@@ -295,6 +296,25 @@ pub fn render_scan(
         return Err(ScanError::Invalid(format!(
             "home {} mm, stage step {} mm: expected a finite home and a step of 0 to 10 mm",
             opts.home_mm, opts.stage_step_mm
+        )));
+    }
+    let st = &opts.stage;
+    for (name, v, max) in [
+        ("backlash (mm)", st.backlash_mm, 5.0),
+        ("step error (mm)", st.step_error_mm, 1.0),
+        ("run-out (mm)", st.runout_mm, 5.0),
+        ("wobble (deg)", st.wobble_deg, 3.0),
+    ] {
+        if !(v.is_finite() && (0.0..=max).contains(&v)) {
+            return Err(ScanError::Invalid(format!(
+                "stage {name} = {v}: expected 0 to {max}"
+            )));
+        }
+    }
+    if !(st.straightness_period_mm.is_finite() && st.straightness_period_mm >= 1.0) {
+        return Err(ScanError::Invalid(format!(
+            "stage straightness period {} mm: expected 1 mm or more",
+            st.straightness_period_mm
         )));
     }
     let plan = plan(sim, opts)?;
