@@ -171,16 +171,16 @@ pub struct ScanArgs {
     #[arg(long, value_enum, default_value_t = StageArg::None, requires = "scan")]
     pub stage_errors: StageArg,
     /// Stage backlash, micrometres.
-    #[arg(long, value_parser = args::finite_f64, requires = "scan")]
+    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64, requires = "scan")]
     pub backlash_um: Option<f64>,
     /// Stage step error (1-sigma per position), micrometres.
-    #[arg(long, value_parser = args::finite_f64, requires = "scan")]
+    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64, requires = "scan")]
     pub step_error_um: Option<f64>,
     /// Stage straightness: radial run-out amplitude, micrometres.
-    #[arg(long, value_parser = args::finite_f64, requires = "scan")]
+    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64, requires = "scan")]
     pub runout_um: Option<f64>,
     /// Stage straightness: tilt wobble amplitude, degrees.
-    #[arg(long, value_parser = args::finite_f64, requires = "scan")]
+    #[arg(long, allow_hyphen_values = true, value_parser = args::finite_f64, requires = "scan")]
     pub wobble_deg: Option<f64>,
     /// Lead drift: cumulative lead error over the full-crest threads, mm.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = args::finite_f64)]
