@@ -481,7 +481,8 @@ fn a_full_scan_plan_covers_the_box_with_one_tooth_of_overlap() {
     let sim = simulate::build_simulator(&opts).expect("simulator");
     let plan = threadgauge::sim::scan::plan(&sim, &Default::default()).expect("plan");
     let p = ThreadForm::Api10Rd.spec().pitch_mm;
-    assert!((plan.overlap_mm - p).abs() < 0.011, "{plan:?}");
+    // One whole tooth in common: two pitches of overlapping view.
+    assert!((plan.overlap_mm - 2.0 * p).abs() < 0.011, "{plan:?}");
     assert!(
         plan.face_view_mm > 10.0 && plan.face_view_mm < 12.0,
         "{plan:?}"

@@ -157,7 +157,7 @@ fn parse_ovality(s: &str) -> Result<Ovality, String> {
 #[derive(Debug, Args)]
 pub struct ScanArgs {
     /// Scan a whole box: FROM:TO:STEP (mm of stage travel) or `full` (the whole threaded
-    /// length, the largest step that keeps one tooth of overlap per face).
+    /// length, the largest step that keeps one whole tooth in common per face: two pitches).
     #[arg(long, value_name = "FROM:TO:STEP|full", value_parser = parse_scan, allow_hyphen_values = true, conflicts_with_all = ["target", "ring"])]
     pub scan: Option<ScanRange>,
     /// Frames at each scan position (turned --rotate-deg-per-frame between them).

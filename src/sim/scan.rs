@@ -14,7 +14,7 @@ use super::surface::ProbePose;
 use crate::base::connection::ConnectionFigures;
 use crate::base::stage::{CarriagePose, StagePosition};
 use crate::base::LaserState;
-use crate::capture::{CaptureError, CaptureWriter, FrameRecord, Manifest};
+use crate::capture::{CaptureError, CaptureWriter, FrameRecord, Manifest, ScanInfo};
 use crate::thread::connection_form::connection_figures;
 use std::path::Path;
 
@@ -24,6 +24,10 @@ pub const HOME_PRISM_Z_MM: f64 = 0.0;
 /// Resolution of the twin's open-loop stepper, mm per step (a 2 mm lead screw, 200 full steps
 /// with 4 microsteps per turn) [U]: what it reports is the commanded travel in whole steps.
 pub const STAGE_STEP_MM: f64 = 0.0025;
+
+/// Overlap of successive views in a full scan, pitches: a whole tooth in common needs its
+/// period seen in both frames, so one tooth of overlap is two pitches of view.
+pub const FULL_SCAN_OVERLAP_PITCHES: f64 = 2.0;
 
 /// Margin past the box face and past the end of the thread a full scan covers, mm.
 pub const FULL_SCAN_MARGIN_MM: f64 = 1.0;
@@ -192,10 +196,15 @@ pub fn plan(sim: &Simulator, opts: &ScanOptions) -> Result<ScanPlan, ScanError> 
             let c = th.connection_wall().ok_or_else(|| {
                 ScanError::Invalid("a full scan needs a whole box (a connection model)".into())
             })?;
-            let step = ((face_view - pitch) * 100.0).floor() / 100.0;
+            // One whole tooth in common per face: a crest counts only where a frame sees
+            // its whole period, so successive views overlap by the tooth plus a pitch
+            // (docs/measurement.md, registration).
+            let step = ((face_view - FULL_SCAN_OVERLAP_PITCHES * pitch) * 100.0).floor() / 100.0;
             if step <= 0.0 {
                 return Err(ScanError::Invalid(format!(
-                    "each face sees {face_view:.2} mm: less than one tooth ({pitch:.3} mm) to overlap"
+                    "each face sees {face_view:.2} mm: less than {FULL_SCAN_OVERLAP_PITCHES} \
+                     pitches ({:.3} mm) to overlap",
+                    FULL_SCAN_OVERLAP_PITCHES * pitch
                 )));
             }
             // Window [home + s + view0, home + s + view1] from just before the face to just
@@ -336,7 +345,17 @@ pub fn render_scan(
         )));
     }
     let connection = connection_figures(sim.thread(), opts.truth_azimuth_deg);
-    let mut writer = CaptureWriter::create(dir, thread_manifest(sim))?;
+    let manifest = Manifest {
+        scan: Some(ScanInfo {
+            stage: "sim".into(),
+            positions_mm: plan.positions_mm.clone(),
+            frames_per_position: opts.frames_per_position,
+            probe_origin_at_home_mm: Some(opts.home_mm - sim.rig().prism.height_mm),
+            stopped: None,
+        }),
+        ..thread_manifest(sim)
+    };
+    let mut writer = CaptureWriter::create(dir, manifest)?;
     writer.write_json("calib.json", &crate::optics::true_calibration(sim.rig()))?;
     let mut truth_log = writer.create_log(crate::capture::TRUTH_LOG)?;
     let mut header = sim.truth(Vec::new());
