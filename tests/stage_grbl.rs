@@ -133,6 +133,44 @@ fn a_hard_limit_raises_alarm_1_and_needs_unlock_and_homing() {
 }
 
 #[test]
+fn a_new_host_finds_the_critical_alarm_an_earlier_one_left() {
+    let emu = GrblEmulator::start(GrblEmulatorConfig {
+        reset_on_open: false,
+        mechanics: AxisMechanics {
+            start_mm: 4.0,
+            limit_high_mm: 12.0,
+            encoder: false,
+            ..AxisMechanics::default()
+        },
+        settings: GrblSettings {
+            homing_seek_mm_min: 3000.0,
+            max_rate_mm_min: 2400.0,
+            accel_mm_s2: 400.0,
+            ..GrblSettings::default()
+        },
+        ..GrblEmulatorConfig::default()
+    })
+    .unwrap();
+    let mut first = open(&emu);
+    first.home(T).unwrap();
+    assert!(first.move_to(20.0, T).is_err());
+    drop(first);
+    assert_eq!(emu.alarms(), vec![1]);
+    // "[MSG:Reset to continue]": GRBL ignores lines; the new host resets it at open.
+    let mut second = open(&emu);
+    assert_eq!(second.status().unwrap().state, AxisState::NotHomed);
+    second.home(T).unwrap();
+    assert_eq!(
+        second
+            .move_to(5.0, T)
+            .unwrap()
+            .position_mm
+            .map(|p| p.round()),
+        Some(5.0)
+    );
+}
+
+#[test]
 fn the_safety_door_is_the_interlock() {
     let emu = emulator(305.0);
     let mut s = open(&emu);

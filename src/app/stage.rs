@@ -102,7 +102,7 @@ pub fn run_stage(opts: &StageOptions) -> Result<StageReport, StageError> {
 pub fn report_text(r: &StageReport) -> String {
     let pos = match r.status.position_mm {
         Some(p) => format!("{p:.4} mm"),
-        None => "unknown (not homed)".to_string(),
+        None => "unknown".to_string(),
     };
     format!(
         "{} {}: {}, position {pos}, soft limits [{:.3}, {:.3}] mm ({:.2} s)",

@@ -241,7 +241,13 @@ impl GrblStage {
                 s.note(&l);
             }
         }
-        let r = s.query()?;
+        let mut r = s.query()?;
+        if r.state == "Alarm" {
+            // A critical alarm (hard or soft limit) left by an earlier host waits for a reset
+            // and ignores every line, `$$` included; a reset keeps the alarm lock otherwise.
+            s.soft_reset()?;
+            r = s.query()?;
+        }
         if s.banner.is_empty() {
             s.banner = s.version()?;
         }

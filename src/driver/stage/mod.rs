@@ -97,7 +97,10 @@ impl std::fmt::Display for AxisState {
             AxisState::Idle => write!(f, "idle"),
             AxisState::Homing => write!(f, "homing"),
             AxisState::Moving { target_mm } => write!(f, "moving to {target_mm:.3} mm"),
-            AxisState::Limit { end } => write!(f, "stopped on the {end} limit switch"),
+            AxisState::Limit { end } => write!(
+                f,
+                "stopped on the {end} limit switch (the position is lost: home again)"
+            ),
             AxisState::Interlock => write!(f, "stopped: interlock open or watchdog expired"),
             AxisState::Fault { reason } => write!(f, "fault: {reason}"),
         }
