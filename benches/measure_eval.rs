@@ -365,7 +365,7 @@ fn diag() {
         (
             "no speckle/noise/blur",
             SimOptions {
-                blur_sigma_px: 0.0,
+                blur_sigma_px: Some(0.0),
                 ..SimOptions::noise_free(0)
             },
         ),

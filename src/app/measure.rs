@@ -277,6 +277,10 @@ pub struct FrameReport {
     /// Replay with `--truth`: measured minus true value of each element.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<Elements>,
+    /// The frame's calibration self-check when it found the calibration suspect (points off
+    /// their laser planes, faces disagreeing on the axis), with its figures; absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration_suspect: Option<crate::vision::calcheck::CalibCheck>,
 }
 
 /// The result of `measure` (one frame).
@@ -303,6 +307,12 @@ impl FrameReport {
             s.push_str(&format!(
                 "\n  face {} failed at {:?}: {}",
                 f.face, f.stage, f.reason
+            ));
+        }
+        if let Some(c) = &self.calibration_suspect {
+            s.push_str(&format!(
+                "\n  calibration suspect: plane residual {:.1} um, axis {:.3} mm / {:.3} deg",
+                c.plane_rms_um, c.axis_offset_mm, c.axis_angle_deg
             ));
         }
         s
@@ -341,6 +351,7 @@ impl FrameReport {
             },
             background_frame: None,
             error: None,
+            calibration_suspect: res.calibration.suspect.then_some(res.calibration),
         }
     }
 

@@ -138,6 +138,9 @@ pub struct ReplaySummary {
     /// With `--truth`: the true values.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Elements>,
+    /// Measured frames whose calibration self-check found the calibration suspect.
+    #[serde(default)]
+    pub calibration_suspect_frames: usize,
 }
 
 /// The last JSON line of `replay --json`.
@@ -302,6 +305,10 @@ pub fn replay(
         on_frame(i + 1, n, &line);
         frames.push(line);
     }
+    let suspect = frames
+        .iter()
+        .filter(|f| matches!(f, ReplayFrame::Measured(r) if r.calibration_suspect.is_some()))
+        .count();
     let combined = combine_frames(&results, &nominal);
     let summary = match &combined {
         Some(s) => {
@@ -348,6 +355,7 @@ pub fn replay(
                 }),
                 error: truth.map(|tr| value.minus(&tr)),
                 truth,
+                calibration_suspect_frames: suspect,
             }
         }
         None => ReplaySummary {
@@ -358,6 +366,7 @@ pub fn replay(
             combined: None,
             error: None,
             truth: None,
+            calibration_suspect_frames: suspect,
         },
     };
     Ok(ReplayReport {

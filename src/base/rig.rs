@@ -65,6 +65,21 @@ pub struct CameraSpec {
     pub distortion: [f64; 5],
     /// Bit depth of the delivered frames: 8 or 12.
     pub bit_depth: u8,
+    /// Working f-number N of the lens (sets diffraction blur, speckle grain and depth of
+    /// field); rig files without it get [`DEFAULT_F_NUMBER`].
+    #[serde(default = "default_f_number")]
+    pub f_number: f64,
+    /// Object distance the lens is focused at, measured along the folded optical path from the
+    /// pinhole, mm; `None` = focused on the middle of the lit wall.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focus_distance_mm: Option<f64>,
+}
+
+/// f-number of a rig file that does not give one: the deep-focus setting of the reference probe.
+pub const DEFAULT_F_NUMBER: f64 = 8.0;
+
+fn default_f_number() -> f64 {
+    DEFAULT_F_NUMBER
 }
 
 /// The four-mirror stereo adapter (paper Sec. 3, Fig. 3).
@@ -219,6 +234,15 @@ impl Rig {
         for (k, d) in c.distortion.iter().enumerate() {
             range(&format!("camera.distortion[{k}]"), *d, -100.0, 100.0)?;
         }
+        range("camera.f_number", c.f_number, 0.7, 64.0)?;
+        if let Some(s) = c.focus_distance_mm {
+            range(
+                "camera.focus_distance_mm",
+                s,
+                2.0 * c.focal_length_mm,
+                1.0e6,
+            )?;
+        }
         if c.bit_depth != 8 && c.bit_depth != 12 {
             return Err(RigError::Range {
                 path: path.to_path_buf(),
@@ -333,6 +357,29 @@ impl Rig {
     pub fn focal_px(&self) -> f64 {
         self.camera.focal_length_mm / (self.camera.pixel_pitch_um * 1e-3)
     }
+
+    /// Laser speckle grain on the sensor (about 2.44 lambda N, the Airy disc diameter), pixels.
+    pub fn speckle_grain_px(&self) -> f64 {
+        2.44 * self.laser.wavelength_nm * 1e-3 * self.camera.f_number / self.camera.pixel_pitch_um
+    }
+
+    /// Diffraction blur of the lens at the laser wavelength: the Gaussian 1-sigma that best fits
+    /// the Airy pattern (0.42 lambda N), pixels.
+    pub fn diffraction_sigma_px(&self) -> f64 {
+        0.42 * self.laser.wavelength_nm * 1e-3 * self.camera.f_number / self.camera.pixel_pitch_um
+    }
+
+    /// Defocus blur of a point at optical path `path_mm` with the lens focused at `focus_mm`:
+    /// the Gaussian 1-sigma (a quarter of the thin-lens blur circle's diameter), pixels.
+    pub fn defocus_sigma_px(&self, path_mm: f64, focus_mm: f64) -> f64 {
+        let f = self.camera.focal_length_mm;
+        if !(path_mm > f && focus_mm > f) {
+            return 0.0;
+        }
+        let aperture = f / self.camera.f_number;
+        let circle_mm = aperture * f / (focus_mm - f) * (path_mm - focus_mm).abs() / path_mm;
+        0.25 * circle_mm / (self.camera.pixel_pitch_um * 1e-3)
+    }
 }
 
 #[cfg(test)]
@@ -359,8 +406,12 @@ mod tests {
 
     #[test]
     fn out_of_range_values_are_refused_by_key() {
-        let cases: [(&str, Change); 8] = [
+        let cases: [(&str, Change); 10] = [
             ("stereo.alpha_deg", |r| r.stereo.alpha_deg = 95.0),
+            ("camera.f_number", |r| r.camera.f_number = 0.0),
+            ("camera.focus_distance_mm", |r| {
+                r.camera.focus_distance_mm = Some(1.0)
+            }),
             ("camera.bit_depth", |r| r.camera.bit_depth = 7),
             ("laser.line_width_mm", |r| r.laser.line_width_mm = 1e308),
             ("laser.line_width_mm", |r| r.laser.line_width_mm = f64::NAN),
@@ -392,5 +443,29 @@ mod tests {
         assert!(text.contains("cap/manifest.json"), "{text}");
         assert!(text.contains("stereo.alpha_deg"), "{text}");
         assert!(text.contains("1 to 89"), "{text}");
+    }
+
+    #[test]
+    fn lens_fields_default_and_give_the_airy_grain() {
+        // A rig file from before the lens fields loads with f/8 and auto focus.
+        let old: String = REFERENCE_RIG_TOML
+            .lines()
+            .filter(|l| !l.starts_with("f_number") && !l.starts_with("focus_distance_mm"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let r = Rig::parse(&old, Path::new("old.toml")).expect("old rig file loads");
+        assert_eq!(r.camera.f_number, DEFAULT_F_NUMBER);
+        assert_eq!(r.camera.focus_distance_mm, None);
+        // 2.44 * 0.45 um * 8 / 3.45 um = 2.55 px; Airy sigma 0.42 * 0.45 * 8 / 3.45 = 0.44 px.
+        assert!(
+            (r.speckle_grain_px() - 2.546).abs() < 0.01,
+            "{}",
+            r.speckle_grain_px()
+        );
+        assert!((r.diffraction_sigma_px() - 0.438).abs() < 0.01);
+        // In focus: no defocus blur; 10 mm off at 100 mm, f/8: circle 1.5 * 12/88 * 10/110 mm.
+        assert_eq!(r.defocus_sigma_px(100.0, 100.0), 0.0);
+        let expect = 0.25 * 1.5 * 12.0 / 88.0 * 10.0 / 110.0 / 0.00345;
+        assert!((r.defocus_sigma_px(110.0, 100.0) - expect).abs() < 1e-9);
     }
 }

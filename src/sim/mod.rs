@@ -12,5 +12,5 @@ pub mod surface;
 pub mod target;
 
 pub use capture::{write_capture, LaserMode, RingFrameTruth, RingTruth};
-pub use render::{LitSection, SimError, SimOptions, Simulator};
+pub use render::{LensModel, LitSection, SimError, SimOptions, Simulator, Unmodelled};
 pub use surface::{ProbePose, SettingRing, WallMarcher};

@@ -6,7 +6,7 @@
 //! Gaussian cross-profile and shadowing of the laser by the teeth; the rest of the frame (wall
 //! under ambient light only) is traced on a coarse grid and interpolated.
 
-use super::sensor::{gaussian_blur, hash_words, SensorModel, Speckle};
+use super::sensor::{gaussian_blur, hash_words, variable_gaussian_blur, SensorModel, Speckle};
 use super::surface::{ProbePose, SettingRing, WallMarcher};
 use crate::base::rig::Rig;
 use crate::base::Ray;
@@ -51,10 +51,15 @@ pub struct SimOptions {
     pub shot_noise: bool,
     /// Speckle contrast (std / mean); 0 turns speckle off.
     pub speckle_contrast: f64,
-    /// Speckle grain size (FWHM of the intensity autocorrelation), pixels.
-    pub speckle_grain_px: f64,
-    /// Lens blur, Gaussian 1-sigma, pixels.
-    pub blur_sigma_px: f64,
+    /// Speckle grain size (FWHM of the intensity autocorrelation), pixels; `None` = from the
+    /// rig's lens, 2.44 lambda N on the sensor ([`Rig::speckle_grain_px`]).
+    pub speckle_grain_px: Option<f64>,
+    /// Lens blur, Gaussian 1-sigma, pixels, the same over the frame; `None` = from the rig's
+    /// lens: diffraction (Airy, [`Rig::diffraction_sigma_px`]) and defocus of each pixel's
+    /// optical path against the focus distance ([`Rig::defocus_sigma_px`]).
+    pub blur_sigma_px: Option<f64>,
+    /// Errors the measurement model does not know (each switchable; see [`Unmodelled`]).
+    pub unmodelled: Unmodelled,
     /// Ambient light on a wall facing the camera, fraction of full scale.
     pub ambient_level: f64,
     /// Laser peak on a wall facing the laser (before speckle), fraction of full scale.
@@ -81,8 +86,9 @@ impl Default for SimOptions {
             noise_dn: 2.0,
             shot_noise: true,
             speckle_contrast: 0.25,
-            speckle_grain_px: 1.5,
-            blur_sigma_px: 0.5,
+            speckle_grain_px: None,
+            blur_sigma_px: None,
+            unmodelled: Unmodelled::default(),
             ambient_level: 0.035,
             laser_peak_level: 0.75,
             supersample: 2,
@@ -96,13 +102,30 @@ impl Default for SimOptions {
 }
 
 impl SimOptions {
-    /// Options for an ideal render: no noise, no speckle (for tests of geometry).
+    /// Options for an ideal render: no noise, no speckle, no wall roughness (for tests of
+    /// geometry); the lens blur and the systematic unmodelled errors stay.
     pub fn noise_free(seed: u64) -> SimOptions {
         SimOptions {
             seed,
             noise_dn: 0.0,
             shot_noise: false,
             speckle_contrast: 0.0,
+            unmodelled: Unmodelled {
+                roughness: 0.0,
+                ..Unmodelled::default()
+            },
+            ..SimOptions::default()
+        }
+    }
+
+    /// The twin as it was before the lens model (issue 11): speckle grain 1.5 px, uniform blur
+    /// 0.5 px, nothing unmodelled. For comparisons only.
+    pub fn legacy(seed: u64) -> SimOptions {
+        SimOptions {
+            seed,
+            speckle_grain_px: Some(1.5),
+            blur_sigma_px: Some(0.5),
+            unmodelled: Unmodelled::none(),
             ..SimOptions::default()
         }
     }
@@ -136,11 +159,117 @@ impl SimOptions {
                 "-360 to 360 degrees",
             ));
         }
-        if !(self.blur_sigma_px >= 0.0 && self.blur_sigma_px <= 10.0) {
-            return Err(bad("blur_sigma_px", self.blur_sigma_px, "0 to 10 px"));
+        if let Some(b) = self.blur_sigma_px {
+            if !(0.0..=10.0).contains(&b) {
+                return Err(bad("blur_sigma_px", b, "0 to 10 px"));
+            }
+        }
+        if let Some(g) = self.speckle_grain_px {
+            if !(0.3..=20.0).contains(&g) {
+                return Err(bad("speckle_grain_px", g, "0.3 to 20 px"));
+            }
+        }
+        self.unmodelled.check()
+    }
+}
+
+/// What the measurement model does not know, rendered by the twin (each 0 turns it off).
+///
+/// Defaults, documented in docs/measurement.md ("The twin's lens and what it adds"): a quarter
+/// wave of low-order form on each prism face, 0.1 px of radial distortion beyond the 5-term
+/// Brown model at the sensor corner, the sheet's thickness varying by +-10 % and its power by
+/// +-20 % along the line, and a wall reflectance texture of 10 % (0.05 mm grains).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Unmodelled {
+    /// Peak-to-valley form error of each prism face (power and astigmatism), waves at the
+    /// laser wavelength; it tilts the camera rays' reflection normal smoothly over the face.
+    pub face_flatness_waves: f64,
+    /// Radial distortion beyond the Brown model (an r^9 displacement), pixels at the sensor
+    /// corner.
+    pub extra_distortion_px: f64,
+    /// Relative variation of the sheet's thickness along the line (amplitude).
+    pub line_width_variation: f64,
+    /// Relative variation of the sheet's power along the line (amplitude).
+    pub line_intensity_variation: f64,
+    /// Relative std of the wall's reflectance texture (roughness beyond speckle).
+    pub roughness: f64,
+}
+
+impl Default for Unmodelled {
+    fn default() -> Self {
+        Unmodelled {
+            face_flatness_waves: 0.25,
+            extra_distortion_px: 0.1,
+            line_width_variation: 0.1,
+            line_intensity_variation: 0.2,
+            roughness: 0.1,
+        }
+    }
+}
+
+/// Correlation length of the wall's reflectance texture, mm.
+const ROUGHNESS_GRAIN_MM: f64 = 0.05;
+
+impl Unmodelled {
+    /// Nothing beyond the measurement model.
+    pub fn none() -> Unmodelled {
+        Unmodelled {
+            face_flatness_waves: 0.0,
+            extra_distortion_px: 0.0,
+            line_width_variation: 0.0,
+            line_intensity_variation: 0.0,
+            roughness: 0.0,
+        }
+    }
+
+    fn check(&self) -> Result<(), SimError> {
+        let items = [
+            (
+                "unmodelled.face_flatness_waves",
+                self.face_flatness_waves,
+                10.0,
+            ),
+            (
+                "unmodelled.extra_distortion_px",
+                self.extra_distortion_px,
+                10.0,
+            ),
+            (
+                "unmodelled.line_width_variation",
+                self.line_width_variation,
+                0.5,
+            ),
+            (
+                "unmodelled.line_intensity_variation",
+                self.line_intensity_variation,
+                0.9,
+            ),
+            ("unmodelled.roughness", self.roughness, 0.5),
+        ];
+        for (name, value, hi) in items {
+            if !(value.is_finite() && value.abs() <= hi) {
+                return Err(SimError::Option {
+                    name: name.into(),
+                    value,
+                    expected: format!("-{hi} to {hi}"),
+                });
+            }
         }
         Ok(())
     }
+}
+
+/// The lens as the twin images with it: blur, speckle grain and focus, from the rig.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LensModel {
+    /// Speckle grain (FWHM of the intensity autocorrelation), pixels.
+    pub speckle_grain_px: f64,
+    /// Diffraction blur, Gaussian 1-sigma, pixels.
+    pub diffraction_sigma_px: f64,
+    /// Object distance in focus along the folded optical path, mm.
+    pub focus_distance_mm: f64,
+    /// A uniform blur replacing diffraction and defocus, pixels (an explicit override).
+    pub uniform_blur_px: Option<f64>,
 }
 
 /// One lit curve on the wall: the laser sheet of one face meeting the thread.
@@ -163,6 +292,22 @@ pub struct Simulator {
     options: SimOptions,
     sensor: SensorModel,
     ring: Option<SettingRing>,
+    lens: LensModel,
+    /// The real pinhole unfolded through both adapter mirrors, [right, left] view.
+    virtual_pinholes: [Point3<f64>; 2],
+    /// Per prism face: centre, in-face unit axes and radius of the face (for its form error).
+    face_frames: [FaceFrame; 4],
+}
+
+/// A prism face's own frame for its form error.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FaceFrame {
+    centre: Point3<f64>,
+    e1: Vector3<f64>,
+    e2: Vector3<f64>,
+    radius_mm: f64,
+    /// Power and the two astigmatism coefficients (sum of squares 1).
+    coef: [f64; 3],
 }
 
 /// Target spacing of the truth profiles along the wall, mm.
@@ -189,14 +334,61 @@ impl Simulator {
             shot_noise: options.shot_noise,
             full_well_e: options.full_well_e,
         };
-        Ok(Simulator {
+        let virtual_pinholes = [View::Right, View::Left].map(|v| {
+            let cam = probe.camera(v);
+            cam.outer
+                .reflect_point(&cam.inner.reflect_point(&cam.pinhole))
+        });
+        let face_frames = std::array::from_fn(|k| {
+            let f = &probe.prism.faces[k];
+            let c = Point3::from(
+                (f.vertices[0].coords + f.vertices[1].coords + f.vertices[2].coords) / 3.0,
+            );
+            let n = f.mirror.normal;
+            let e1 = n
+                .cross(&Vector3::z())
+                .try_normalize(1e-9)
+                .unwrap_or(Vector3::x());
+            let e2 = n.cross(&e1);
+            let radius_mm = f
+                .vertices
+                .iter()
+                .map(|v| (v - c).norm())
+                .fold(1e-3, f64::max);
+            // A fixed, face-specific mix of power and astigmatism (a property of the part).
+            let h = |i: u64| unit_hash(hash_words(&[0xF1A7, k as u64, i])) * 2.0 - 1.0;
+            let raw = [0.6 + 0.4 * h(0), h(1), h(2)];
+            let norm = raw.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-9);
+            FaceFrame {
+                centre: c,
+                e1,
+                e2,
+                radius_mm,
+                coef: raw.map(|x| x / norm),
+            }
+        });
+        let mut sim = Simulator {
             rig: rig.clone(),
             probe,
             thread,
             options,
             sensor,
             ring: None,
-        })
+            lens: LensModel {
+                speckle_grain_px: options
+                    .speckle_grain_px
+                    .unwrap_or_else(|| rig.speckle_grain_px()),
+                diffraction_sigma_px: rig.diffraction_sigma_px(),
+                focus_distance_mm: rig.camera.focus_distance_mm.unwrap_or(0.0),
+                uniform_blur_px: options.blur_sigma_px,
+            },
+            virtual_pinholes,
+            face_frames,
+        };
+        if rig.camera.focus_distance_mm.is_none() {
+            sim.lens.focus_distance_mm = sim.auto_focus_mm();
+        }
+        Ok(sim)
     }
 
     /// The same simulator looking at a plain setting ring instead of the thread (the ring's
@@ -243,6 +435,95 @@ impl Simulator {
     /// The options.
     pub fn options(&self) -> &SimOptions {
         &self.options
+    }
+
+    /// The lens the twin images with (grain, blur and focus as derived from the rig).
+    pub fn lens(&self) -> &LensModel {
+        &self.lens
+    }
+
+    /// Blur 1-sigma of a point at optical path `path_mm`, pixels: diffraction and defocus in
+    /// quadrature, or the uniform override.
+    pub fn blur_sigma_px(&self, path_mm: f64) -> f64 {
+        if let Some(b) = self.lens.uniform_blur_px {
+            return b;
+        }
+        let d = self
+            .rig
+            .defocus_sigma_px(path_mm, self.lens.focus_distance_mm);
+        self.lens.diffraction_sigma_px.hypot(d)
+    }
+
+    /// Optical path from the pinhole to the wall point seen through pixel (u, v), mm.
+    pub fn optical_path_mm(&self, u: f64, v: f64) -> Option<f64> {
+        let pipe = self.pose(0).pipe_from_probe();
+        self.trace_pixel(&pipe, u, v).map(|s| s.path_mm)
+    }
+
+    /// Focus on the middle of the lit wall: the mean optical path to the middle point of each
+    /// lit curve at the first pose (100 mm if none is visible).
+    fn auto_focus_mm(&self) -> f64 {
+        let pose = self.pose(0);
+        let pipe = pose.pipe_from_probe();
+        let mut paths = Vec::new();
+        for s in self.lit_sections(&pose) {
+            let Some(p) = s.points_probe.get(s.points_probe.len() / 2) else {
+                continue;
+            };
+            for view in [View::Right, View::Left] {
+                if let Some(px) = self.probe.project(p, view, Some(s.face)) {
+                    if let Some(smp) = self.trace_pixel(&pipe, px.x, px.y) {
+                        paths.push(smp.path_mm);
+                    }
+                }
+            }
+        }
+        if paths.is_empty() {
+            100.0
+        } else {
+            paths.iter().sum::<f64>() / paths.len() as f64
+        }
+    }
+
+    /// Radial displacement beyond the Brown model at pixel (u, v): the r^9 term scaled to
+    /// `extra_distortion_px` at the sensor corner, pixels.
+    fn extra_distortion(&self, u: f64, v: f64) -> (f64, f64) {
+        let e = self.options.unmodelled.extra_distortion_px;
+        if e == 0.0 {
+            return (0.0, 0.0);
+        }
+        let i = &self.probe.intrinsics;
+        let (dx, dy) = (u - i.cx, v - i.cy);
+        let rc = (i.cx.max(self.probe.width_px as f64 - i.cx))
+            .hypot(i.cy.max(self.probe.height_px as f64 - i.cy));
+        let r = dx.hypot(dy) / rc;
+        let k = e * r.powi(8) / rc;
+        (k * dx, k * dy)
+    }
+
+    /// The camera ray of a pixel after the face reflection, with the face's form error.
+    fn flatness(&self, pr: &mut crate::optics::probe::PixelRay) {
+        let waves = self.options.unmodelled.face_flatness_waves;
+        let Some(face) = pr.face else {
+            return;
+        };
+        if waves == 0.0 {
+            return;
+        }
+        let ff = &self.face_frames[face as usize];
+        let n = self.probe.prism.faces[face as usize].mirror.normal;
+        let q = pr.ray.origin - ff.centre;
+        let (x, y) = (q.dot(&ff.e1) / ff.radius_mm, q.dot(&ff.e2) / ff.radius_mm);
+        // h = A (c0 (x^2 + y^2) + c1 (x^2 - y^2) + c2 2xy), peak-to-valley about A over the face.
+        let a = waves * self.rig.laser.wavelength_nm * 1e-6;
+        let [c0, c1, c2] = ff.coef;
+        let gx = a * (2.0 * c0 * x + 2.0 * c1 * x + 2.0 * c2 * y) / ff.radius_mm;
+        let gy = a * (2.0 * c0 * y - 2.0 * c1 * y + 2.0 * c2 * x) / ff.radius_mm;
+        let m = (n - ff.e1 * gx - ff.e2 * gy).normalize();
+        // Undo the nominal reflection, redo it about the perturbed normal.
+        let d_out = pr.ray.dir;
+        let d_in = d_out - n * (2.0 * d_out.dot(&n));
+        pr.ray.dir = (d_in - m * (2.0 * d_in.dot(&m))).normalize();
     }
 
     /// Pose of the probe at frame `seq` (rotated `rotate_deg_per_frame` per frame).
@@ -388,7 +669,8 @@ impl Simulator {
             return None;
         }
         let t = self.hit_t(pipe, &pr.ray)?;
-        ((pr.ray.at(t) - p).norm() < 2e-3).then_some(px)
+        let (du, dv) = self.extra_distortion(px.x, px.y);
+        ((pr.ray.at(t) - p).norm() < 2e-3).then_some(Point2::new(px.x + du, px.y + dv))
     }
 
     /// Renders frame `seq`; with `laser_on` false the frame holds ambient light only.
@@ -427,14 +709,21 @@ impl Simulator {
         // 1. Ambient everywhere from a coarse grid of exact traces.
         let g = self.options.ambient_grid_px as usize;
         let (gw, gh) = ((w - 1) / g + 2, (h - 1) / g + 2);
-        let grid: Vec<f32> = par_map(gh, threads, |j| {
+        let nodes: Vec<(f32, f32)> = par_map(gh, threads, |j| {
             (0..gw)
-                .map(|i| self.ambient_at(&pipe, (i * g) as f64, (j * g) as f64) as f32)
-                .collect::<Vec<f32>>()
+                .map(|i| {
+                    let (a, path) = self.ambient_at(&pipe, (i * g) as f64, (j * g) as f64);
+                    let sigma = self.blur_sigma_px(path.unwrap_or(self.lens.focus_distance_mm));
+                    (a as f32, sigma as f32)
+                })
+                .collect::<Vec<_>>()
         })
         .into_iter()
         .flatten()
         .collect();
+        let grid: Vec<f32> = nodes.iter().map(|n| n.0).collect();
+        let sigma_grid: Vec<f32> = nodes.iter().map(|n| n.1).collect();
+        let max_sigma = sigma_grid.iter().fold(0f32, |a, &b| a.max(b)) as f64;
         let mut img = vec![0f32; w * h];
         for y in 0..h {
             let (j, fy) = (y / g, (y % g) as f32 / g as f32);
@@ -448,7 +737,7 @@ impl Simulator {
 
         // 2. Exact supersampled laser + ambient near where the lit curves project.
         if laser_on {
-            let (mask, footprint_mm) = self.laser_mask(&pipe, &sections);
+            let (mask, footprint_mm) = self.laser_mask(&pipe, &sections, max_sigma);
             let speckle = Speckle::new(
                 hash_words(&[
                     self.options.seed,
@@ -458,7 +747,7 @@ impl Simulator {
                     pose.axial_position_mm.to_bits(),
                 ]),
                 self.options.speckle_contrast,
-                self.options.speckle_grain_px,
+                self.lens.speckle_grain_px,
             );
             let chunk = mask.len().div_ceil(threads.max(1) * 8).max(1);
             let pieces: Vec<Vec<(usize, f32)>> =
@@ -479,8 +768,26 @@ impl Simulator {
             }
         }
 
-        // 3. Lens blur, then the sensor.
-        gaussian_blur(&mut img, w, h, self.options.blur_sigma_px);
+        // 3. Lens blur (uniform override, or diffraction and each pixel's defocus), then the
+        // sensor.
+        match self.lens.uniform_blur_px {
+            Some(b) => gaussian_blur(&mut img, w, h, b),
+            None => {
+                let mut sigma = vec![0f32; w * h];
+                for y in 0..h {
+                    let (j, fy) = (y / g, (y % g) as f32 / g as f32);
+                    for x in 0..w {
+                        let (i, fx) = (x / g, (x % g) as f32 / g as f32);
+                        let a =
+                            sigma_grid[j * gw + i] * (1.0 - fx) + sigma_grid[j * gw + i + 1] * fx;
+                        let b = sigma_grid[(j + 1) * gw + i] * (1.0 - fx)
+                            + sigma_grid[(j + 1) * gw + i + 1] * fx;
+                        sigma[y * w + x] = a * (1.0 - fy) + b * fy;
+                    }
+                }
+                variable_gaussian_blur(&mut img, w, h, &sigma);
+            }
+        }
         let truth = FrameTruth {
             seq,
             sections: sections
@@ -497,28 +804,72 @@ impl Simulator {
         (img, truth)
     }
 
-    /// Ambient radiance (fraction of full scale) seen by one ray through pixel (u, v).
-    fn ambient_at(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> f64 {
-        self.trace_pixel(pipe, u, v)
-            .map(|s| s.ambient)
-            .unwrap_or(0.0)
+    /// Ambient radiance (fraction of full scale) seen by one ray through pixel (u, v), and the
+    /// optical path to the wall there, mm.
+    fn ambient_at(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> (f64, Option<f64>) {
+        match self.trace_pixel(pipe, u, v) {
+            Some(s) => (s.ambient, Some(s.path_mm)),
+            None => (0.0, None),
+        }
     }
 
+    /// The wall sample pixel (u, v) sees: the lens's distortion beyond the model and the
+    /// face's form error included.
     fn trace_pixel(&self, pipe: &Isometry3<f64>, u: f64, v: f64) -> Option<Sample> {
-        let pr = self.probe.cast(u, v, true)?;
+        let (du, dv) = self.extra_distortion(u, v);
+        let mut pr = self.probe.cast(u - du, v - dv, true)?;
         pr.face?;
+        self.flatness(&mut pr);
         let o = pipe * pr.ray.origin;
         let d = pipe * pr.ray.dir;
         let m = self.marcher();
         let hit = m.first_hit(&o, &d, 400.0)?;
         let n = m.normal(&hit.point);
+        let slot = match pr.view {
+            View::Right => 0,
+            View::Left => 1,
+        };
+        let path_mm = (pr.ray.origin - self.virtual_pinholes[slot]).norm() + hit.t_mm;
         // Lambertian wall lit from the probe side: brighter where it faces the camera.
         let ambient = self.options.ambient_level * (-d.dot(&n)).max(0.0);
         Some(Sample {
             ambient,
             point_probe: pr.ray.at(hit.t_mm),
+            point_pipe: hit.point,
             normal_pipe: n,
+            path_mm,
         })
+    }
+
+    /// Reflectance of the wall at a pipe-frame point relative to its mean: a smooth texture
+    /// of [`ROUGHNESS_GRAIN_MM`] grains with std about `roughness` (1 when off).
+    fn reflectance(&self, p: &Point3<f64>) -> f64 {
+        let a = self.options.unmodelled.roughness;
+        if a == 0.0 {
+            return 1.0;
+        }
+        let r = p.x.hypot(p.y);
+        let (gz, gs) = (
+            p.z / ROUGHNESS_GRAIN_MM,
+            r * p.y.atan2(p.x) / ROUGHNESS_GRAIN_MM,
+        );
+        let (iz, is) = (gz.floor(), gs.floor());
+        let (fz, fs) = (gz - iz, gs - is);
+        let smooth = |t: f64| t * t * (3.0 - 2.0 * t);
+        let (wz, ws) = (smooth(fz), smooth(fs));
+        let node = |dz: i64, ds: i64| {
+            let h = hash_words(&[
+                self.options.seed,
+                0x0206,
+                (iz as i64 + dz) as u64,
+                (is as i64 + ds) as u64,
+            ]);
+            // Uniform on [-1, 1]: std 0.577; bilinear smoothing keeps about 0.65 of it.
+            2.0 * unit_hash(h) - 1.0
+        };
+        let v = (node(0, 0) * (1.0 - ws) + node(0, 1) * ws) * (1.0 - wz)
+            + (node(1, 0) * (1.0 - ws) + node(1, 1) * ws) * wz;
+        (1.0 + a * v / (0.577 * 0.65)).max(0.0)
     }
 
     /// Mean ambient and laser radiance over the supersamples of pixel (u, v).
@@ -527,7 +878,10 @@ impl Simulator {
     /// two pixel footprints (`footprint_mm`) gets no laser light and is not supersampled.
     fn pixel_exact(&self, pipe: &Isometry3<f64>, u: f64, v: f64, footprint_mm: f64) -> (f64, f64) {
         let ss = self.options.supersample;
-        let reach = 1.25 * self.rig.laser.line_width_mm + 2.0 * footprint_mm;
+        let reach = 1.25
+            * self.rig.laser.line_width_mm
+            * (1.0 + self.options.unmodelled.line_width_variation.abs())
+            + 2.0 * footprint_mm;
         match self.trace_pixel(pipe, u, v) {
             None => return (0.0, 0.0),
             Some(c) => {
@@ -558,14 +912,23 @@ impl Simulator {
     /// Laser radiance (fraction of full scale) at a wall sample: Gaussian cross-profile of the
     /// sheet, Lambertian, zero where the teeth shadow the point from the laser.
     fn laser_irradiance(&self, pipe: &Isometry3<f64>, s: &Sample) -> f64 {
-        let wl = self.rig.laser.line_width_mm;
+        let wl0 = self.rig.laser.line_width_mm;
+        let un = &self.options.unmodelled;
         let mut total = 0.0;
         for lp in &self.probe.laser_planes {
             let n = Vector3::from(lp.plane.normal);
             let dist = n.dot(&s.point_probe.coords) - lp.plane.d;
-            if dist.abs() > 1.25 * wl {
+            if dist.abs() > 1.25 * wl0 * (1.0 + un.line_width_variation.abs()) {
                 continue;
             }
+            // Thickness and power of the sheet along the line (a property of the laser: fixed
+            // periods longer than a pitch, a phase per face).
+            let z = s.point_probe.z;
+            let ph = lp.face as f64 * 1.7;
+            let wl = wl0
+                * (1.0 + un.line_width_variation * (std::f64::consts::TAU * z / 9.0 + ph).sin());
+            let power = 1.0
+                + un.line_intensity_variation * (std::f64::consts::TAU * z / 6.1 + 2.0 * ph).sin();
             // The sheet leaves the face as if from the laser origin's mirror image.
             let face = &self.probe.prism.faces[lp.face as usize];
             let src = face
@@ -589,15 +952,23 @@ impl Simulator {
                 continue; // shadowed by a tooth
             }
             let cos_inc = (-(pipe * dir).dot(&s.normal_pipe)).max(0.0);
-            total +=
-                self.options.laser_peak_level * (-8.0 * dist * dist / (wl * wl)).exp() * cos_inc;
+            total += self.options.laser_peak_level
+                * power
+                * self.reflectance(&s.point_pipe)
+                * (-8.0 * dist * dist / (wl * wl)).exp()
+                * cos_inc;
         }
         total
     }
 
     /// Pixels (row-major indices) near where the lit curves project in either view, and the
     /// largest wall footprint of a pixel along them, mm.
-    fn laser_mask(&self, pipe: &Isometry3<f64>, sections: &[LitSection]) -> (Vec<usize>, f64) {
+    fn laser_mask(
+        &self,
+        pipe: &Isometry3<f64>,
+        sections: &[LitSection],
+        blur_px: f64,
+    ) -> (Vec<usize>, f64) {
         let _ = pipe;
         let (w, h) = (self.probe.width_px as i64, self.probe.height_px as i64);
         let mut bits = vec![false; (w * h) as usize];
@@ -632,7 +1003,10 @@ impl Simulator {
                         footprint = footprint.max(wl / d.max(1e-3));
                     }
                 }
-                let r = (half_px + 3.0 * self.options.blur_sigma_px + 2.0).ceil() as i64;
+                let r = (half_px * (1.0 + self.options.unmodelled.line_width_variation.abs())
+                    + 3.0 * blur_px
+                    + 2.0)
+                    .ceil() as i64;
                 let cols = self.probe.columns(view);
                 for p in proj {
                     let (cu, cv) = (p.x.round() as i64, p.y.round() as i64);
@@ -661,7 +1035,15 @@ impl Simulator {
 struct Sample {
     ambient: f64,
     point_probe: Point3<f64>,
+    point_pipe: Point3<f64>,
     normal_pipe: Vector3<f64>,
+    /// Optical path from the pinhole, mm.
+    path_mm: f64,
+}
+
+/// A hash as a uniform number in (0, 1).
+fn unit_hash(h: u64) -> f64 {
+    ((h >> 11) as f64 + 0.5) * (1.0 / (1u64 << 53) as f64)
 }
 
 fn flush(out: &mut Vec<CentrelineTruth>, run: &mut Vec<[f64; 2]>, face: u8, view: View) {

@@ -33,7 +33,9 @@ fn unit_f64(h: u64) -> f64 {
 pub struct Speckle {
     seed: u64,
     contrast: f64,
-    weights: [f64; 25],
+    /// Kernel radius, pixels (2 to 4: about 2.8 kernel sigmas).
+    radius: i64,
+    weights: [f64; 81],
     norm: f64,
 }
 
@@ -43,19 +45,22 @@ impl Speckle {
         // Field correlation exp(-r^2 / (4 s^2)); intensity correlation exp(-r^2 / (2 s^2)),
         // whose FWHM is 2.355 s.
         let s = (grain_px / 2.355).max(0.3);
-        let mut weights = [0.0; 25];
+        let radius = ((2.8 * s).ceil() as i64).clamp(2, 4);
+        let side = (2 * radius + 1) as usize;
+        let mut weights = [0.0; 81];
         let mut norm = 0.0;
-        for j in 0..5 {
-            for i in 0..5 {
-                let (x, y) = (i as f64 - 2.0, j as f64 - 2.0);
+        for j in 0..side {
+            for i in 0..side {
+                let (x, y) = (i as f64 - radius as f64, j as f64 - radius as f64);
                 let w = (-(x * x + y * y) / (2.0 * s * s)).exp();
-                weights[j * 5 + i] = w;
+                weights[j * side + i] = w;
                 norm += w * w;
             }
         }
         Speckle {
             seed,
             contrast,
+            radius,
             weights,
             norm,
         }
@@ -76,10 +81,12 @@ impl Speckle {
             return 1.0;
         }
         let (mut re, mut im) = (0.0, 0.0);
-        for j in 0..5 {
-            for i in 0..5 {
-                let w = self.weights[j * 5 + i];
-                let (a, b) = self.phasor(u + i as i64 - 2, v + j as i64 - 2);
+        let r = self.radius;
+        let side = (2 * r + 1) as usize;
+        for j in 0..side {
+            for i in 0..side {
+                let w = self.weights[j * side + i];
+                let (a, b) = self.phasor(u + i as i64 - r, v + j as i64 - r);
                 re += w * a;
                 im += w * b;
             }
@@ -121,6 +128,51 @@ pub fn gaussian_blur(img: &mut [f32], width: usize, height: usize, sigma_px: f64
             }
             img[y * width + x] = acc;
         }
+    }
+}
+
+/// Gaussian blur whose 1-sigma varies over the image (`sigma_px`, one per pixel, row-major):
+/// the image blurred at a ladder of sigmas (ratio 1.3 or 0.1 px apart) and each pixel
+/// interpolated between the two rungs around its own sigma.
+pub fn variable_gaussian_blur(img: &mut [f32], width: usize, height: usize, sigma_px: &[f32]) {
+    let n = width * height;
+    if n == 0 || sigma_px.len() != n || img.len() != n {
+        return;
+    }
+    let (lo, hi) = sigma_px
+        .iter()
+        .fold((f32::INFINITY, 0f32), |(a, b), &s| (a.min(s), b.max(s)));
+    if hi - lo < 0.02 {
+        gaussian_blur(img, width, height, 0.5 * (lo + hi) as f64);
+        return;
+    }
+    let mut levels = vec![lo.max(0.0) as f64];
+    while let Some(&last) = levels.last() {
+        if last >= hi as f64 {
+            break;
+        }
+        levels.push((last * 1.3).max(last + 0.1));
+    }
+    let src = img.to_vec();
+    let mut prev: Vec<f32> = Vec::new();
+    for (k, &level) in levels.iter().enumerate() {
+        let mut b = src.clone();
+        gaussian_blur(&mut b, width, height, level);
+        for i in 0..n {
+            let s = sigma_px[i] as f64;
+            if k == 0 {
+                if s <= level {
+                    img[i] = b[i];
+                }
+            } else {
+                let l0 = levels[k - 1];
+                if s > l0 && s <= level {
+                    let t = ((s - l0) / (level - l0)) as f32;
+                    img[i] = prev[i] * (1.0 - t) + b[i] * t;
+                }
+            }
+        }
+        prev = b;
     }
 }
 
@@ -221,6 +273,35 @@ mod tests {
         // Deterministic: the same seed gives the same field.
         assert_eq!(Speckle::new(7, 0.25, 1.5).at(13, 17), sp.at(13, 17));
         assert_ne!(Speckle::new(8, 0.25, 1.5).at(13, 17), sp.at(13, 17));
+    }
+
+    #[test]
+    fn variable_blur_matches_the_uniform_blur_where_sigma_is_uniform() {
+        let (w, h) = (64usize, 32usize);
+        let mut img = vec![0f32; w * h];
+        img[16 * w + 16] = 100.0;
+        img[16 * w + 48] = 100.0;
+        // Left half sigma 0.5, right half 1.5.
+        let sigma: Vec<f32> = (0..w * h)
+            .map(|i| if i % w < 32 { 0.5 } else { 1.5 })
+            .collect();
+        let mut var = img.clone();
+        variable_gaussian_blur(&mut var, w, h, &sigma);
+        for (centre, s) in [(16usize, 0.5), (48usize, 1.5)] {
+            let mut uni = img.clone();
+            gaussian_blur(&mut uni, w, h, s);
+            for x in centre - 4..centre + 4 {
+                let i = 16 * w + x;
+                assert!(
+                    (var[i] - uni[i]).abs() < 1e-3,
+                    "x {x}: {} vs {}",
+                    var[i],
+                    uni[i]
+                );
+            }
+        }
+        // The wider blur spreads the same energy: a lower peak.
+        assert!(var[16 * w + 48] < 0.5 * var[16 * w + 16]);
     }
 
     #[test]

@@ -8,10 +8,12 @@ use crate::base::rig::Rig;
 use crate::base::Calibration;
 use crate::base::FrameImage;
 use crate::base::View;
+use crate::thread::params::wall::{junction_exclusion_for_width, line_smoothing_sigma_mm};
 use crate::thread::params::{
     combine_sections, fit_section, ParamError, SectionParams, SectionScratch, ThreadNominal,
     ThreadParams,
 };
+use crate::vision::calcheck::{check_frame, CalibCheck, CalibCheckLimits, ImpliedPlanes};
 use crate::vision::line::{ExtractParams, ImageView, LineExtractor, Polyline, Region, Sample};
 use crate::vision::roi::FaceRegions;
 use crate::vision::stereo::{
@@ -265,6 +267,18 @@ pub struct FrameResult {
     pub points_per_face: [usize; 4],
     /// Stage timings.
     pub timing: StageTimings,
+    /// The frame's check of the calibration against itself (points on their laser planes,
+    /// faces agreeing on the axis); `calibration.suspect` beyond the limits.
+    pub calibration: CalibCheck,
+    /// Line width measured on this frame's centrelines (median FWHM estimate), pixels (0 when
+    /// no line was found).
+    pub measured_line_width_px: f64,
+    /// Half-width of the junction zones left out of the round-form wall fits for that width,
+    /// mm (0 when no line was found).
+    pub junction_exclusion_mm: f64,
+    /// Blur 1-sigma along the line the round-form crest and root levels were corrected for,
+    /// micrometres on the wall (0: no correction).
+    pub line_smoothing_um: f64,
 }
 
 /// Options of the pipeline.
@@ -279,6 +293,13 @@ pub struct PipelineOptions {
     /// Run everything on the calling thread (default: faces 1 and 3 on the pipeline's
     /// persistent worker while the calling thread does faces 0 and 2).
     pub single_thread: bool,
+    /// Limits of the per-frame calibration self-check.
+    pub calib_check: CalibCheckLimits,
+    /// Junction zone of the round-form wall fits, mm: `None` = from the line width measured on
+    /// each frame ([`junction_exclusion_for_width`]) and the crest and root levels corrected
+    /// for that width's blur ([`line_smoothing_sigma_mm`], with a rig); `Some` = this constant
+    /// zone and no level correction (the pipeline before issue 11).
+    pub junction_exclusion_mm: Option<f64>,
 }
 
 /// The per-probe measurement pipeline (regions, matcher, triangulator, buffers).
@@ -305,6 +326,11 @@ pub struct Pipeline {
     worker_failed: bool,
     stage_counter: Option<fn() -> u64>,
     stage_counts: StageCounts,
+    implied: ImpliedPlanes,
+    /// Wall millimetres per image pixel across the line (optical path over focal length).
+    mm_per_px: f64,
+    /// FWHM of the laser sheet alone on the wall, mm (from the rig; None without one).
+    sheet_fwhm_mm: Option<f64>,
 }
 
 impl Pipeline {
@@ -338,6 +364,9 @@ impl Pipeline {
         }
         let mut p = Self::from_calibration(calib, nominal, opts);
         p.bit_depth = rig.camera.bit_depth;
+        let fans = rig.laser.fan_azimuths_deg.map(f64::to_radians);
+        p.implied = ImpliedPlanes::new(calib, &fans);
+        p.sheet_fwhm_mm = Some(0.589 * rig.laser.line_width_mm);
         Ok(p)
     }
 
@@ -348,7 +377,15 @@ impl Pipeline {
         opts: PipelineOptions,
     ) -> Pipeline {
         let regions = FaceRegions::new(calib, opts.radius_band_mm);
+        let radius = opts
+            .radius_band_mm
+            .map(|(a, b)| 0.5 * (a + b))
+            .unwrap_or(35.0);
+        let mm_per_px = (apex_distance_mm(calib) + radius) / calib.left.intrinsics.fx.max(1.0);
         Pipeline {
+            implied: ImpliedPlanes::new(calib, &[]),
+            mm_per_px,
+            sheet_fwhm_mm: None,
             geom: EpipolarGeometry::new(&calib.right_from_left),
             tri: Triangulator::new(calib),
             calib: calib.clone(),
@@ -666,6 +703,8 @@ impl Pipeline {
             nominal: &self.nominal,
             regions: &self.regions,
             counter,
+            mm_per_px: self.mm_per_px,
+            sheet_fwhm_mm: self.sheet_fwhm_mm,
         };
         let pre_failed: [bool; 4] = match &given {
             Some(g) => [0u8, 1, 2, 3].map(|f| g.failures.iter().any(|x| x.face == f)),
@@ -777,6 +816,25 @@ impl Pipeline {
             az[k] = azimuth(prof);
         }
         let [ga, gb] = groups;
+        let mut widths = ga.widths;
+        widths.merge(&gb.widths);
+        let width_px = widths.median();
+        let (jx, smooth) = width_terms(
+            self.opts.junction_exclusion_mm,
+            width_px,
+            self.mm_per_px,
+            self.sheet_fwhm_mm,
+        );
+        res.measured_line_width_px = width_px.unwrap_or(0.0);
+        res.line_smoothing_um = smooth.unwrap_or(0.0) * 1e3;
+        res.junction_exclusion_mm = if width_px.is_some() {
+            jx.unwrap_or(0.0)
+        } else {
+            0.0
+        };
+        self.group_work[0].section.set_junction_exclusion_mm(jx);
+        self.group_work[0].section.set_line_smoothing_mm(smooth);
+        res.calibration = check_frame(&self.implied, &self.profiles, &self.opts.calib_check);
         let mut spec = [ga.section, gb.section];
         let mut extra_params = 0.0;
         for (a, b) in pair_opposite(&az).into_iter().flatten() {
@@ -866,6 +924,42 @@ struct Shared<'a> {
     nominal: &'a ThreadNominal,
     regions: &'a FaceRegions,
     counter: Option<fn() -> u64>,
+    mm_per_px: f64,
+    sheet_fwhm_mm: Option<f64>,
+}
+
+impl Shared<'_> {
+    /// Junction zone and blur sigma of the wall fits for a median line width (pixels).
+    fn width_terms(&self, width_px: Option<f64>) -> (Option<f64>, Option<f64>) {
+        width_terms(
+            self.opts.junction_exclusion_mm,
+            width_px,
+            self.mm_per_px,
+            self.sheet_fwhm_mm,
+        )
+    }
+}
+
+/// Junction zone and blur sigma (mm) for a constant zone, or a measured width (pixels).
+fn width_terms(
+    constant_mm: Option<f64>,
+    width_px: Option<f64>,
+    mm_per_px: f64,
+    sheet_fwhm_mm: Option<f64>,
+) -> (Option<f64>, Option<f64>) {
+    if let Some(c) = constant_mm {
+        return (Some(c), None);
+    }
+    match width_px {
+        Some(w) => {
+            let w_mm = w * mm_per_px;
+            (
+                Some(junction_exclusion_for_width(w_mm)),
+                sheet_fwhm_mm.map(|s| line_smoothing_sigma_mm(w_mm, s)),
+            )
+        }
+        None => (None, None),
+    }
 }
 
 impl Shared<'_> {
@@ -914,6 +1008,8 @@ struct GroupOut {
     faces: [FaceOut; 2],
     /// The group's own section, if its two walls were measured and lie opposite each other.
     section: Option<Result<SectionParams, (u8, ParamError)>>,
+    /// Line-width histogram of the group's centreline points.
+    widths: WidthHistogram,
     timing: StageTimings,
     counts: StageCounts,
 }
@@ -982,6 +1078,19 @@ fn run_group<T: Sample>(
         out.timing.extract = te.elapsed().as_secs_f64() * 1e6;
     }
     out.counts.extract = sh.count() - ce;
+    for (slot, &face) in faces.iter().enumerate() {
+        for vi in 0..2 {
+            let pls: &[Polyline] = match given {
+                Some(g) => g[vi][face as usize],
+                None => lines[slot][vi].as_slice(),
+            };
+            for pl in pls {
+                for p in &pl.points {
+                    out.widths.add(p.width_px);
+                }
+            }
+        }
+    }
     for slot in 0..2 {
         let face = faces[slot];
         let prof = &mut *profiles[slot];
@@ -1076,6 +1185,9 @@ fn run_group<T: Sample>(
             let [wa, wb] = walls;
             to_wall(profiles[0], pa, wa);
             to_wall(profiles[1], pb, wb);
+            let (jx, smooth) = sh.width_terms(out.widths.median());
+            work.section.set_junction_exclusion_mm(jx);
+            work.section.set_line_smoothing_mm(smooth);
             out.section = Some(fit_section(faces, wa, wb, sh.nominal, &mut work.section));
         }
     }
@@ -1155,4 +1267,55 @@ fn extract_region<T: Sample>(
     Ok(slot
         .is_empty()
         .then(|| format!("no laser line found in the {name} view")))
+}
+
+/// Histogram of line widths (0.05 px bins up to 40 px) for an allocation-free median.
+#[derive(Debug, Clone, Copy)]
+struct WidthHistogram {
+    bins: [u32; 800],
+    n: u64,
+}
+
+impl Default for WidthHistogram {
+    fn default() -> Self {
+        WidthHistogram {
+            bins: [0; 800],
+            n: 0,
+        }
+    }
+}
+
+impl WidthHistogram {
+    const BIN_PX: f64 = 0.05;
+
+    fn add(&mut self, w: f64) {
+        if w.is_finite() && w > 0.0 {
+            let k = ((w / Self::BIN_PX) as usize).min(self.bins.len() - 1);
+            self.bins[k] += 1;
+            self.n += 1;
+        }
+    }
+
+    fn merge(&mut self, o: &WidthHistogram) {
+        for (a, b) in self.bins.iter_mut().zip(o.bins.iter()) {
+            *a += b;
+        }
+        self.n += o.n;
+    }
+
+    /// Median width, pixels (None when empty).
+    fn median(&self) -> Option<f64> {
+        if self.n == 0 {
+            return None;
+        }
+        let half = self.n.div_ceil(2);
+        let mut acc = 0u64;
+        for (k, &c) in self.bins.iter().enumerate() {
+            acc += c as u64;
+            if acc >= half {
+                return Some((k as f64 + 0.5) * Self::BIN_PX);
+            }
+        }
+        None
+    }
 }

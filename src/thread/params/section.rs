@@ -130,6 +130,18 @@ impl SectionScratch {
         s.fit.reserve(points);
         s
     }
+
+    /// Sets the junction zone of the round-form wall fits, mm (`None` = the default
+    /// [`super::wall::JUNCTION_EXCLUSION_MM`]).
+    pub fn set_junction_exclusion_mm(&mut self, mm: Option<f64>) {
+        self.fit.set_junction_exclusion_mm(mm);
+    }
+
+    /// Sets the blur the round-form crest and root levels are corrected for, mm on the wall
+    /// (`None` = none; see [`super::wall::line_smoothing_sigma_mm`]).
+    pub fn set_line_smoothing_mm(&mut self, sigma_mm: Option<f64>) {
+        self.fit.set_line_smoothing_mm(sigma_mm);
+    }
 }
 
 /// Lead error per inch (API: error of the axial length of one inch of threads), mm.

@@ -109,9 +109,28 @@ pub struct WallScratch {
     teeth: Vec<i64>,
     zr: Vec<(f64, f64)>,
     lm: lm::Workspace,
+    /// Junction zone of round forms, mm (None = [`JUNCTION_EXCLUSION_MM`]).
+    junction_mm: Option<f64>,
+    /// Gaussian 1-sigma the image blur smooths the profile with along the line, mm on the
+    /// wall (None = no correction of the crest and root levels).
+    smoothing_mm: Option<f64>,
 }
 
 impl WallScratch {
+    /// Sets the junction zone of round-form fits, mm (`None` = [`JUNCTION_EXCLUSION_MM`]);
+    /// values are held to 0.05-0.30 mm.
+    pub fn set_junction_exclusion_mm(&mut self, mm: Option<f64>) {
+        self.junction_mm = mm.filter(|x| x.is_finite()).map(|x| x.clamp(0.05, 0.30));
+    }
+
+    /// Sets the blur the crest and root levels of round forms are corrected for (see
+    /// [`line_smoothing_sigma_mm`]), mm on the wall; `None` = no correction.
+    pub fn set_line_smoothing_mm(&mut self, sigma_mm: Option<f64>) {
+        self.smoothing_mm = sigma_mm
+            .filter(|x| x.is_finite() && *x > 0.0)
+            .map(|x| x.min(0.5));
+    }
+
     /// Sizes the buffers for walls of up to `points` points (so that even the first fit of such
     /// a wall allocates nothing in them).
     pub fn reserve(&mut self, points: usize) {
@@ -194,6 +213,37 @@ impl WallFit {
 /// all points, -2.2 um at 0.10 mm, -0.9 um at 0.15 mm, -0.5 um at 0.20 mm; 0.15 mm keeps about
 /// half the points.
 pub const JUNCTION_EXCLUSION_MM: f64 = 0.15;
+
+/// Line width on the wall (the extractor's median width estimate times wall mm per pixel) of
+/// the twin frames [`JUNCTION_EXCLUSION_MM`] was measured on (speckle grain 1.5 px, uniform
+/// blur 0.5 px: 2.33 px, 0.102 mm on the reference rig).
+pub const JUNCTION_REFERENCE_WIDTH_MM: f64 = 0.102;
+
+/// Gaussian 1-sigma of the blur in a line image of measured FWHM `width_mm` on the wall whose
+/// sheet alone is `sheet_fwhm_mm` wide: Gaussian widths add in squares, FWHM = 2.355 sigma;
+/// the blur smooths the profile along the line by the same sigma as it widens it across.
+/// On the twin (reference rig, api-10rd, noise-free, blur 0.5 / 0.8 / 1.2 px: widths 2.33 /
+/// 2.78 / 3.48 px) the uncorrected height bias is -0.9 / -3.0 / -6.7 um, and
+/// (1/r_crest + 1/r_root) s^2 / 2 from this sigma is 1.2 / 3.2 / 7.1 um.
+pub fn line_smoothing_sigma_mm(width_mm: f64, sheet_fwhm_mm: f64) -> f64 {
+    let d = width_mm * width_mm - sheet_fwhm_mm * sheet_fwhm_mm;
+    if d.is_finite() && d > 0.0 {
+        (d / (8.0 * std::f64::consts::LN_2)).sqrt()
+    } else {
+        0.0
+    }
+}
+
+/// Junction zone for a line of measured width `width_mm` on the wall: the extractor rounds
+/// the curvature step at a junction over a length proportional to the width of the line's
+/// image (its smoothing follows the width), so the zone scales with it from the reference
+/// ([`JUNCTION_EXCLUSION_MM`] at [`JUNCTION_REFERENCE_WIDTH_MM`]), held to 0.05-0.30 mm.
+pub fn junction_exclusion_for_width(width_mm: f64) -> f64 {
+    if !(width_mm.is_finite() && width_mm > 0.0) {
+        return JUNCTION_EXCLUSION_MM;
+    }
+    (JUNCTION_EXCLUSION_MM * width_mm / JUNCTION_REFERENCE_WIDTH_MM).clamp(0.05, 0.30)
+}
 
 /// Half-width of the zone left out around each corner of the buttress section, mm (its
 /// corners are sharp; the extractor rounds them). Twin, 3 buttress frames (seeds 61-63): mean
@@ -403,7 +453,11 @@ pub fn fit_wall(
         teeth,
         zr,
         lm: ws,
+        junction_mm,
+        smoothing_mm,
     } = scratch;
+    let junction_mm = *junction_mm;
+    let smoothing_mm = *smoothing_mm;
     let z_ref = points.iter().map(|p| p[0]).sum::<f64>() / n as f64;
     pts.clear();
     pts.extend(points.iter().map(|p| [p[0] - z_ref, p[1]]));
@@ -459,7 +513,7 @@ pub fn fit_wall(
             // by several micrometres, opposite in the two views); arc centres and flank middles
             // are unbiased and carry the levels and the phase.
             let jx = match shape.kind {
-                Kind::Round => JUNCTION_EXCLUSION_MM,
+                Kind::Round => junction_mm.unwrap_or(JUNCTION_EXCLUSION_MM),
                 Kind::Buttress { .. } => BUTTRESS_CORNER_EXCLUSION_MM,
             };
             for (p, k) in pts.iter().zip(keep.iter_mut()) {
@@ -535,8 +589,21 @@ pub fn fit_wall(
     let tooth_z = tooth_positions(&shape, pts, keep, &th, z_ref);
 
     let (crest_l, root_l) = shape.levels(form, &th);
-    let crest_env = th[P_CENTRE] + crest_l;
-    let root_env = th[P_CENTRE] + root_l;
+    let mut crest_env = th[P_CENTRE] + crest_l;
+    let mut root_env = th[P_CENTRE] + root_l;
+    // The blur smooths the profile along the line: an arc of curvature k moves towards the
+    // mean by k s^2 / 2 (crest outwards, root inwards), which the form's free arc radii do not
+    // take up; put both levels back (round forms; buttress corners are sharp).
+    if let (Kind::Round, Some(s)) = (shape.kind, smoothing_mm) {
+        let rc = form
+            .radius_for_truncation(form.crest_truncation_mm)
+            .max(0.05);
+        let rr = form
+            .radius_for_truncation(form.root_truncation_mm)
+            .max(0.05);
+        crest_env -= s * s / (2.0 * rc);
+        root_env += s * s / (2.0 * rr);
+    }
     // d(height)/d(p, q4, q5) for its standard uncertainty.
     let dh = match shape.kind {
         Kind::Round => {

@@ -1,0 +1,235 @@
+//! The accuracy table of docs/measurement.md ("Accuracy end to end"): the twin with the lens
+//! from the rig (f/4 and f/8), measured with the true calibration and with one solved from
+//! rendered checkerboards (stereo pair) and a rendered setting ring (prism faces); single
+//! frames and 8-frame captures turned 5 deg per frame; plus a wrong-distortion calibration and
+//! how many of its frames the self-check flags.
+//!
+//! `cargo bench --bench accuracy_e2e` (ACC_CAPTURES=n captures per row, default 4; ACC_F=8
+//! for one f-number only). Not a timing: the numbers are errors against the twin's truth.
+
+use std::time::Instant;
+use threadgauge::app::ring::{observe_frame, ring_pipeline};
+use threadgauge::base::rig::Rig;
+use threadgauge::base::Calibration;
+use threadgauge::calib::camera::SolveOptions;
+use threadgauge::calib::faces::{apply_solution, solve_faces, FaceSolveOptions};
+use threadgauge::calib::target::{Checkerboard, Target};
+use threadgauge::calib::workflow;
+use threadgauge::optics::{true_calibration, Probe};
+use threadgauge::sim::target::{calibration_poses, render_target_capture, TargetRenderOptions};
+use threadgauge::sim::{SettingRing, SimOptions, Simulator};
+use threadgauge::thread::params::{combine_frames, ThreadNominal};
+use threadgauge::thread::spec::{InternalThread, PipeSize, ThreadErrors, ThreadForm};
+use threadgauge::vision::pipeline::{Pipeline, PipelineOptions};
+
+const RING_DIAMETER_MM: f64 = 70.0;
+const FRAMES: u64 = 8;
+
+fn rig(f_number: f64) -> Rig {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+    let mut rig = threadgauge::optics::load_rig(std::path::Path::new(path)).expect("rig");
+    rig.camera.f_number = f_number;
+    rig
+}
+
+/// Stereo pair from 20 rendered checkerboard views, faces from 3 rendered ring frames.
+fn solved_calibration(rig: &Rig) -> (Calibration, String) {
+    let probe = Probe::new(rig);
+    let target = Target::Checkerboard(Checkerboard {
+        cols: 9,
+        rows: 13,
+        square_mm: 1.8,
+        accuracy_um: Some(1.0),
+    });
+    let poses = calibration_poses(&probe, &target, 20, 7);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("cb");
+    render_target_capture(
+        rig,
+        &target,
+        &poses,
+        &TargetRenderOptions::default(),
+        100,
+        &cap,
+    )
+    .expect("render checkerboards");
+    let set = workflow::load_image_set(&cap).expect("load");
+    let t = set.target.clone().expect("target");
+    let cols = workflow::split_columns(rig);
+    let (st, _pairs, _rej) = workflow::solve_stereo(
+        (&set, Some(cols.0)),
+        (&set, Some(cols.1)),
+        &t,
+        &SolveOptions::brown_conrady()
+            .fix(&["p1", "p2", "k3"])
+            .expect("model")
+            .shared(true),
+    )
+    .expect("stereo solve");
+    let start = workflow::build_calibration(&st, set.size, cols, Some(rig), Default::default());
+    // The ring: the probe offset and tilted in it, turned between frames.
+    let mut ring_rig = rig.clone();
+    ring_rig.placement.radial_offset_mm = 0.4;
+    ring_rig.placement.tilt_deg = 0.3;
+    let thread = InternalThread::new(
+        ThreadForm::Api10Rd,
+        PipeSize::Tubing2_7_8,
+        ThreadErrors::default(),
+    )
+    .expect("thread");
+    let ring = Simulator::new(
+        &ring_rig,
+        thread,
+        SimOptions {
+            seed: 5,
+            rotate_deg_per_frame: 120.0,
+            ..SimOptions::default()
+        },
+    )
+    .expect("sim")
+    .with_ring(SettingRing {
+        diameter_mm: RING_DIAMETER_MM,
+        length_mm: 80.0,
+    })
+    .expect("ring");
+    let mut pipe = ring_pipeline(&start, rig, RING_DIAMETER_MM).expect("ring pipeline");
+    let obs: Vec<_> = (0..3)
+        .map(|seq| {
+            let (img, _) = ring.render_frame(seq, true);
+            observe_frame(&mut pipe, &img, seq).expect("ring frame")
+        })
+        .collect();
+    let sol = solve_faces(&start, &obs, RING_DIAMETER_MM, &FaceSolveOptions::default())
+        .expect("face solve");
+    let cal = apply_solution(&start, &sol, "bench accuracy_e2e");
+    let d = cal.left.intrinsics.dist;
+    (
+        cal,
+        format!(
+            "stereo rms {:.3} px, k1 {:+.4} k2 {:+.4} (rig {:+.4} {:+.4})",
+            st.rms_px, d[0], d[1], rig.camera.distortion[0], rig.camera.distortion[1]
+        ),
+    )
+}
+
+#[derive(Default)]
+struct Row {
+    single: [Vec<f64>; 3],
+    combined: [Vec<f64>; 3],
+    frames: usize,
+    suspect: usize,
+    plane_um: Vec<f64>,
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+fn max_abs(v: &[f64]) -> f64 {
+    v.iter().fold(0.0, |a, x| a.max(x.abs()))
+}
+
+/// `captures` captures of 8 frames turned 5 deg, placements cycling through offsets and tilts.
+fn measure(rig: &Rig, cals: &[&Calibration], captures: usize) -> Vec<Row> {
+    let nominal = ThreadNominal::from_spec(ThreadForm::Api10Rd.spec());
+    let placements = [(0.0, 0.0), (0.5, 0.2), (1.0, -0.3), (0.3, 0.5)];
+    let mut rows: Vec<Row> = cals.iter().map(|_| Row::default()).collect();
+    for c in 0..captures {
+        let (off, tilt) = placements[c % placements.len()];
+        let mut r = rig.clone();
+        r.placement.radial_offset_mm = off;
+        r.placement.tilt_deg = tilt;
+        let thread = InternalThread::new(
+            ThreadForm::Api10Rd,
+            PipeSize::Tubing2_7_8,
+            ThreadErrors::default(),
+        )
+        .expect("thread");
+        let sim = Simulator::new(
+            &r,
+            thread,
+            SimOptions {
+                seed: 300 + c as u64,
+                rotate_deg_per_frame: 5.0,
+                ..SimOptions::default()
+            },
+        )
+        .expect("sim");
+        let truth = sim.truth(Vec::new());
+        let tv = [truth.pitch_mm, truth.thread_height_mm, truth.taper_mm_per_m];
+        let scale = [1e3, 1e3, 1.0];
+        let frames: Vec<_> = (0..FRAMES).map(|s| sim.render_frame(s, true).0).collect();
+        for (row, cal) in rows.iter_mut().zip(cals) {
+            let mut pipe =
+                Pipeline::new(cal, &r, &nominal, PipelineOptions::default()).expect("pipeline");
+            let mut results = Vec::new();
+            for img in &frames {
+                let res = pipe.measure_frame(img).expect("frame");
+                row.frames += 1;
+                row.suspect += res.calibration.suspect as usize;
+                row.plane_um.push(res.calibration.plane_residual_um);
+                if let Some(p) = &res.params {
+                    let v = [p.pitch_mm, p.thread_height_mm, p.taper_mm_per_m];
+                    for k in 0..3 {
+                        row.single[k].push((v[k] - tv[k]) * scale[k]);
+                    }
+                }
+                results.push(res.params);
+            }
+            if let Some(cp) = combine_frames(&results, &nominal) {
+                let v = [cp.pitch.value, cp.thread_height.value, cp.taper.value];
+                for k in 0..3 {
+                    row.combined[k].push((v[k] - tv[k]) * scale[k]);
+                }
+            }
+        }
+    }
+    rows
+}
+
+fn main() {
+    let captures: usize = std::env::var("ACC_CAPTURES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(4);
+    let fs: Vec<f64> = match std::env::var("ACC_F").ok().and_then(|s| s.parse().ok()) {
+        Some(f) => vec![f],
+        None => vec![4.0, 8.0],
+    };
+    println!(
+        "| lens | calibration | frames | pitch 1 frame RMS / max (um) | height 1 frame RMS / max (um) | taper 1 frame RMS / max (mm/m) | pitch 8 frames max (um) | height 8 frames max (um) | taper 8 frames max (mm/m) | flagged suspect | plane residual median (um) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for f in fs {
+        let t0 = Instant::now();
+        let rig = rig(f);
+        let truth = true_calibration(&rig);
+        let (solved, info) = solved_calibration(&rig);
+        let mut wrong = truth.clone();
+        wrong.left.intrinsics.dist[0] += 0.052;
+        wrong.right.intrinsics.dist[0] += 0.052;
+        eprintln!("f/{f}: solved calibration: {info}");
+        let rows = measure(&rig, &[&truth, &solved, &wrong], captures);
+        for (name, row) in ["true", "solved", "wrong k1 (+0.052)"].iter().zip(rows) {
+            let mut plane = row.plane_um.clone();
+            plane.sort_by(f64::total_cmp);
+            println!(
+                "| f/{f} | {name} | {} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} | {:.2} | {:.3} | {} of {} | {:.1} |",
+                row.frames,
+                rms(&row.single[0]),
+                max_abs(&row.single[0]),
+                rms(&row.single[1]),
+                max_abs(&row.single[1]),
+                rms(&row.single[2]),
+                max_abs(&row.single[2]),
+                max_abs(&row.combined[0]),
+                max_abs(&row.combined[1]),
+                max_abs(&row.combined[2]),
+                row.suspect,
+                row.frames,
+                plane.get(plane.len() / 2).copied().unwrap_or(0.0),
+            );
+        }
+        eprintln!("f/{f}: {:.0} s", t0.elapsed().as_secs_f64());
+    }
+}
