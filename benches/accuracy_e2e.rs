@@ -125,6 +125,10 @@ fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
 
+fn mae(v: &[f64]) -> f64 {
+    v.iter().map(|x| x.abs()).sum::<f64>() / v.len().max(1) as f64
+}
+
 fn max_abs(v: &[f64]) -> f64 {
     v.iter().fold(0.0, |a, x| a.max(x.abs()))
 }
@@ -155,6 +159,19 @@ fn measure(rig: &Rig, cals: &[&Calibration], captures: usize) -> Vec<Row> {
             },
         )
         .expect("sim");
+        if c == 0 {
+            let l = sim.lens();
+            let fd = l.focus_distance_mm;
+            eprintln!(
+                "f/{}: grain {:.2} px, diffraction {:.2} px, focus {:.1} mm, blur at focus +-5 mm {:.2} / {:.2} px",
+                r.camera.f_number,
+                l.speckle_grain_px,
+                l.diffraction_sigma_px,
+                fd,
+                sim.blur_sigma_px(fd - 5.0),
+                sim.blur_sigma_px(fd + 5.0)
+            );
+        }
         let truth = sim.truth(Vec::new());
         let tv = [truth.pitch_mm, truth.thread_height_mm, truth.taper_mm_per_m];
         let scale = [1e3, 1e3, 1.0];
@@ -197,9 +214,9 @@ fn main() {
         None => vec![4.0, 8.0],
     };
     println!(
-        "| lens | calibration | frames | pitch 1 frame RMS / max (um) | height 1 frame RMS / max (um) | taper 1 frame RMS / max (mm/m) | pitch 8 frames max (um) | height 8 frames max (um) | taper 8 frames max (mm/m) | flagged suspect | plane residual median (um) |"
+        "| lens | calibration | pitch 1 frame MAE / max (um) | height 1 frame MAE / max (um) | taper 1 frame MAE / max (mm/m) | pitch 8 frames MAE / max (um) | height 8 frames MAE / max (um) | taper 8 frames MAE / max (mm/m) | flagged suspect | plane residual min / median / max (um) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for f in fs {
         let t0 = Instant::now();
         let rig = rig(f);
@@ -214,20 +231,32 @@ fn main() {
             let mut plane = row.plane_um.clone();
             plane.sort_by(f64::total_cmp);
             println!(
-                "| f/{f} | {name} | {} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} | {:.2} | {:.3} | {} of {} | {:.1} |",
-                row.frames,
-                rms(&row.single[0]),
+                "| f/{f} | {name} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.3} / {:.3} | {} of {} | {:.1} / {:.1} / {:.1} |",
+                mae(&row.single[0]),
                 max_abs(&row.single[0]),
-                rms(&row.single[1]),
+                mae(&row.single[1]),
                 max_abs(&row.single[1]),
-                rms(&row.single[2]),
+                mae(&row.single[2]),
                 max_abs(&row.single[2]),
+                mae(&row.combined[0]),
                 max_abs(&row.combined[0]),
+                mae(&row.combined[1]),
                 max_abs(&row.combined[1]),
+                mae(&row.combined[2]),
                 max_abs(&row.combined[2]),
                 row.suspect,
                 row.frames,
+                plane.first().copied().unwrap_or(0.0),
                 plane.get(plane.len() / 2).copied().unwrap_or(0.0),
+                plane.last().copied().unwrap_or(0.0),
+            );
+            eprintln!(
+                "  {name}: single-frame RMS pitch {:.2} um, height {:.2} um, taper {:.2} mm/m; {} of {} frames measured",
+                rms(&row.single[0]),
+                rms(&row.single[1]),
+                rms(&row.single[2]),
+                row.single[0].len(),
+                row.frames
             );
         }
         eprintln!("f/{f}: {:.0} s", t0.elapsed().as_secs_f64());

@@ -280,7 +280,7 @@ pub struct FrameReport {
     /// The frame's calibration self-check when it found the calibration suspect (points off
     /// their laser planes, faces disagreeing on the axis), with its figures; absent otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub calibration_suspect: Option<crate::vision::calcheck::CalibCheck>,
+    pub calibration_suspect: Option<Box<crate::vision::calcheck::CalibCheck>>,
 }
 
 /// The result of `measure` (one frame).
@@ -351,7 +351,7 @@ impl FrameReport {
             },
             background_frame: None,
             error: None,
-            calibration_suspect: res.calibration.suspect.then_some(res.calibration),
+            calibration_suspect: res.calibration.suspect.then(|| Box::new(res.calibration)),
         }
     }
 

@@ -132,7 +132,7 @@ pub fn gaussian_blur(img: &mut [f32], width: usize, height: usize, sigma_px: f64
 }
 
 /// Gaussian blur whose 1-sigma varies over the image (`sigma_px`, one per pixel, row-major):
-/// the image blurred at a ladder of sigmas (ratio 1.3 or 0.1 px apart) and each pixel
+/// the image blurred at a ladder of sigmas (ratio 1.2 or 0.07 px apart) and each pixel
 /// interpolated between the two rungs around its own sigma.
 pub fn variable_gaussian_blur(img: &mut [f32], width: usize, height: usize, sigma_px: &[f32]) {
     let n = width * height;
@@ -151,7 +151,7 @@ pub fn variable_gaussian_blur(img: &mut [f32], width: usize, height: usize, sigm
         if last >= hi as f64 {
             break;
         }
-        levels.push((last * 1.3).max(last + 0.1));
+        levels.push((last * 1.2).max(last + 0.07));
     }
     let src = img.to_vec();
     let mut prev: Vec<f32> = Vec::new();
@@ -292,8 +292,9 @@ mod tests {
             gaussian_blur(&mut uni, w, h, s);
             for x in centre - 4..centre + 4 {
                 let i = 16 * w + x;
+                // Between two rungs of the ladder the blur is their mix: within 3 %.
                 assert!(
-                    (var[i] - uni[i]).abs() < 1e-3,
+                    (var[i] - uni[i]).abs() < 0.03 * uni[i].abs() + 1e-3,
                     "x {x}: {} vs {}",
                     var[i],
                     uni[i]

@@ -407,7 +407,7 @@ impl Bridger {
             } else {
                 continue; // inside a chain: reached from the chain's free end
             };
-            let mut joined = spare.pop().unwrap_or_default();
+            let mut joined = super::take_spare(spare);
             joined.points.clear();
             let mut a = ProfileAcc::default();
             let mut entry = first;

@@ -387,6 +387,22 @@ pub struct ExtractStats {
     pub work_capped: bool,
 }
 
+/// The spare polyline with the largest point buffer (a new, empty one when there is none):
+/// regions of one extractor trade their polylines through the spares, and handing the biggest
+/// buffer to each new piece lets the buffers settle when the number of pieces changes from
+/// frame to frame (rather than a small buffer growing again every frame).
+pub(crate) fn take_spare(spare: &mut Vec<Polyline>) -> Polyline {
+    let best = spare
+        .iter()
+        .enumerate()
+        .max_by_key(|(_, p)| p.points.capacity())
+        .map(|(i, _)| i);
+    match best {
+        Some(i) => spare.swap_remove(i),
+        None => Polyline::default(),
+    }
+}
+
 /// What a polyline is, beyond its points: its width and contrast along it.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LineInfo {
@@ -569,7 +585,7 @@ impl LineExtractor {
                 continue;
             }
             if kept == lines.len() {
-                lines.push(self.spare.pop().unwrap_or_default());
+                lines.push(take_spare(&mut self.spare));
             }
             let pl = &mut lines[kept];
             let acc = refine_chain(
