@@ -5,7 +5,7 @@
 //! how many of its frames the self-check flags.
 //!
 //! `cargo bench --bench accuracy_e2e` (ACC_CAPTURES=n captures per row, default 4; ACC_F=8
-//! for one f-number only). Not a timing: the numbers are errors against the twin's truth.
+//! for one f-number only; ACC_EXTRA_DISTORTION_PX=x for the twin's distortion beyond Brown). Not a timing: the numbers are errors against the twin's truth.
 
 use std::time::Instant;
 use threadgauge::app::ring::{observe_frame, ring_pipeline};
@@ -155,6 +155,7 @@ fn measure(rig: &Rig, cals: &[&Calibration], captures: usize) -> Vec<Row> {
             SimOptions {
                 seed: 300 + c as u64,
                 rotate_deg_per_frame: 5.0,
+                unmodelled: unmodelled(),
                 ..SimOptions::default()
             },
         )
@@ -202,6 +203,18 @@ fn measure(rig: &Rig, cals: &[&Calibration], captures: usize) -> Vec<Row> {
         }
     }
     rows
+}
+
+/// The twin's unmodelled errors; ACC_EXTRA_DISTORTION_PX overrides the distortion beyond Brown.
+fn unmodelled() -> threadgauge::sim::Unmodelled {
+    let mut u = threadgauge::sim::Unmodelled::default();
+    if let Some(e) = std::env::var("ACC_EXTRA_DISTORTION_PX")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
+        u.extra_distortion_px = e;
+    }
+    u
 }
 
 fn main() {
