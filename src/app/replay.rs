@@ -146,6 +146,9 @@ pub struct ReplaySummary {
     /// A scan capture: the whole connection, stitched (its verdict is the summary's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub connection: Option<ConnectionReport>,
+    /// Measured frames whose calibration self-check found the calibration suspect.
+    #[serde(default)]
+    pub calibration_suspect_frames: usize,
 }
 
 /// The last JSON line of `replay --json`.
@@ -335,6 +338,10 @@ pub fn replay(
         on_frame(i + 1, n, &line);
         frames.push(line);
     }
+    let suspect = frames
+        .iter()
+        .filter(|f| matches!(f, ReplayFrame::Measured(r) if r.calibration_suspect.is_some()))
+        .count();
     let combined = combine_frames(&results, &nominal);
     let connection = match &collector {
         Some(c) => {
@@ -396,6 +403,7 @@ pub fn replay(
                 error: truth.map(|tr| value.minus(&tr)),
                 truth,
                 connection: None,
+                calibration_suspect_frames: suspect,
             }
         }
         None => ReplaySummary {
@@ -407,6 +415,7 @@ pub fn replay(
             error: None,
             truth: None,
             connection: None,
+            calibration_suspect_frames: suspect,
         },
     };
     if let Some(c) = connection {
