@@ -410,3 +410,251 @@ mod tests {
         assert!(scan_positions(f64::NAN, 1.0, 1.0).is_err());
     }
 }
+
+/// Options of `threadgauge scan`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanOptions {
+    /// Stage id (`sim[:...]`, `tgc:PORT`, `grbl:PORT`).
+    pub stage: String,
+    /// Camera id (`sim` follows the `sim` stage through the twin's whole box).
+    pub camera: String,
+    /// Laser controller port or `emulator`; None: no laser (the `sim` camera is lit anyway).
+    pub laser: Option<String>,
+    /// Rig file.
+    pub rig: PathBuf,
+    /// Calibration file (required except with the `sim` camera, which uses the twin's own).
+    pub calib: Option<PathBuf>,
+    /// Thread form.
+    pub thread: String,
+    /// First position, mm of travel.
+    pub from_mm: f64,
+    /// Last position, mm of travel.
+    pub to_mm: f64,
+    /// Step, mm.
+    pub step_mm: f64,
+    /// Frames per position.
+    pub frames_per_position: u32,
+    /// Output capture directory.
+    pub out: PathBuf,
+    /// Pipe z of the probe frame's origin at travel 0 (None: the twin's, or unknown).
+    pub origin_mm: Option<f64>,
+    /// Write the stitched surface here.
+    pub ply: Option<PathBuf>,
+    /// Overwrite an existing PLY file.
+    pub force: bool,
+    /// Longest a move may take, seconds.
+    pub move_timeout_s: f64,
+    /// The `sim` camera: probe turn between the frames of a position, degrees.
+    pub sim_rotate_deg_per_frame: f64,
+    /// The `sim` camera: fraction of the rig camera's resolution rendered.
+    pub sim_pixel_scale: f64,
+    /// The `sim` camera: pipe z of the prism base at stage travel 0, mm.
+    pub sim_home_mm: f64,
+}
+
+impl ScanOptions {
+    /// Options with the defaults of the command line.
+    pub fn new(stage: String, camera: String, rig: PathBuf, out: PathBuf) -> ScanOptions {
+        ScanOptions {
+            stage,
+            camera,
+            laser: None,
+            rig,
+            calib: None,
+            thread: "api-10rd".into(),
+            from_mm: 0.0,
+            to_mm: 0.0,
+            step_mm: 6.0,
+            frames_per_position: 4,
+            out,
+            origin_mm: None,
+            ply: None,
+            force: false,
+            move_timeout_s: 60.0,
+            sim_rotate_deg_per_frame: 5.0,
+            sim_pixel_scale: 1.0,
+            sim_home_mm: crate::sim::scan::HOME_PRISM_Z_MM,
+        }
+    }
+}
+
+/// The twin's camera in a scan: renders the whole box at the `sim` stage's true carriage pose,
+/// frames at one position turned `rotate_deg_per_frame` apart.
+struct StageFollowingRenderer {
+    sim: crate::sim::Simulator,
+    handle: crate::sim::stage_driver::SimStageHandle,
+    home_mm: f64,
+    rotate_deg_per_frame: f64,
+    last: Option<crate::base::stage::CarriagePose>,
+    turn: u32,
+    rotation: f64,
+}
+
+impl crate::sim::camera::SimRenderer for StageFollowingRenderer {
+    fn size(&self) -> (u32, u32) {
+        let c = &self.sim.rig().camera;
+        (c.width_px, c.height_px)
+    }
+
+    fn render_lit(
+        &mut self,
+        seq: u64,
+        format: crate::driver::camera::PixelFormat,
+        dst: &mut [u8],
+    ) {
+        let stage = self.handle.pose().unwrap_or_default();
+        if self.last != Some(stage) {
+            self.last = Some(stage);
+            self.turn = 0;
+        }
+        self.rotation = self.rotate_deg_per_frame * f64::from(self.turn);
+        self.turn += 1;
+        let carriage = crate::sim::scan::true_carriage(&self.sim, &stage);
+        let pose =
+            crate::sim::scan::probe_pose(&self.sim, &carriage, self.home_mm, self.rotation);
+        let (image, _truth) = self.sim.render_frame_at(seq, &pose, true);
+        // The pool sizes `dst` for the sensor, so this cannot be short.
+        let _ = crate::driver::camera::pixel::image_to_frame(&image, format, dst);
+    }
+
+    fn probe_rotation_deg(&self, _seq: u64) -> Option<f64> {
+        Some(self.rotation)
+    }
+}
+
+/// Runs `threadgauge scan`: opens the stage, the camera and the laser, homes the stage if it
+/// is not homed, scans, and closes the laser.
+pub fn scan(
+    opts: &ScanOptions,
+    stop: &AtomicBool,
+    on_event: &mut dyn FnMut(&ScanEvent),
+) -> Result<ScanSummary, AppError> {
+    use crate::app::laser::{EmulatorWiring, LaserSession};
+    use crate::driver::stage::AxisState;
+    crate::capture::check_new_dir(&opts.out)?;
+    if let Some(ply) = &opts.ply {
+        if ply.exists() && !opts.force {
+            return Err(AppError::exists("PLY file", ply));
+        }
+    }
+    if !(opts.move_timeout_s.is_finite() && opts.move_timeout_s > 0.0) {
+        return Err(AppError::Invalid(format!(
+            "--move-timeout-s {}: expected a positive number of seconds",
+            opts.move_timeout_s
+        )));
+    }
+    let positions = scan_positions(opts.from_mm, opts.to_mm, opts.step_mm)?;
+    let nominal = crate::app::measure::thread_nominal(&opts.thread)?;
+    let laser = match &opts.laser {
+        Some(p) => Some(
+            LaserSession::open(p, EmulatorWiring::default())
+                .map_err(|e| AppError::Invalid(format!("--laser {p}: {e}")))?,
+        ),
+        None => None,
+    };
+    let stage_err = |e: crate::driver::stage::StageError| {
+        AppError::Invalid(format!("--stage {}: {e}", opts.stage))
+    };
+    // The board's axis shares the laser's link when both name the same port.
+    let shared = match (&laser, opts.stage.strip_prefix("tgc:"), &opts.laser) {
+        (Some(l), Some(port), Some(lp)) if port == lp => Some(
+            crate::driver::stage::tgc::TgcStage::from_controller(l.controller.clone())
+                .map_err(stage_err)?,
+        ),
+        _ => None,
+    };
+    let mut opened = match shared {
+        Some(s) => crate::app::stages::OpenedStage {
+            stage: Box::new(s),
+            twin: None,
+        },
+        None => crate::app::stages::open(&opts.stage).map_err(stage_err)?,
+    };
+    let (camera, rig, calib): (Box<dyn Camera>, Rig, Calibration) = if opts.camera == "sim" {
+        let handle = opened.twin.clone().ok_or_else(|| {
+            AppError::Invalid(
+                "--camera sim in a scan renders the twin's box at the twin stage's pose: it \
+                 needs --stage sim"
+                    .into(),
+            )
+        })?;
+        let mut so = crate::app::simulate::SimulateOptions::new(opts.rig.clone(), opts.out.clone());
+        so.thread = opts.thread.clone();
+        so.pixel_scale = opts.sim_pixel_scale;
+        so.scan = Some(crate::app::simulate::ScanRequest::full());
+        let sim = crate::app::simulate::build_simulator(&so)?;
+        let rig = sim.rig().clone();
+        let calib = match &opts.calib {
+            Some(p) => Calibration::load(p)?,
+            None => crate::optics::true_calibration(&rig),
+        };
+        let renderer = StageFollowingRenderer {
+            sim,
+            handle,
+            home_mm: opts.sim_home_mm,
+            rotate_deg_per_frame: opts.sim_rotate_deg_per_frame,
+            last: None,
+            turn: 0,
+            rotation: 0.0,
+        };
+        let cam = crate::sim::camera::SimCamera::new(crate::sim::camera::SimOptions {
+            renderer: Some(Box::new(renderer)),
+            ..crate::sim::camera::SimOptions::default()
+        })
+        .map_err(|e| AppError::Invalid(format!("--camera sim: {e}")))?;
+        (Box::new(cam), rig, calib)
+    } else {
+        let rig = crate::optics::load_rig(&opts.rig)?;
+        let calib_path = opts.calib.as_ref().ok_or_else(|| {
+            AppError::Invalid(format!(
+                "--camera {}: --calib FILE is required (only the sim camera has its own)",
+                opts.camera
+            ))
+        })?;
+        let calib = Calibration::load(calib_path)?;
+        let mut cam = crate::app::cameras::registry()
+            .open(&opts.camera)
+            .map_err(|e| AppError::Invalid(format!("--camera {}: {e}", opts.camera)))?;
+        cam.configure(&crate::driver::camera::CameraConfig::default())
+            .map_err(|e| AppError::Invalid(format!("--camera {}: {e}", opts.camera)))?;
+        (cam, rig, calib)
+    };
+    let origin = opts.origin_mm.or_else(|| {
+        opened
+            .twin
+            .as_ref()
+            .map(|_| opts.sim_home_mm - rig.prism.height_mm)
+    });
+    let status = opened.stage.status().map_err(stage_err)?;
+    if status.state == AxisState::NotHomed {
+        opened
+            .stage
+            .home(Duration::from_secs_f64(opts.move_timeout_s))
+            .map_err(stage_err)?;
+    }
+    let laser_line = LaserLine::new(LaserState::Unknown);
+    let mut camera = camera;
+    camera.attach_laser(laser_line.clone());
+    let live = LiveScanOptions {
+        stage_id: opts.stage.clone(),
+        camera_id: opts.camera.clone(),
+        positions_mm: positions,
+        frames_per_position: opts.frames_per_position,
+        out: opts.out.clone(),
+        probe_origin_at_home_mm: origin,
+        move_timeout: Duration::from_secs_f64(opts.move_timeout_s),
+        frame_timeout: Duration::from_secs(30),
+        ply: opts.ply.clone(),
+    };
+    let devices = ScanDevices {
+        stage: opened.stage.as_mut(),
+        camera,
+        laser_line,
+        laser: laser.as_ref().map(|l| l.controller.clone()),
+    };
+    let result = live_scan(&live, devices, &rig, &calib, &nominal, stop, on_event);
+    let closed = laser.map(LaserSession::close).transpose();
+    let summary = result?;
+    closed.map_err(|e| AppError::Invalid(format!("closing the laser: {e}")))?;
+    Ok(summary)
+}

@@ -24,6 +24,7 @@ pub mod extract;
 pub mod laser;
 pub mod measure;
 pub mod progress;
+pub mod scan;
 pub mod simulate;
 pub mod stage;
 
@@ -59,6 +60,8 @@ pub enum Command {
     Laser(laser::LaserArgs),
     /// Emulate the laser/trigger controller on a pseudo-terminal.
     LaserEmulator(laser::EmulatorArgs),
+    /// Scan a whole connection along the stage: live per position, stitched at the end.
+    Scan(scan::ScanArgs),
     /// Home, move or query the probe's axial stage.
     Stage(stage::StageArgs),
     /// Emulate a stage controller (GRBL, or the controller board's axis) on a pseudo-terminal.
@@ -84,6 +87,7 @@ pub fn main() -> ExitCode {
         Command::Run(a) => devices::run_rig(a),
         Command::Laser(a) => laser::run_laser(a),
         Command::LaserEmulator(a) => laser::run_emulator(a),
+        Command::Scan(a) => scan::run(a),
         Command::Stage(a) => stage::run_stage(a),
         Command::StageEmulator(a) => stage::run_emulator(a),
         Command::Extract(a) => extract::run(a),
