@@ -321,6 +321,7 @@ impl ConnectionWall {
         let mut dents: Vec<Dent> = e.dents.clone();
         dents.extend(th.errors.dent);
         let mut dent_depth = 0.0;
+        let mut dent_z = 0.0;
         let mut arc_slope = 0.0;
         for d in &dents {
             if !(d.radius_mm > 0.05
@@ -335,7 +336,9 @@ impl ConnectionWall {
                 ));
             }
             dent_depth += d.depth_mm.abs();
-            arc_slope += d.depth_mm.abs() / d.radius_mm * (-0.5f64).exp();
+            let slope = d.depth_mm.abs() / d.radius_mm * (-0.5f64).exp();
+            dent_z += slope;
+            arc_slope += slope;
         }
         let mut torn_z: f64 = 0.0;
         for t in &e.torn_crests {
@@ -423,10 +426,12 @@ impl ConnectionWall {
         };
         let dzeta = 1.0 / (1.0 - e_slope);
         let thread_z = ht_max + s * (1.0 + kh) * dzeta + ramp_slope + chatter_z;
+        // The max of the pieces has the largest of their slopes; the dents subtract after it.
         let lz = thread_z
             .max(vanish_slope)
             .max(g.chamfer_slope)
-            .max(ht_max + torn_z);
+            .max(ht_max + torn_z)
+            + dent_z;
         let lphi = s * (1.0 + kh) * p / (2.0 * PI) + chatter_phi + 0.5 * oval;
         let length = thread_end + g.plain_bore_mm;
         let r_min =
@@ -777,6 +782,19 @@ mod tests {
                 ovality_mm: 0.05,
                 major_azimuth_deg: 30.0,
             }),
+            // On the sampled azimuth (0.7 rad), steep: their slopes add to the thread's.
+            dents: vec![Dent {
+                axial_mm: 33.0,
+                azimuth_deg: 0.7f64.to_degrees(),
+                depth_mm: 0.5,
+                radius_mm: 0.3,
+            }],
+            torn_crests: vec![TornCrest {
+                axial_mm: 45.0,
+                azimuth_deg: 0.7f64.to_degrees(),
+                depth_mm: 0.4,
+                radius_mm: 0.3,
+            }],
             ..Default::default()
         };
         for form in [ThreadForm::Api10Rd, ThreadForm::Buttress] {
