@@ -8,7 +8,7 @@ use std::process::Command;
 use threadgauge::app::simulate::{self, ScanRequest, SimulateOptions};
 use threadgauge::base::connection::ConnectionFigures;
 use threadgauge::capture::Capture;
-use threadgauge::sim::scan::{reported_mm, ScanRange, STAGE_STEP_MM};
+use threadgauge::sim::scan::{probe_pose, reported_mm, ScanRange, STAGE_STEP_MM};
 use threadgauge::sim::stage::StageErrors;
 use threadgauge::sim::WallMarcher;
 use threadgauge::thread::connection_form::{
@@ -461,10 +461,23 @@ fn a_small_scan_capture_reads_back_with_stage_positions_and_carriage_poses() {
         assert!((c.offset_x_mm.hypot(c.offset_y_mm) - 0.020).abs() < 1e-9);
         let img = cap.read_frame(rec).expect("frame");
         assert_eq!((img.width(), img.height()), (360, 270));
-        if i % 2 == 0 {
-            // Each face's lit section lies where the carriage put the probe.
-            assert_eq!(t.sections.len(), 4);
-            assert!(t.sections.iter().all(|s| s.points_mm.len() > 100));
+        // Each face's lit section lies on the wall where the true carriage pose (run-out in
+        // x and y, wobble about both axes) put the probe.
+        assert_eq!(t.sections.len(), 4);
+        assert!(t.sections.iter().all(|s| s.points_mm.len() > 100));
+        let pose = probe_pose(&th, &c, 0.0, 5.0 * (i % 2) as f64);
+        assert!(pose.offset_y_mm != 0.0 && pose.tilt_x_deg != 0.0);
+        let pipe = pose.pipe_from_probe();
+        let m = WallMarcher::new(th.thread());
+        for s in &t.sections {
+            for p in s.points_mm.iter().step_by(50) {
+                let q = pipe * Point3::new(p[0], p[1], p[2]);
+                assert!(
+                    m.gap_mm(&q).abs() < 1e-5,
+                    "frame {i} face {}: {q:?}",
+                    s.face
+                );
+            }
         }
     }
     // Frames at one position share the carriage pose.

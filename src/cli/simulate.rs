@@ -158,7 +158,7 @@ fn parse_ovality(s: &str) -> Result<Ovality, String> {
 pub struct ScanArgs {
     /// Scan a whole box: FROM:TO:STEP (mm of stage travel) or `full` (the whole threaded
     /// length, the largest step that keeps one tooth of overlap per face).
-    #[arg(long, value_name = "FROM:TO:STEP|full", value_parser = parse_scan, allow_hyphen_values = true, conflicts_with_all = ["target", "ring"])]
+    #[arg(long, value_name = "FROM:TO:STEP|full", value_parser = parse_scan, allow_hyphen_values = true, conflicts_with_all = ["target", "ring", "frames"])]
     pub scan: Option<ScanRange>,
     /// Frames at each scan position (turned --rotate-deg-per-frame between them).
     #[arg(long, default_value_t = 1, requires = "scan")]
