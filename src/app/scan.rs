@@ -124,16 +124,24 @@ impl ScanCollector {
                     tooth_crest_offset_mm: wall.tooth_crest_offset_mm.to_vec(),
                     deviation_z_mm: wall.deviation_z_mm.to_vec(),
                     deviation_mm: wall.deviation_mm.to_vec(),
+                    rms_um: wall.rms_um,
                 });
             }
+            // The pitch line of API's round threads is the sharp V's centre line (where
+            // thread and groove are equally wide), not midway between the truncated crest and
+            // root: their truncations differ (0.003 in for 8- and 10-round).
             let z_c = 0.5 * (sec.walls[0].z_ref_mm + sec.walls[1].z_ref_mm);
+            let centre = |w: &crate::thread::params::WallFit| {
+                w.centre_radius_mm + w.slope * (z_c - w.z_ref_mm)
+            };
             self.sections.push(SectionObs {
                 position: stage.index,
                 frame,
                 section: sec.faces[0].min(sec.faces[1]).min(1),
                 stage_mm,
                 z_mm: z_c,
-                pitch_diameter_mm: sec.pitch_diameter_mm,
+                pitch_diameter_mm: centre(&sec.walls[0]) + centre(&sec.walls[1]),
+                rms_um: sec.walls[0].rms_um.max(sec.walls[1].rms_um),
             });
         }
         if self.keep_points {

@@ -496,12 +496,7 @@ impl crate::sim::camera::SimRenderer for StageFollowingRenderer {
         (c.width_px, c.height_px)
     }
 
-    fn render_lit(
-        &mut self,
-        seq: u64,
-        format: crate::driver::camera::PixelFormat,
-        dst: &mut [u8],
-    ) {
+    fn render_lit(&mut self, seq: u64, format: crate::driver::camera::PixelFormat, dst: &mut [u8]) {
         let stage = self.handle.pose().unwrap_or_default();
         if self.last != Some(stage) {
             self.last = Some(stage);
@@ -510,8 +505,7 @@ impl crate::sim::camera::SimRenderer for StageFollowingRenderer {
         self.rotation = self.rotate_deg_per_frame * f64::from(self.turn);
         self.turn += 1;
         let carriage = crate::sim::scan::true_carriage(&self.sim, &stage);
-        let pose =
-            crate::sim::scan::probe_pose(&self.sim, &carriage, self.home_mm, self.rotation);
+        let pose = crate::sim::scan::probe_pose(&self.sim, &carriage, self.home_mm, self.rotation);
         let (image, _truth) = self.sim.render_frame_at(seq, &pose, true);
         // The pool sizes `dst` for the sensor, so this cannot be short.
         let _ = crate::driver::camera::pixel::image_to_frame(&image, format, dst);

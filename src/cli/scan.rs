@@ -160,7 +160,10 @@ pub fn run(args: ScanArgs) -> anyhow::Result<()> {
     if summary.connection.is_none() {
         anyhow::bail!(
             "nothing of the scan could be stitched: {}",
-            summary.stitch_error.as_deref().unwrap_or("no frame measured")
+            summary
+                .stitch_error
+                .as_deref()
+                .unwrap_or("no frame measured")
         );
     }
     Ok(())

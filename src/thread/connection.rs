@@ -52,6 +52,9 @@ pub struct WallObs {
     pub deviation_z_mm: Vec<f64>,
     /// That departure, mm (negative: wall nearer the axis).
     pub deviation_mm: Vec<f64>,
+    /// RMS residual of the wall's form fit, micrometres (walls far above the scan's typical
+    /// one, a fit on the counterbore or the run-out, are left out).
+    pub rms_um: f64,
 }
 
 /// One section (two opposite walls) of one frame: its pitch diameter at one axial place.
@@ -69,6 +72,8 @@ pub struct SectionObs {
     pub z_mm: f64,
     /// Pitch diameter there (sum of the two walls' pitch-line radii), mm.
     pub pitch_diameter_mm: f64,
+    /// The larger RMS residual of its two walls' fits, micrometres.
+    pub rms_um: f64,
 }
 
 /// Options of the stitching.
@@ -87,6 +92,14 @@ pub struct StitchOptions {
     pub merge_deg: f64,
     /// Scan positions expected (0..n); a missing one is reported.
     pub expected_positions: Option<u32>,
+    /// A crest registers the scan only when its crest offset departs from the form by less
+    /// than this, mm (chamfered and run-out teeth do not).
+    pub register_crest_mm: f64,
+    /// See [`StitchOptions::register_crest_mm`]: the height's departure from nominal, mm.
+    pub register_height_mm: f64,
+    /// Walls (and sections) whose fit RMS exceeds this many times the scan's median are left
+    /// out.
+    pub rms_factor: f64,
 }
 
 impl Default for StitchOptions {
@@ -98,6 +111,9 @@ impl Default for StitchOptions {
             merge_mm: 2.5,
             merge_deg: 25.0,
             expected_positions: None,
+            register_crest_mm: 0.05,
+            register_height_mm: 0.25,
+            rms_factor: 3.0,
         }
     }
 }
@@ -136,6 +152,9 @@ pub struct Registration {
     pub positions: Vec<PositionRegistration>,
     /// Per-face offsets c_f (face 0 held at 0), micrometres.
     pub face_offsets_um: [f64; 4],
+    /// Per face, the slope of the crests' residuals along the face's view (a field error of the
+    /// probe along z that the registration cannot absorb), micrometres per mm.
+    pub field_slope_um_per_mm: [f64; 4],
     /// RMS residual of all tooth observations, micrometres.
     pub rms_um: f64,
     /// Tooth observations used, and rejected as outliers.
@@ -264,6 +283,8 @@ struct ToothObs {
     n: i64,
     /// t + stage - P phi / 360.
     u: f64,
+    /// Probe-frame z of the crest, mm.
+    t: f64,
     height: f64,
     crest: f64,
     keep: bool,
@@ -307,9 +328,21 @@ pub fn stitch(
         stage[pos_index(w.position)] = w.stage_mm;
     }
 
-    // 1. Resolve every crest to a helix tooth number from the stage's placement.
+    // Walls whose form fit is far worse than the scan's typical one (the counterbore, the
+    // run-out) say nothing reliable.
+    let mut rms_all: Vec<f64> = walls
+        .iter()
+        .map(|w| w.rms_um)
+        .filter(|r| r.is_finite())
+        .collect();
+    let rms_lim = median(&mut rms_all).map_or(f64::INFINITY, |m| opts.rms_factor * m.max(0.5));
+    let walls: Vec<&WallObs> = walls.iter().filter(|w| w.rms_um <= rms_lim).collect();
+    let sections: Vec<&SectionObs> = sections.iter().filter(|s| s.rms_um <= rms_lim).collect();
+    let h_nom = nominal.form.thread_height_mm();
+    // 1. Resolve every crest to a helix tooth number from the stage's placement; only teeth of
+    // the full form register the scan.
     let mut obs: Vec<ToothObs> = Vec::new();
-    for w in walls {
+    for w in walls.iter().copied() {
         let k = pos_index(w.position);
         for (i, &t) in w.tooth_z_mm.iter().enumerate() {
             let u = t + w.stage_mm - p * w.azimuth_deg / 360.0;
@@ -318,10 +351,15 @@ pub fn stitch(
                 face: usize::from(w.face.min(3)),
                 n: 0,
                 u,
+                t,
                 height: w.tooth_height_mm.get(i).copied().unwrap_or(f64::NAN),
                 crest: w.tooth_crest_offset_mm.get(i).copied().unwrap_or(f64::NAN),
                 keep: true,
             });
+            if let Some(o) = obs.last_mut() {
+                o.keep = o.crest.abs() < opts.register_crest_mm
+                    && (o.height - h_nom).abs() < opts.register_height_mm;
+            }
         }
     }
     if obs.len() < 4 {
@@ -357,19 +395,28 @@ pub fn stitch(
         ));
     }
 
-    // 3. Least squares, with one round of outlier rejection.
+    // 3. Least squares, with rounds of outlier rejection.
     let mut sol = solve(&obs, positions.len(), &comp, n_comp)?;
-    let res: Vec<f64> = obs.iter().map(|o| (sol.residual(o)).abs()).collect();
-    let sigma = 1.4826 * median(&mut res.clone()).unwrap_or(0.0);
-    let lim = (5.0 * sigma).max(0.010);
     let mut rejected = 0;
-    for (o, r) in obs.iter_mut().zip(&res) {
-        if *r > lim {
-            o.keep = false;
-            rejected += 1;
+    for _ in 0..3 {
+        let mut res: Vec<f64> = obs
+            .iter()
+            .filter(|o| o.keep)
+            .map(|o| sol.residual(o).abs())
+            .collect();
+        let sigma = 1.4826 * median(&mut res).unwrap_or(0.0);
+        let lim = (5.0 * sigma).max(0.010);
+        let mut more = 0;
+        for o in obs.iter_mut().filter(|o| o.keep) {
+            if sol.residual(o).abs() > lim {
+                o.keep = false;
+                more += 1;
+            }
         }
-    }
-    if rejected > 0 {
+        if more == 0 {
+            break;
+        }
+        rejected += more;
         sol = solve(&obs, positions.len(), &comp, n_comp)?;
     }
     if obs
@@ -417,6 +464,14 @@ pub fn stitch(
     let registration = Registration {
         positions: pos_reg,
         face_offsets_um: [0.0, sol.c[0] * 1e3, sol.c[1] * 1e3, sol.c[2] * 1e3],
+        field_slope_um_per_mm: std::array::from_fn(|f| {
+            let pts: Vec<(f64, f64)> = kept
+                .iter()
+                .filter(|o| o.face == f)
+                .map(|o| (o.t, sol.residual(o) * 1e3))
+                .collect();
+            line_fit(&pts).map_or(0.0, |(b, _, _)| b)
+        }),
         rms_um: rms(kept.iter().map(|o| sol.residual(o))) * 1e3,
         observations: kept.len(),
         rejected,
@@ -447,12 +502,28 @@ pub fn stitch(
             seen: mine.len(),
             height_mm: median(&mut hs),
             crest_offset_mm: crest,
-            full_crest: crest.is_some_and(|c| c < opts.crest_threshold_mm),
+            full_crest: crest.is_some_and(|c| c.abs() < opts.crest_threshold_mm),
         });
     }
 
     // Full-crest run: the longest run of consecutive full-crest teeth (in the main component).
-    let (fa, fb) = longest_run(&teeth);
+    let (mut fa, mut fb) = longest_run(&teeth);
+    // A run-out or chamfered tooth can keep its crest while its root is cut short: trim the
+    // run's ends while their height departs from the run's median by more than the crest
+    // threshold (a height error inside the run stays, to be judged).
+    let mut hs: Vec<f64> = teeth[fa..fb].iter().filter_map(|t| t.height_mm).collect();
+    if let Some(mh) = median(&mut hs) {
+        let off = |t: &StitchedTooth| {
+            t.height_mm
+                .is_some_and(|h| (h - mh).abs() > opts.crest_threshold_mm)
+        };
+        while fb > fa && off(&teeth[fa]) {
+            fa += 1;
+        }
+        while fb > fa && off(&teeth[fb - 1]) {
+            fb -= 1;
+        }
+    }
     let full: &[StitchedTooth] = if fb > fa { &teeth[fa..fb] } else { &[] };
     if full.len() < 2 {
         incomplete = true;
@@ -615,6 +686,9 @@ pub fn stitch(
                 / v.len() as f64
         };
         let (da, db) = (mean(&a, 1), mean(&b, 1));
+        if !in_full(0.5 * (mean(&a, 0) + mean(&b, 0))) {
+            continue;
+        }
         let _ = k;
         ovality.push(OvalityAt {
             position: pos,
@@ -813,7 +887,7 @@ fn components(obs: &[ToothObs], n_pos: usize) -> Vec<usize> {
         x
     }
     let mut first_of: std::collections::HashMap<i64, usize> = std::collections::HashMap::new();
-    for o in obs {
+    for o in obs.iter().filter(|o| o.keep) {
         match first_of.get(&o.n) {
             Some(&k) => {
                 let (a, b) = (find(&mut parent, k), find(&mut parent, o.pos));

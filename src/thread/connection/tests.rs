@@ -90,6 +90,7 @@ impl Synth {
                         face,
                         azimuth_deg: phi,
                         stage_mm: stage,
+                        rms_um: 3.0,
                         ..WallObs::default()
                     };
                     let lo = s_true - self.half_fov;
@@ -145,6 +146,7 @@ impl Synth {
                         pitch_diameter_mm: self.pd0 - self.taper * 1e-3 * z
                             + ov
                             + n_d.sample(&mut rng),
+                        rms_um: 3.0,
                     });
                 }
                 frame += 1;
