@@ -16,5 +16,6 @@ pub mod cli;
 pub mod driver;
 pub mod optics;
 pub mod sim;
+pub mod store;
 pub mod thread;
 pub mod vision;

@@ -9,6 +9,7 @@ pub mod error;
 pub mod extract;
 pub mod faces;
 pub mod inputs;
+pub mod inspect;
 pub mod laser;
 pub mod measure;
 pub mod output;

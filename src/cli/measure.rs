@@ -89,6 +89,9 @@ pub struct ReplayArgs {
     /// Overwrite an existing PLY file.
     #[arg(long, requires = "ply")]
     pub force: bool,
+    /// Record the inspection in the results store.
+    #[command(flatten)]
+    pub record: super::inspections::RecordArgs,
 }
 
 /// Runs `measure`.
@@ -182,6 +185,8 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
         ply: args.ply.clone(),
         force: args.force,
     };
+    let record = args.record.options()?;
+    let admitted = super::inspections::before_replay(&record, &opts)?;
     let mut bar: Option<Progress> = None;
     let mut print_error: Option<anyhow::Error> = None;
     let report = replay::replay(&opts, |done, n, f| {
@@ -201,6 +206,8 @@ pub fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     if let Some(b) = &bar {
         b.finish();
     }
+    // The result is kept before anything else can fail (a closed stdout).
+    super::inspections::after_replay(&record, admitted, &report)?;
     if let Some(e) = print_error {
         return Err(e);
     }

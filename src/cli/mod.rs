@@ -21,10 +21,12 @@ pub mod demo;
 pub mod design;
 pub mod devices;
 pub mod extract;
+pub mod inspections;
 pub mod laser;
 pub mod measure;
 pub mod progress;
 pub mod simulate;
+pub mod spc;
 pub mod stage;
 
 /// threadgauge: laser stereo-vision gauging of internal oilfield pipe threads.
@@ -68,6 +70,17 @@ pub enum Command {
     /// Calibration: capture, solve, verify.
     #[command(subcommand)]
     Calib(calib::CalibCommand),
+    /// The results store: list, show, export, dispose and correct inspections.
+    #[command(subcommand)]
+    Inspections(inspections::InspectionsCommand),
+    /// The results store: register calibrations.
+    #[command(subcommand)]
+    Calibrations(inspections::CalibrationsCommand),
+    /// The results store: record setting-ring or master verifications.
+    #[command(subcommand)]
+    Verifications(inspections::VerificationsCommand),
+    /// Individuals and moving-range chart of an element over the stored inspections.
+    Spc(spc::SpcArgs),
 }
 
 /// Entry point of the binary.
@@ -88,6 +101,10 @@ pub fn main() -> ExitCode {
         Command::StageEmulator(a) => stage::run_emulator(a),
         Command::Extract(a) => extract::run(a),
         Command::Calib(c) => calib::run(c),
+        Command::Inspections(c) => inspections::run(c),
+        Command::Calibrations(c) => inspections::run_calibrations(c),
+        Command::Verifications(c) => inspections::run_verifications(c),
+        Command::Spc(a) => spc::run(a),
     };
     let status = match result {
         Ok(()) => ExitCode::SUCCESS,
