@@ -618,6 +618,41 @@ pub fn parse_since(text: &str) -> Result<String, InspectError> {
     })
 }
 
+/// One inspection as a JSON document or line (`inspections list|show --json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InspectionDoc<'a> {
+    /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The inspection.
+    #[serde(flatten)]
+    pub inspection: &'a StoredInspection,
+}
+
+/// The inspections as one JSON document (`inspections export --json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExportDoc<'a> {
+    /// [`crate::app::output::OUTPUT_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The inspections, oldest first.
+    pub inspections: &'a [StoredInspection],
+}
+
+/// `s` as a JSON document with its format version.
+pub fn doc(s: &StoredInspection) -> InspectionDoc<'_> {
+    InspectionDoc {
+        format_version: crate::app::output::format_version(),
+        inspection: s,
+    }
+}
+
+/// The list as the export document.
+pub fn export_doc(list: &[StoredInspection]) -> ExportDoc<'_> {
+    ExportDoc {
+        format_version: crate::app::output::format_version(),
+        inspections: list,
+    }
+}
+
 /// The result of `spc`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SpcReport {

@@ -347,7 +347,7 @@ pub fn run(cmd: InspectionsCommand) -> anyhow::Result<()> {
             let list = inspect::list(&a.db.path()?, &a.filter.filter()?)?;
             for s in &list {
                 if a.json {
-                    outln!("{}", serde_json::to_string(s)?);
+                    outln!("{}", serde_json::to_string(&inspect::doc(s))?);
                 } else {
                     outln!("{}", line(s));
                 }
@@ -359,7 +359,7 @@ pub fn run(cmd: InspectionsCommand) -> anyhow::Result<()> {
         InspectionsCommand::Show(a) => {
             let s = inspect::show(&a.db.path()?, &a.id)?;
             if a.json {
-                outln!("{}", serde_json::to_string_pretty(&s)?);
+                outln!("{}", serde_json::to_string_pretty(&inspect::doc(&s))?);
             } else {
                 print_show(&s)?;
             }
@@ -369,7 +369,7 @@ pub fn run(cmd: InspectionsCommand) -> anyhow::Result<()> {
             let text = if a.csv {
                 inspect::export_csv(&list)
             } else {
-                serde_json::to_string_pretty(&list)? + "\n"
+                serde_json::to_string_pretty(&inspect::export_doc(&list))? + "\n"
             };
             match &a.out {
                 None => {

@@ -1,0 +1,227 @@
+//! The results store end to end: `replay --db --joint --end --operator` refused without a
+//! registered calibration and verification, recorded once they are; `inspections list`,
+//! `show`, `export`, `dispose` and `spc` on what was recorded.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output};
+
+const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+
+fn tg(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_threadgauge"))
+        .args(args)
+        .env_remove("THREADGAUGE_DB")
+        .output()
+        .expect("run threadgauge")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+#[test]
+fn replay_records_an_inspection_that_list_show_export_and_spc_read() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("cap");
+    let db = dir.path().join("tg.db");
+    ok(&tg(&[
+        "simulate",
+        "--rig",
+        RIG,
+        "--thread",
+        "api-10rd",
+        "--frames",
+        "2",
+        "--seed",
+        "3",
+        "--out",
+        s(&cap),
+    ]));
+    let rig_name = toml::from_str::<toml::Value>(&std::fs::read_to_string(RIG).expect("rig"))
+        .expect("toml")["name"]
+        .as_str()
+        .expect("name")
+        .to_string();
+    let replay = |extra: &[&str]| {
+        let mut a = vec![
+            "replay",
+            s(&cap),
+            "--db",
+            s(&db),
+            "--joint",
+            "J-42",
+            "--end",
+            "box",
+            "--operator",
+            "Ana",
+            "--grade",
+            "L80",
+        ];
+        a.extend_from_slice(extra);
+        tg(&a)
+    };
+    // Nothing registered: refused, with the reasons, and nothing recorded.
+    let o = replay(&[]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("inspection refused") && err.contains("not registered"),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!("rig {rig_name} has no verification")),
+        "{err}"
+    );
+    let list = ok(&tg(&["inspections", "list", "--db", s(&db), "--json"]));
+    assert!(list.trim().is_empty(), "{list}");
+
+    let calib = cap.join("calib.json");
+    ok(&tg(&[
+        "calibrations",
+        "add",
+        s(&calib),
+        "--db",
+        s(&db),
+        "--rig",
+        &rig_name,
+        "--valid-days",
+        "30",
+        "--approved-by",
+        "Eng Kim",
+    ]));
+    ok(&tg(&[
+        "verifications",
+        "add",
+        "--db",
+        s(&db),
+        "--rig",
+        &rig_name,
+        "--standard",
+        "RING-88",
+        "--certificate",
+        "CERT-2026-1",
+        "--result",
+        "pass",
+    ]));
+    let o = replay(&[]);
+    let _ = ok(&o);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("recorded in"));
+    ok(&replay(&["--side", "mill"]));
+
+    let list = ok(&tg(&["inspections", "list", "--db", s(&db), "--json"]));
+    let rows: Vec<Value> = list
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    assert_eq!(rows.len(), 2);
+    let r = &rows[0];
+    assert_eq!(r["format_version"], 1);
+    let calib_sha = threadgauge::app::inspect::sha256_file(&calib).expect("sha");
+    assert_eq!(r["calibration_id"], calib_sha.as_str());
+    assert_eq!(r["rig"], rig_name.as_str());
+    assert_eq!(r["joint"]["pipe_number"], "J-42");
+    assert_eq!(r["joint"]["grade"], "L80");
+    assert_eq!(r["thread_form"], "api-10rd");
+    assert!(r["verification_id"].is_i64());
+    let manifest_sha =
+        threadgauge::app::inspect::sha256_file(&cap.join("manifest.json")).expect("sha");
+    assert_eq!(r["manifest_sha256"], manifest_sha.as_str());
+    let sv = r["software_version"].as_str().expect("version");
+    assert!(sv == "unknown" || sv.len() == 40, "{sv}");
+    let verdict = r["verdict"].as_str().expect("verdict");
+    assert!(["pass", "fail"].contains(&verdict));
+    let elements = r["elements"].as_array().expect("elements");
+    let names: Vec<&str> = elements
+        .iter()
+        .filter_map(|e| e["element"].as_str())
+        .collect();
+    assert_eq!(names, vec!["lead_1in", "thread_height", "taper"]);
+    for e in elements {
+        let (v, lo, hi) = (
+            e["value"].as_f64().expect("value"),
+            e["lower"].as_f64().expect("lower"),
+            e["upper"].as_f64().expect("upper"),
+        );
+        assert!(lo < hi);
+        assert!((e["margin_low"].as_f64().expect("ml") - (v - lo)).abs() < 1e-9);
+        assert_eq!(e["pass"].as_bool(), Some(v >= lo && v <= hi));
+    }
+    assert_eq!(rows[1]["side"], "mill");
+
+    let id = r["uuid"].as_str().expect("uuid");
+    let show = ok(&tg(&["inspections", "show", "--db", s(&db), &id[..8]]));
+    assert!(
+        show.contains(id) && show.contains(&calib_sha) && show.contains("taper"),
+        "{show}"
+    );
+    ok(&tg(&[
+        "inspections",
+        "dispose",
+        "--db",
+        s(&db),
+        id,
+        "--as",
+        "re-thread",
+        "--by",
+        "QA Lee",
+    ]));
+    let csv_path = dir.path().join("out.csv");
+    ok(&tg(&[
+        "inspections",
+        "export",
+        "--db",
+        s(&db),
+        "--csv",
+        "--out",
+        s(&csv_path),
+    ]));
+    let csv = std::fs::read_to_string(&csv_path).expect("csv");
+    assert_eq!(csv.lines().count(), 1 + 2 * 3);
+    assert!(
+        csv.lines()
+            .nth(1)
+            .expect("row")
+            .contains(",re-thread,lead_1in,"),
+        "{csv}"
+    );
+    // An existing export is not replaced without --force.
+    let o = tg(&[
+        "inspections",
+        "export",
+        "--db",
+        s(&db),
+        "--json",
+        "--out",
+        s(&csv_path),
+    ]);
+    assert!(!o.status.success());
+    assert_eq!(std::fs::read_to_string(&csv_path).expect("csv"), csv);
+
+    let svg = dir.path().join("taper.svg");
+    let out = ok(&tg(&[
+        "spc",
+        "--db",
+        s(&db),
+        "--element",
+        "taper",
+        "--out",
+        s(&svg),
+        "--json",
+    ]));
+    let v: Value = serde_json::from_str(out.trim()).expect("spc json");
+    assert_eq!(v["stats"]["n"], 2);
+    assert!(
+        v["stats"]["ucl_x"].as_f64().expect("ucl") >= v["stats"]["mean"].as_f64().expect("mean")
+    );
+    assert!(std::fs::read_to_string(&svg).expect("svg").contains("UCL"));
+}
