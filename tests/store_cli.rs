@@ -225,3 +225,90 @@ fn replay_records_an_inspection_that_list_show_export_and_spc_read() {
     );
     assert!(std::fs::read_to_string(&svg).expect("svg").contains("UCL"));
 }
+
+#[test]
+fn a_scan_capture_records_the_connection_elements() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("scan");
+    let db = dir.path().join("tg.db");
+    ok(&tg(&[
+        "simulate",
+        "--rig",
+        RIG,
+        "--thread",
+        "api-8rd",
+        "--scan",
+        "0:30:8",
+        "--out",
+        s(&cap),
+    ]));
+    let replay = tg(&["replay", s(&cap), "--json"]);
+    let last: Value = serde_json::from_str(
+        String::from_utf8_lossy(&replay.stdout)
+            .lines()
+            .last()
+            .expect("summary line"),
+    )
+    .expect("json");
+    let conn = &last["summary"]["connection"];
+    assert!(conn.is_object(), "a scan has a connection");
+    // Recorded with an override (nothing registered): the reasons are kept.
+    let o = tg(&[
+        "replay",
+        s(&cap),
+        "--db",
+        s(&db),
+        "--joint",
+        "J-9",
+        "--end",
+        "coupling",
+        "--operator",
+        "Ana",
+        "--override-reason",
+        "commissioning run",
+    ]);
+    ok(&o);
+    let list = ok(&tg(&["inspections", "list", "--db", s(&db), "--json"]));
+    let r: Value = serde_json::from_str(list.trim()).expect("one line");
+    assert_eq!(r["override_reason"], "commissioning run");
+    assert!(r["admission_note"]
+        .as_str()
+        .is_some_and(|n| n.contains("not registered")));
+    let expected = if conn["incomplete"] == true {
+        "incomplete"
+    } else if conn["verdict"]["pass"] == true {
+        "pass"
+    } else {
+        "fail"
+    };
+    assert_eq!(r["verdict"], expected);
+    let elements = r["elements"].as_array().expect("elements");
+    let count = |name: &str, summary: bool| {
+        elements
+            .iter()
+            .filter(|e| e["element"] == name && e["z_from_mm"].is_null() == summary)
+            .count()
+    };
+    // Every tooth height and pitch diameter along z is a row of its own.
+    assert_eq!(
+        count("thread_height", false),
+        conn["thread_height_mm"].as_array().expect("heights").len()
+    );
+    let pd = conn["pitch_diameter_mm"].as_array().expect("pd").len();
+    let sections = 2 * conn["ovality"].as_array().expect("ovality").len();
+    assert_eq!(count("pitch_diameter", false), pd + sections);
+    assert_eq!(
+        count("cumulative_lead", true),
+        usize::from(conn["cumulative_lead_error_mm"].is_f64())
+    );
+    assert_eq!(
+        count("taper", true),
+        usize::from(conn["taper_mm_per_m"].is_f64())
+    );
+    let cum = elements
+        .iter()
+        .find(|e| e["element"] == "cumulative_lead")
+        .expect("cumulative lead");
+    assert_eq!(cum["value"], conn["cumulative_lead_error_mm"]);
+    assert_eq!(cum["pass"], conn["verdict"]["lead_cumulative"]["pass"]);
+}

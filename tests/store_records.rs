@@ -429,3 +429,22 @@ fn corrupt_foreign_and_newer_files_are_refused_and_left_alone() {
         "{err}"
     );
 }
+
+#[test]
+fn a_queued_record_the_store_refuses_is_set_aside_not_lost_and_does_not_block_the_rest() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let db = dir.path().join("tg.db");
+    let mut orphan = record("J-5", "2026-12-18T08:00:00.000Z", 63.0);
+    orphan.supersedes = Some("00000000-0000-0000-0000-000000000000".into());
+    let good = record("J-6", "2026-12-18T08:05:00.000Z", 63.0);
+    let sp = spool::spool_path(&db);
+    spool::append(&sp, &orphan).expect("spool");
+    spool::append(&sp, &good).expect("spool");
+    let mut s = open(&db);
+    let d = spool::deliver(&mut s, &AdmissionPolicy::default()).expect("deliver");
+    assert_eq!((d.delivered, d.rejected), (1, 1));
+    assert!(s.inspection(&good.uuid).expect("read").is_some());
+    let kept = std::fs::read_to_string(spool::rejected_path(&db)).expect("rejected file");
+    assert!(kept.contains(&orphan.uuid));
+    assert_eq!(spool::count(&sp).expect("count"), 0);
+}

@@ -355,6 +355,7 @@ pub fn elements_of(report: &ReplayReport) -> Result<(Verdict, Vec<ElementRecord>
             e.position = Some(o.position);
             out.push(e);
         }
+        clean(&mut out);
         let verdict = if r.incomplete {
             Verdict::Incomplete
         } else if v.pass {
@@ -396,7 +397,33 @@ pub fn elements_of(report: &ReplayReport) -> Result<(Verdict, Vec<ElementRecord>
         Some(c.uncertainty.taper_mm_per_m),
         Some(&to_ev(&m.taper)),
     ));
+    clean(&mut out);
     Ok((if m.pass { Verdict::Pass } else { Verdict::Fail }, out))
+}
+
+/// Drops the elements that were not measured (a NaN value) and blanks non-finite figures, so
+/// that what is stored is what was measured.
+fn clean(out: &mut Vec<ElementRecord>) {
+    out.retain(|e| e.value.is_finite());
+    let fin = |v: &mut Option<f64>| {
+        if v.is_some_and(|x| !x.is_finite()) {
+            *v = None;
+        }
+    };
+    for e in out.iter_mut() {
+        for v in [
+            &mut e.z_from_mm,
+            &mut e.z_to_mm,
+            &mut e.nominal,
+            &mut e.lower,
+            &mut e.upper,
+            &mut e.uncertainty,
+            &mut e.margin_low,
+            &mut e.margin_high,
+        ] {
+            fin(v);
+        }
+    }
 }
 
 /// sha256 of the tolerance set of a thread form.

@@ -810,6 +810,12 @@ impl Store {
     /// Writes an inspection in one transaction (joint, inspection, elements). An inspection
     /// whose UUID is already stored is not written again; returns whether it was written.
     pub fn insert_inspection(&mut self, rec: &InspectionRecord) -> Result<bool, StoreError> {
+        if let Some(e) = rec.elements.iter().find(|e| !e.value.is_finite()) {
+            return Err(StoreError::Invalid(format!(
+                "inspection {}: element {} has no finite value ({})",
+                rec.uuid, e.element, e.value
+            )));
+        }
         let path = self.path.clone();
         let c = |e| classify(&path, e);
         let tx = self

@@ -24,6 +24,14 @@ fn err(path: &Path, source: std::io::Error) -> StoreError {
     }
 }
 
+/// Where queued records go that the store refuses for good (e.g. superseding an inspection
+/// that is not there): kept for a person, out of the way of the others.
+pub fn rejected_path(db: &Path) -> PathBuf {
+    let mut s = db.as_os_str().to_os_string();
+    s.push(".spool.rejected.jsonl");
+    PathBuf::from(s)
+}
+
 /// Appends a record to the spool and syncs it to disk.
 pub fn append(path: &Path, rec: &InspectionRecord) -> Result<(), StoreError> {
     let mut line =
@@ -103,6 +111,8 @@ pub struct Delivery {
     pub delivered: usize,
     /// Records found already stored (an earlier, interrupted delivery wrote them).
     pub already_stored: usize,
+    /// Records the store refused for good, moved to [`rejected_path`].
+    pub rejected: usize,
 }
 
 /// Delivers every queued record to `store`, one transaction each; what cannot be delivered
@@ -168,6 +178,16 @@ pub fn deliver(store: &mut Store, policy: &AdmissionPolicy) -> Result<Delivery, 
             match store.insert_inspection(&rec) {
                 Ok(true) => out.delivered += 1,
                 Ok(false) => out.already_stored += 1,
+                Err(e @ (StoreError::Invalid(_) | StoreError::NotFound(_))) => {
+                    let bad = rejected_path(store.path());
+                    tracing::warn!(
+                        "spool: inspection {} refused by the store ({e}); kept in {}",
+                        rec.uuid,
+                        bad.display()
+                    );
+                    append(&bad, &rec)?;
+                    out.rejected += 1;
+                }
                 Err(e) => {
                     failure = Some(e);
                     left.push(rec);
