@@ -950,15 +950,19 @@ fn width_terms(
     if let Some(c) = constant_mm {
         return (Some(c), None);
     }
-    match width_px {
-        Some(w) => {
+    // The width says how much the line was blurred only against the laser sheet's own width,
+    // which only a rig gives; without one (a pipeline from a calibration alone, synthetic
+    // centrelines) the constant zone stays (tests/measure_synthetic: a 5 px width taken as
+    // blur moved an exact thread's pitch by 13 um).
+    match (width_px, sheet_fwhm_mm) {
+        (Some(w), Some(s)) => {
             let w_mm = w * mm_per_px;
             (
                 Some(junction_exclusion_for_width(w_mm)),
-                sheet_fwhm_mm.map(|s| line_smoothing_sigma_mm(w_mm, s)),
+                Some(line_smoothing_sigma_mm(w_mm, s)),
             )
         }
-        None => (None, None),
+        _ => (None, None),
     }
 }
 
