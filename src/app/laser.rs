@@ -683,14 +683,8 @@ pub fn emulate(
         while let Ok(e) = emu.events().try_recv() {
             on_note(note(&e));
         }
-        let line = match commands.recv_timeout(Duration::from_millis(5)) {
-            Ok(line) => line,
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => continue,
-            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => {
-                // No more commands: keep serving without them.
-                std::thread::sleep(Duration::from_millis(5));
-                continue;
-            }
+        let Some(line) = next_command(commands) else {
+            continue;
         };
         let words: Vec<&str> = line.split_whitespace().collect();
         match words.as_slice() {
@@ -756,6 +750,19 @@ impl TriggerFailures {
     /// Why the run should stop: the last TRIGGER failure, once the limit was reached.
     pub fn reason(&self) -> Option<&str> {
         self.reason.as_deref()
+    }
+}
+
+/// The next command line of an emulator, waiting at most 5 ms (None: none yet, or no more
+/// commands: the emulator keeps serving without them).
+pub(crate) fn next_command(commands: &crossbeam_channel::Receiver<String>) -> Option<String> {
+    match commands.recv_timeout(Duration::from_millis(5)) {
+        Ok(line) => Some(line),
+        Err(crossbeam_channel::RecvTimeoutError::Timeout) => None,
+        Err(crossbeam_channel::RecvTimeoutError::Disconnected) => {
+            std::thread::sleep(Duration::from_millis(5));
+            None
+        }
     }
 }
 

@@ -233,13 +233,8 @@ pub fn emulate_stage(
         if let Running::Tgc(t) = &emu {
             while t.events().try_recv().is_ok() {}
         }
-        let line = match commands.recv_timeout(Duration::from_millis(5)) {
-            Ok(line) => line,
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => continue,
-            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => {
-                std::thread::sleep(Duration::from_millis(5));
-                continue;
-            }
+        let Some(line) = crate::app::laser::next_command(commands) else {
+            continue;
         };
         let words: Vec<&str> = line.split_whitespace().collect();
         match (words.as_slice(), &emu) {

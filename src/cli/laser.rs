@@ -201,19 +201,7 @@ pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
     };
     let stop = super::devices::stop_flag();
     // Commands on stdin drive the inputs a physical board would have.
-    let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<String>();
-    std::thread::Builder::new()
-        .name("emulator-stdin".into())
-        .spawn(move || {
-            let stdin = std::io::stdin();
-            for line in stdin.lock().lines() {
-                let Ok(line) = line else { break };
-                if cmd_tx.send(line).is_err() {
-                    break;
-                }
-            }
-        })
-        .context("spawning the stdin reader")?;
+    let cmd_rx = stdin_lines()?;
     let mut failed: Option<std::io::Error> = None;
     app_laser::emulate(&opts, &cmd_rx, &stop, &mut |n| {
         let written = match n {
@@ -249,4 +237,22 @@ pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
         return Err(e.into());
     }
     Ok(())
+}
+
+/// The lines of stdin, read on a thread of their own (an emulator's commands).
+pub(super) fn stdin_lines() -> anyhow::Result<crossbeam_channel::Receiver<String>> {
+    let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<String>();
+    std::thread::Builder::new()
+        .name("emulator-stdin".into())
+        .spawn(move || {
+            let stdin = std::io::stdin();
+            for line in stdin.lock().lines() {
+                let Ok(line) = line else { break };
+                if cmd_tx.send(line).is_err() {
+                    break;
+                }
+            }
+        })
+        .context("spawning the stdin reader")?;
+    Ok(cmd_rx)
 }

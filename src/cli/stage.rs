@@ -7,7 +7,6 @@ use crate::app::stage::{
 use crate::cli::write_line;
 use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
-use std::io::BufRead;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -150,19 +149,7 @@ pub fn run_emulator(args: StageEmulatorArgs) -> anyhow::Result<()> {
             .map(|s| Instant::now() + Duration::from_secs_f64(s)),
     };
     let stop = super::devices::stop_flag();
-    let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<String>();
-    std::thread::Builder::new()
-        .name("emulator-stdin".into())
-        .spawn(move || {
-            let stdin = std::io::stdin();
-            for line in stdin.lock().lines() {
-                let Ok(line) = line else { break };
-                if cmd_tx.send(line).is_err() {
-                    break;
-                }
-            }
-        })
-        .context("spawning the stdin reader")?;
+    let cmd_rx = super::laser::stdin_lines()?;
     let mut failed: Option<std::io::Error> = None;
     app_stage::emulate_stage(&opts, &cmd_rx, &stop, &mut |n| {
         let written = match n {

@@ -551,13 +551,12 @@ pub fn stitch(
             }
             n0 += tpi;
         }
-        for (a, ta) in full.iter().enumerate() {
+        for ta in full {
             if let Some(b) = at(ta.n + tpi) {
                 let e = full[b].z_mm - ta.z_mm - inch_nominal;
                 if worst_lead.is_none_or(|w| e.abs() > w.abs()) {
                     worst_lead = Some(e);
                 }
-                let _ = a;
             }
         }
         if lead_1in.is_empty() {
@@ -668,7 +667,7 @@ pub fn stitch(
 
     // 7. Ovality per position: the two sections of each frame, averaged over the position.
     let mut ovality = Vec::new();
-    for (k, &pos) in positions.iter().enumerate() {
+    for &pos in &positions {
         let of = |sec: u8| -> Vec<(f64, f64)> {
             pd.iter()
                 .filter(|x| x.2 == pos && x.3 == sec)
@@ -689,7 +688,6 @@ pub fn stitch(
         if !in_full(0.5 * (mean(&a, 0) + mean(&b, 0))) {
             continue;
         }
-        let _ = k;
         ovality.push(OvalityAt {
             position: pos,
             z_mm: 0.5 * (mean(&a, 0) + mean(&b, 0)),
