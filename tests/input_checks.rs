@@ -604,3 +604,93 @@ fn a_repeatedly_refused_trigger_stops_run_with_the_reason() {
         t.elapsed()
     );
 }
+
+fn run_with_config(cfg: &Path, args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .env("THREADGAUGE_CONFIG", cfg)
+        .env_remove("THREADGAUGE_DB")
+        .output()
+        .expect("run threadgauge")
+}
+
+#[test]
+fn config_check_names_every_entry_and_what_is_wrong_with_it() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let cfg = tmp.path().join("threadgauge.toml");
+    let good = format!(
+        "units = \"inch\"\n[devices]\nrig = {:?}\ncalibration = {:?}\ncamera = \"sim\"\nlaser = \"emulator\"\nstage = \"sim\"\n[store]\ndb = \"data/tg.db\"\n[station]\nbind = \"127.0.0.1:8470\"\n",
+        rig_file(),
+        Path::new(ROOT).join("calib/reference/reference-calib.json")
+    );
+    std::fs::create_dir(tmp.path().join("data")).expect("mkdir");
+    std::fs::write(&cfg, &good).expect("write");
+    let o = run_with_config(&cfg, &["config", "check", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(r["ok"], true, "{r}");
+    let keys: Vec<&str> = r["items"]
+        .as_array()
+        .expect("items")
+        .iter()
+        .filter_map(|i| i["key"].as_str())
+        .collect();
+    for k in [
+        "devices.rig",
+        "devices.calibration",
+        "devices.camera",
+        "devices.laser",
+        "devices.stage",
+        "store.db",
+        "station.bind",
+    ] {
+        assert!(keys.contains(&k), "{k} not checked: {r}");
+    }
+    // Checking creates nothing.
+    assert!(!tmp.path().join("data/tg.db").exists());
+
+    // A missing port and a foreign database: both named, exit status 1, the file untouched.
+    let foreign = tmp.path().join("foreign.db");
+    std::fs::write(&foreign, b"not a database at all, just text").expect("write");
+    let bad = good
+        .replace("laser = \"emulator\"", "laser = \"/dev/nonexistent-tty\"")
+        .replace("db = \"data/tg.db\"", "db = \"foreign.db\"");
+    std::fs::write(&cfg, &bad).expect("write");
+    let o = run_with_config(&cfg, &["config", "check"]);
+    assert_eq!(o.status.code(), Some(1));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("FAIL devices.laser") && out.contains("/dev/nonexistent-tty"),
+        "{out}"
+    );
+    assert!(
+        out.contains("FAIL store.db") && out.contains("foreign.db"),
+        "{out}"
+    );
+    assert_eq!(
+        std::fs::read(&foreign).expect("read"),
+        b"not a database at all, just text"
+    );
+
+    // A misspelt key is refused when the file is read, by any command that reads it.
+    std::fs::write(&cfg, "[devices]\nriggg = \"x\"\n").expect("write");
+    let o = run_with_config(&cfg, &["stage", "status"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(e.contains("threadgauge.toml") && e.contains("riggg"), "{e}");
+
+    // The config file's devices are used when no flag is given; a flag overrides.
+    std::fs::write(&cfg, "[devices]\nstage = \"sim\"\n").expect("write");
+    let o = run_with_config(&cfg, &["stage", "status", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run_with_config(
+        &cfg,
+        &["stage", "--stage", "grbl:/dev/nonexistent-tty", "status"],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("/dev/nonexistent-tty"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -274,14 +274,31 @@ fn a_scan_capture_records_the_connection_elements() {
     assert!(r["admission_note"]
         .as_str()
         .is_some_and(|n| n.contains("not registered")));
-    let expected = if conn["incomplete"] == true {
-        "incomplete"
-    } else if conn["verdict"]["pass"] == true {
-        "pass"
-    } else {
+    // A judged element that fails is a FAIL even when the scan is too short to judge every
+    // element; otherwise too short is incomplete.
+    let v = &conn["verdict"];
+    let judged_fails = [
+        "lead_1in",
+        "lead_cumulative",
+        "taper",
+        "taper_1in",
+        "height",
+    ]
+    .iter()
+    .any(|k| v[k]["pass"] == false)
+        || v["no_anomaly"] == false;
+    let expected = if judged_fails {
         "fail"
+    } else if conn["incomplete"] == true {
+        "incomplete"
+    } else {
+        "pass"
     };
     assert_eq!(r["verdict"], expected);
+    assert_eq!(
+        last["summary"]["verdict"], expected,
+        "replay and store agree"
+    );
     let elements = r["elements"].as_array().expect("elements");
     let count = |name: &str, summary: bool| {
         elements

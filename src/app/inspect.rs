@@ -138,8 +138,20 @@ pub fn admit(
     calib: &Path,
     manifest: &Path,
 ) -> Result<Admitted, InspectError> {
+    let mut a = admit_before_capture(opts, rig, calib)?;
+    a.manifest_sha256 = sha256_file(manifest)?;
+    Ok(a)
+}
+
+/// [`admit`] for an inspection whose capture is still to be made (a live `scan`): the
+/// manifest's sha256 is left empty, to be filled by [`record_of_scan`].
+pub fn admit_before_capture(
+    opts: &InspectOptions,
+    rig: &str,
+    calib: &Path,
+) -> Result<Admitted, InspectError> {
     let calibration_id = sha256_file(calib)?;
-    let manifest_sha256 = sha256_file(manifest)?;
+    let manifest_sha256 = String::new();
     let started_at = time::now();
     let mut out = Admitted {
         rig: rig.to_string(),
@@ -356,12 +368,10 @@ pub fn elements_of(report: &ReplayReport) -> Result<(Verdict, Vec<ElementRecord>
             out.push(e);
         }
         clean(&mut out);
-        let verdict = if r.incomplete {
-            Verdict::Incomplete
-        } else if v.pass {
-            Verdict::Pass
-        } else {
-            Verdict::Fail
+        let verdict = match v.word(r.incomplete) {
+            "pass" => Verdict::Pass,
+            "fail" => Verdict::Fail,
+            _ => Verdict::Incomplete,
         };
         return Ok((verdict, out));
     }
@@ -482,6 +492,52 @@ pub fn record_of(
         elements,
         summary_json: serde_json::to_string(&report.summary).ok(),
     })
+}
+
+/// [`admit_before_capture`] for a live scan of the rig described by `rig_file`.
+pub fn admit_scan(
+    opts: &InspectOptions,
+    rig_file: &Path,
+    calib: &Path,
+) -> Result<Admitted, InspectError> {
+    let rig = crate::optics::load_rig(rig_file)
+        .map_err(AppError::from)?
+        .name;
+    admit_before_capture(opts, &rig, calib)
+}
+
+/// The store record of a live scan: its capture's manifest hashed now, its connection result
+/// recorded as a replay of the capture would record it (the same elements and summary).
+pub fn record_of_scan(
+    opts: &InspectOptions,
+    admitted: &Admitted,
+    thread: &str,
+    scan: &crate::app::scan_live::ScanSummary,
+) -> Result<InspectionRecord, InspectError> {
+    let mut admitted = admitted.clone();
+    admitted.manifest_sha256 = sha256_file(&scan.out.join("manifest.json"))?;
+    let report = ReplayReport {
+        format_version: crate::app::output::OUTPUT_FORMAT_VERSION,
+        capture: scan.out.display().to_string(),
+        thread: thread.to_string(),
+        frames: Vec::new(),
+        summary: crate::app::replay::ReplaySummary {
+            frames: scan.frames_recorded as usize,
+            frames_measured: scan.frames_recorded as usize,
+            background_frames: 0,
+            verdict: scan.verdict.clone(),
+            combined: None,
+            error: None,
+            truth: None,
+            connection: scan.connection.clone(),
+            calibration_suspect_frames: 0,
+        },
+    };
+    let mut rec = record_of(opts, &admitted, &report)?;
+    if (scan.stopped.is_some() && rec.verdict == Verdict::Pass) || scan.connection.is_none() {
+        rec.verdict = Verdict::Incomplete;
+    }
+    Ok(rec)
 }
 
 /// Writes a record, queueing it when the store is busy or unavailable; says so on stderr.

@@ -3,6 +3,7 @@
 
 pub mod calib;
 pub mod cameras;
+pub mod config;
 pub mod demo;
 pub mod design;
 pub mod error;

@@ -419,12 +419,7 @@ pub fn replay(
         },
     };
     if let Some(c) = connection {
-        summary.verdict = if c.result.verdict.pass {
-            "pass"
-        } else {
-            "fail"
-        }
-        .into();
+        summary.verdict = c.result.verdict.word(c.result.incomplete).into();
         summary.connection = Some(c);
     }
     Ok(ReplayReport {

@@ -377,8 +377,10 @@ pub fn live_scan(
         Err(e) => (None, Some(e.to_string())),
     };
     let verdict = match &connection {
-        Some(c) if c.result.verdict.pass && stopped.is_none() => "pass",
-        Some(_) => "fail",
+        Some(c) => c
+            .result
+            .verdict
+            .word(c.result.incomplete || stopped.is_some()),
         None => "no measurement",
     };
     Ok(ScanSummary {

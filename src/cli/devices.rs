@@ -2,6 +2,7 @@
 
 use super::args;
 use super::progress::Progress;
+use crate::app::config::Config;
 use crate::app::laser::{TriggerFailures, MAX_TRIGGER_FAILURES_IN_A_ROW};
 use crate::app::record::{self, RecordEvent, RecordOptions, RecordSummary};
 use crate::app::rig::{self, RunEvent, RunOptions, Strobe, TriggerSource};
@@ -27,10 +28,12 @@ pub struct CamerasArgs {
 /// Arguments of `record`.
 #[derive(Debug, Args)]
 pub struct RecordArgs {
-    /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim.
+    /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim (default: the config
+    /// file's devices.camera).
     #[arg(long, value_parser = args::non_empty_string)]
-    pub camera: String,
-    /// Laser controller port (serial device), or `emulator` for an emulated controller.
+    pub camera: Option<String>,
+    /// Laser controller port (serial device), or `emulator` for an emulated controller
+    /// (default: the config file's devices.laser; none: record without switching the laser).
     #[arg(long, value_parser = args::non_empty_string)]
     pub laser: Option<String>,
     /// Number of frames to record (at least 1).
@@ -69,12 +72,13 @@ pub struct RecordArgs {
 /// Arguments of `run`.
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim.
+    /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim (default: the config
+    /// file's devices.camera).
     #[arg(long, value_parser = args::non_empty_string)]
-    pub camera: String,
-    /// Laser controller port, or `emulator`.
+    pub camera: Option<String>,
+    /// Laser controller port, or `emulator` (default: the config file's devices.laser).
     #[arg(long, value_parser = args::non_empty_string)]
-    pub laser: String,
+    pub laser: Option<String>,
     /// Rig, calibration and thread form.
     #[command(flatten)]
     pub setup: super::measure::MeasureSetup,
@@ -201,12 +205,19 @@ fn check_emulator_json(path: Option<&std::path::Path>, force: bool) -> anyhow::R
     Ok(())
 }
 
+/// The camera: `flag`, else the config file's devices.camera.
+pub fn camera_of(flag: Option<&str>) -> anyhow::Result<String> {
+    Config::device(flag, &super::config()?.file.devices.camera)
+        .context("no camera: pass --camera ID or set devices.camera in the config file")
+}
+
 /// Runs `record`.
 pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     check_emulator_json(args.emulator_json.as_deref(), args.force)?;
+    let cfg = super::config()?;
     let opts = RecordOptions {
-        camera: args.camera.clone(),
-        laser: args.laser.clone(),
+        camera: camera_of(args.camera.as_deref())?,
+        laser: Config::device(args.laser.as_deref(), &cfg.file.devices.laser),
         frames: args.frames,
         out: args.out.clone(),
         exposure_us: args.exposure_us,
@@ -269,9 +280,12 @@ fn run_options(args: &RunArgs) -> anyhow::Result<RunOptions> {
         "software" => TriggerSource::Software,
         t => bail!("--trigger {t}: expected hardware or software"),
     };
+    let cfg = super::config()?;
     Ok(RunOptions {
-        camera: args.camera.clone(),
-        laser: args.laser.clone(),
+        camera: camera_of(args.camera.as_deref())?,
+        laser: Config::device(args.laser.as_deref(), &cfg.file.devices.laser).context(
+            "no laser: pass --laser PORT|emulator or set devices.laser in the config file",
+        )?,
         frames: args.frames,
         fps: args.fps,
         strobe: args.strobe.then_some(Strobe {

@@ -11,10 +11,10 @@ use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
-/// The database: `--db FILE`, else `$THREADGAUGE_DB`.
+/// The database: `--db FILE`, else `$THREADGAUGE_DB`, else the config file's store.db.
 #[derive(Debug, Clone, Args)]
 pub struct DbArg {
-    /// The results database (SQLite; default: $THREADGAUGE_DB).
+    /// The results database (SQLite; default: $THREADGAUGE_DB, else store.db of the config file).
     #[arg(long, value_parser = args::non_empty_path)]
     pub db: Option<PathBuf>,
 }
@@ -22,8 +22,11 @@ pub struct DbArg {
 impl DbArg {
     /// The database file, or an error saying how to name one.
     pub fn path(&self) -> anyhow::Result<PathBuf> {
-        inspect::db_path(self.db.as_deref())
-            .ok_or_else(|| anyhow::anyhow!("no results database: pass --db FILE or set {DB_ENV}"))
+        super::config()?.db(self.db.as_deref()).ok_or_else(|| {
+            anyhow::anyhow!(
+                "no results database: pass --db FILE, set {DB_ENV} or store.db in the config file"
+            )
+        })
     }
 }
 
@@ -48,7 +51,8 @@ pub enum SideArg {
 /// Recording an inspection in the store (with `replay`).
 #[derive(Debug, Clone, Args)]
 pub struct RecordArgs {
-    /// Record the inspection in this database (default: $THREADGAUGE_DB when --joint is given).
+    /// Record the inspection in this database (default when --joint is given: $THREADGAUGE_DB,
+    /// else store.db of the config file).
     #[arg(long, value_parser = args::non_empty_path)]
     pub db: Option<PathBuf>,
     /// Pipe (joint) number of the connection inspected.
@@ -85,9 +89,10 @@ pub struct RecordArgs {
     /// engineer's reason, recorded).
     #[arg(long, value_parser = args::non_empty_string)]
     pub override_reason: Option<String>,
-    /// Hours a passed setting-ring or master verification stays in force.
-    #[arg(long, default_value_t = 12.0)]
-    pub verification_interval_h: f64,
+    /// Hours a passed setting-ring or master verification stays in force (default: the config
+    /// file's store.verification_interval_h, else 12).
+    #[arg(long)]
+    pub verification_interval_h: Option<f64>,
     /// Seconds to wait for another writer before queueing the result.
     #[arg(long, default_value_t = 5.0)]
     pub busy_timeout_s: f64,
@@ -98,10 +103,10 @@ impl RecordArgs {
     pub fn options(&self) -> anyhow::Result<Option<InspectOptions>> {
         let db = match (&self.db, &self.joint) {
             (Some(db), _) => db.clone(),
-            (None, Some(_)) => match inspect::db_path(None) {
+            (None, Some(_)) => match super::config()?.db(None) {
                 Some(db) => db,
                 None => {
-                    anyhow::bail!("--joint: no results database: pass --db FILE or set {DB_ENV}")
+                    anyhow::bail!("--joint: no results database: pass --db FILE, set {DB_ENV} or store.db in the config file")
                 }
             },
             (None, None) => return Ok(None),
@@ -110,8 +115,12 @@ impl RecordArgs {
         else {
             anyhow::bail!("--db {}: recording an inspection needs --joint P, --end box|coupling and --operator NAME", db.display());
         };
-        if self.verification_interval_h.is_nan()
-            || self.verification_interval_h <= 0.0
+        let verification_interval_h = self
+            .verification_interval_h
+            .or(super::config()?.file.store.verification_interval_h)
+            .unwrap_or(AdmissionPolicy::default().verification_interval_h);
+        if verification_interval_h.is_nan()
+            || verification_interval_h <= 0.0
             || self.busy_timeout_s.is_nan()
             || self.busy_timeout_s < 0.0
         {
@@ -145,7 +154,7 @@ impl RecordArgs {
             operator: operator.clone(),
             override_reason: self.override_reason.clone(),
             policy: AdmissionPolicy {
-                verification_interval_h: self.verification_interval_h,
+                verification_interval_h,
             },
             busy: std::time::Duration::from_secs_f64(self.busy_timeout_s),
         }))

@@ -14,9 +14,10 @@ use std::time::{Duration, Instant};
 /// Arguments of `laser`.
 #[derive(Debug, Args)]
 pub struct LaserArgs {
-    /// Serial port of the controller (device, udev symlink or pty).
-    #[arg(long, default_value = DEFAULT_LASER_PORT, global = true, value_parser = args::non_empty_path)]
-    pub port: PathBuf,
+    /// Serial port of the controller (device, udev symlink or pty; default: the config file's
+    /// devices.laser, else the udev symlink /dev/threadgauge-laser).
+    #[arg(long, global = true, value_parser = args::non_empty_path)]
+    pub port: Option<PathBuf>,
     /// Print results as one JSON object per line.
     #[arg(long, global = true)]
     pub json: bool,
@@ -120,8 +121,18 @@ pub struct EmulatorArgs {
 
 /// Runs `laser`.
 pub fn run_laser(args: LaserArgs) -> anyhow::Result<()> {
+    let port = match &args.port {
+        Some(p) => p.clone(),
+        None => match &super::config()?.file.devices.laser {
+            Some(l) if l == "emulator" => anyhow::bail!(
+                "devices.laser is `emulator` in the config file: `laser` talks to a port (start `threadgauge laser-emulator` and pass --port)"
+            ),
+            Some(l) => PathBuf::from(l),
+            None => PathBuf::from(DEFAULT_LASER_PORT),
+        },
+    };
     let laser = app_laser::open_controller(&app_laser::LaserLinkOptions {
-        port: args.port.clone(),
+        port,
         banner_timeout: Duration::from_millis(args.banner_ms),
         reply_timeout: Duration::from_millis(args.timeout_ms),
         retries: args.retries,

@@ -6,6 +6,7 @@ use super::progress::Progress;
 use crate::app::measure::{self, MeasureOptions, Pipeline, Setup};
 use crate::app::output::Elements;
 use crate::app::replay::{self, ReplayFrame, ReplayOptions, ReplaySummary};
+use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -32,31 +33,47 @@ pub struct MeasureArgs {
 /// Rig, calibration and thread form of a measurement (shared by `measure` and `run`).
 #[derive(Debug, Args)]
 pub struct MeasureSetup {
-    /// Rig file (hw/rigs/*.toml).
+    /// Rig file (hw/rigs/*.toml; default: the config file's devices.rig).
     #[arg(long, value_parser = args::non_empty_path)]
-    pub rig: PathBuf,
-    /// Calibration file (calib.json).
+    pub rig: Option<PathBuf>,
+    /// Calibration file (calib.json; default: the config file's devices.calibration).
     #[arg(long, value_parser = args::non_empty_path)]
-    pub calib: PathBuf,
-    /// Thread form: api-10rd, api-8rd or buttress.
-    #[arg(long, default_value = "api-10rd", value_parser = args::non_empty_string)]
-    pub thread: String,
+    pub calib: Option<PathBuf>,
+    /// Thread form: api-10rd, api-8rd or buttress (default: devices.thread, else api-10rd).
+    #[arg(long, value_parser = args::non_empty_string)]
+    pub thread: Option<String>,
 }
 
 impl MeasureSetup {
-    /// The app layer's setup of these arguments.
-    pub fn to_setup(&self) -> Setup {
-        Setup {
-            rig: self.rig.clone(),
-            calib: self.calib.clone(),
-            thread: self.thread.clone(),
-        }
+    /// The app layer's setup of these arguments, with the config file's entries for those not
+    /// given.
+    pub fn to_setup(&self) -> anyhow::Result<Setup> {
+        let cfg = super::config()?;
+        let rig = cfg
+            .rig(self.rig.as_deref())
+            .context("no rig: pass --rig FILE or set devices.rig in the config file")?;
+        let calib = cfg.calibration(self.calib.as_deref()).context(
+            "no calibration: pass --calib FILE or set devices.calibration in the config file",
+        )?;
+        Ok(Setup {
+            rig,
+            calib,
+            thread: thread_or_default(self.thread.as_deref())?,
+        })
     }
 
     /// The measurement pipeline for this rig, calibration and thread.
     pub fn pipeline(&self) -> anyhow::Result<Pipeline> {
-        Ok(self.to_setup().pipeline()?)
+        Ok(self.to_setup()?.pipeline()?)
     }
+}
+
+/// The thread form: `flag`, else the config file's devices.thread, else api-10rd.
+pub fn thread_or_default(flag: Option<&str>) -> anyhow::Result<String> {
+    Ok(
+        crate::app::config::Config::device(flag, &super::config()?.file.devices.thread)
+            .unwrap_or_else(|| "api-10rd".to_string()),
+    )
 }
 
 /// Arguments of `replay`.
@@ -98,7 +115,7 @@ pub struct ReplayArgs {
 pub fn run_measure(args: MeasureArgs) -> anyhow::Result<()> {
     let opts = MeasureOptions {
         frame: args.frame.clone(),
-        setup: args.setup.to_setup(),
+        setup: args.setup.to_setup()?,
         ply: args.ply.clone(),
         force: args.force,
     };

@@ -17,6 +17,7 @@ macro_rules! outln {
 pub mod args;
 pub mod calib;
 pub mod calib_faces;
+pub mod config;
 pub mod demo;
 pub mod design;
 pub mod devices;
@@ -34,6 +35,10 @@ pub mod stage;
 #[derive(Debug, Parser)]
 #[command(name = "threadgauge", version, about)]
 pub struct Cli {
+    /// Configuration file (default: $THREADGAUGE_CONFIG, else /etc/threadgauge/threadgauge.toml
+    /// if it exists); flags override its entries.
+    #[arg(long, global = true, value_parser = args::non_empty_path)]
+    pub config: Option<std::path::PathBuf>,
     /// The command to run.
     #[command(subcommand)]
     pub command: Command,
@@ -84,11 +89,16 @@ pub enum Command {
     Verifications(inspections::VerificationsCommand),
     /// Individuals and moving-range chart of an element over the stored inspections.
     Spc(spc::SpcArgs),
+    /// The configuration file: check it.
+    #[command(subcommand)]
+    Config(config::ConfigCommand),
 }
 
 /// Entry point of the binary.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    // The flag is read by `config()` when a command first needs the file.
+    let _ = CONFIG_FLAG.set(cli.config.clone());
     let result = match cli.command {
         Command::Demo(a) => demo::run(a),
         Command::Design(a) => design::run(a),
@@ -109,6 +119,7 @@ pub fn main() -> ExitCode {
         Command::Calibrations(c) => inspections::run_calibrations(c),
         Command::Verifications(c) => inspections::run_verifications(c),
         Command::Spc(a) => spc::run(a),
+        Command::Config(c) => config::run(c),
     };
     let status = match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -128,6 +139,20 @@ pub fn main() -> ExitCode {
         }
         None => status,
     }
+}
+
+static CONFIG_FLAG: std::sync::OnceLock<Option<std::path::PathBuf>> = std::sync::OnceLock::new();
+static CONFIG: std::sync::OnceLock<crate::app::config::Config> = std::sync::OnceLock::new();
+
+/// The configuration in force (`--config`, `$THREADGAUGE_CONFIG`, the default file, or none),
+/// read once when a command first asks.
+pub fn config() -> anyhow::Result<&'static crate::app::config::Config> {
+    if let Some(c) = CONFIG.get() {
+        return Ok(c);
+    }
+    let flag = CONFIG_FLAG.get().and_then(|f| f.as_deref());
+    let cfg = crate::app::config::load(flag)?;
+    Ok(CONFIG.get_or_init(|| cfg))
 }
 
 /// One line of the command's output on stdout, flushed (so a closed pipe shows at once).

@@ -2,31 +2,38 @@
 
 use super::args;
 use super::measure::print_connection;
+use crate::app::config::Config;
+use crate::app::inspect;
 use crate::app::scan_live::{self, ScanEvent, ScanOptions};
+use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 
 /// Arguments of `scan`.
 #[derive(Debug, Args)]
 pub struct ScanArgs {
-    /// The stage: `sim[:...]`, `tgc:PORT` or `grbl:PORT` (docs/stage.md).
+    /// The stage: `sim[:...]`, `tgc:PORT` or `grbl:PORT` (docs/stage.md; default: the config
+    /// file's devices.stage).
     #[arg(long, value_parser = args::non_empty_string)]
-    pub stage: String,
-    /// The camera id (`sim`: the twin's box, following the `sim` stage).
+    pub stage: Option<String>,
+    /// The camera id (`sim`: the twin's box, following the `sim` stage; default:
+    /// devices.camera).
     #[arg(long, value_parser = args::non_empty_string)]
-    pub camera: String,
-    /// Laser controller port or `emulator` (on for each position's frames, off for moves).
+    pub camera: Option<String>,
+    /// Laser controller port or `emulator` (on for each position's frames, off for moves;
+    /// default: devices.laser).
     #[arg(long, value_parser = args::non_empty_string)]
     pub laser: Option<String>,
-    /// Rig file.
+    /// Rig file (default: devices.rig).
     #[arg(long, value_parser = args::non_empty_path)]
-    pub rig: PathBuf,
-    /// Calibration file (the `sim` camera uses the twin's own without it).
+    pub rig: Option<PathBuf>,
+    /// Calibration file (default: devices.calibration; the `sim` camera uses the twin's own
+    /// without either).
     #[arg(long, value_parser = args::non_empty_path)]
     pub calib: Option<PathBuf>,
-    /// Thread form: api-10rd, api-8rd or buttress.
-    #[arg(long, default_value = "api-10rd", value_parser = args::non_empty_string)]
-    pub thread: String,
+    /// Thread form: api-10rd, api-8rd or buttress (default: devices.thread, else api-10rd).
+    #[arg(long, value_parser = args::non_empty_string)]
+    pub thread: Option<String>,
     /// First position, mm of stage travel.
     #[arg(long, value_parser = args::finite_f64, allow_negative_numbers = true)]
     pub from: f64,
@@ -65,19 +72,29 @@ pub struct ScanArgs {
     /// One JSON line per position and a final summary line.
     #[arg(long)]
     pub json: bool,
+    /// Record the inspection in the results store (`--db`, `--joint`, `--end`, `--operator`).
+    #[command(flatten)]
+    pub record: super::inspections::RecordArgs,
 }
 
 /// Runs `scan`.
 pub fn run(args: ScanArgs) -> anyhow::Result<()> {
+    let cfg = super::config()?;
+    let d = &cfg.file.devices;
+    let stage = Config::device(args.stage.as_deref(), &d.stage)
+        .context("no stage: pass --stage ID or set devices.stage in the config file")?;
+    let rig = cfg
+        .rig(args.rig.as_deref())
+        .context("no rig: pass --rig FILE or set devices.rig in the config file")?;
     let mut opts = ScanOptions::new(
-        args.stage.clone(),
-        args.camera.clone(),
-        args.rig.clone(),
+        stage,
+        super::devices::camera_of(args.camera.as_deref())?,
+        rig,
         args.out.clone(),
     );
-    opts.laser = args.laser.clone();
-    opts.calib = args.calib.clone();
-    opts.thread = args.thread.clone();
+    opts.laser = Config::device(args.laser.as_deref(), &d.laser);
+    opts.calib = cfg.calibration(args.calib.as_deref());
+    opts.thread = super::measure::thread_or_default(args.thread.as_deref())?;
     opts.from_mm = args.from;
     opts.to_mm = args.to;
     opts.step_mm = args.step;
@@ -88,6 +105,17 @@ pub fn run(args: ScanArgs) -> anyhow::Result<()> {
     opts.move_timeout_s = args.move_timeout_s;
     opts.sim_rotate_deg_per_frame = args.rotate_deg_per_frame;
     opts.sim_pixel_scale = args.pixel_scale;
+    // Refused (expired calibration, overdue verification) before the stage moves.
+    let record = args.record.options()?;
+    let admitted = match &record {
+        Some(o) => {
+            let calib = opts.calib.as_ref().context(
+                "--db: recording a scan needs --calib FILE (the registered calibration) or devices.calibration in the config file",
+            )?;
+            Some(inspect::admit_scan(o, &opts.rig, calib)?)
+        }
+        None => None,
+    };
     let stop = crate::app::shutdown::stop_flag();
     let mut print_error: Option<anyhow::Error> = None;
     let json = args.json;
@@ -128,6 +156,19 @@ pub fn run(args: ScanArgs) -> anyhow::Result<()> {
             }
         }
     })?;
+    // Recorded first, whatever follows: a stopped scan is an incomplete inspection.
+    if let (Some(o), Some(a)) = (&record, &admitted) {
+        let rec = inspect::record_of_scan(o, a, &opts.thread, &summary)?;
+        let out = inspect::write(&o.db, o.busy, &rec, &o.policy)?;
+        if out.written {
+            eprintln!(
+                "store: inspection {} recorded in {} ({})",
+                out.uuid,
+                o.db.display(),
+                rec.verdict.as_str()
+            );
+        }
+    }
     if let Some(e) = print_error {
         return Err(e);
     }

@@ -49,10 +49,11 @@ pub enum StageAction {
 
 /// Runs `stage`.
 pub fn run_stage(args: StageArgs) -> anyhow::Result<()> {
-    let id = args
-        .stage
-        .clone()
-        .context("--stage ID is required (sim, tgc:PORT or grbl:PORT)")?;
+    let id = crate::app::config::Config::device(
+        args.stage.as_deref(),
+        &super::config()?.file.devices.stage,
+    )
+    .context("no stage: pass --stage ID (sim, tgc:PORT or grbl:PORT) or set devices.stage in the config file")?;
     let command = match args.action {
         StageAction::Status => StageCommand::Status,
         StageAction::Home => StageCommand::Home,

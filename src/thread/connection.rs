@@ -231,6 +231,34 @@ pub struct ConnectionVerdict {
     pub pass: bool,
 }
 
+impl ConnectionVerdict {
+    /// True when an element that was judged fails, or an anomaly was found.
+    pub fn any_fails(&self) -> bool {
+        !self.no_anomaly
+            || [
+                &self.lead_1in,
+                &self.lead_cumulative,
+                &self.taper,
+                &self.taper_1in,
+                &self.height,
+            ]
+            .iter()
+            .any(|v| v.as_ref().is_some_and(|v| !v.pass))
+    }
+
+    /// `fail` when a judged element fails (or an anomaly was found), else `incomplete` when
+    /// `incomplete` (an element could not be judged), else `pass`.
+    pub fn word(&self, incomplete: bool) -> &'static str {
+        if self.any_fails() {
+            "fail"
+        } else if incomplete || !self.pass {
+            "incomplete"
+        } else {
+            "pass"
+        }
+    }
+}
+
 /// Standard uncertainties of the connection's figures.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ConnectionUncertainty {
