@@ -5,7 +5,7 @@
 //! [`base`] is the bottom layer of plain data and geometry that every room uses; [`optics`]
 //! and [`calib`] describe the probe; [`capture`] is the on-disk format shared by recording,
 //! replay and simulation; [`sim`] is the digital twin. Each room uses only the rooms below it
-//! (docs/architecture.md, checked by tests/layering.rs).
+//! (docs/architecture.md, checked by tests/suite/layering.rs).
 
 pub mod acquire;
 pub mod app;

@@ -1,4 +1,4 @@
-//! Fuzz targets shared by `tests/fuzz_inputs.rs` (a fixed-seed run in the suite) and
+//! Fuzz targets shared by `tests/suite/fuzz_inputs.rs` (a fixed-seed run in the suite) and
 //! `benches/fuzz.rs` (≥ 100,000 cases each): every reader of outside input is fed random and
 //! mutated input; none may panic, and every rejection must be a typed error.
 

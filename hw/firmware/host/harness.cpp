@@ -1,5 +1,5 @@
 // Host harness for the UNTESTED-ON-HARDWARE sketch: runs setup()/loop() on a pseudo-terminal so the
-// real host driver can talk to the firmware source (tests/laser_firmware.rs). Serial is the pty;
+// real host driver can talk to the firmware source (tests/suite/laser_firmware.rs). Serial is the pty;
 // pin writes are logged on stdout as JSON lines {"t_ms":..,"laser":"on"|"off"} / {"camera_line":..}.
 // Usage: harness LINK   (creates LINK -> the pty; "{"pty":...}" is the first stdout line)
 // Environment: INTERLOCK_OPEN=1 holds the interlock input open; INTERLOCK_FILE=PATH holds it open

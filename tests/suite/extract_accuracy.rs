@@ -2,7 +2,7 @@
 //! centrelines (straight, curved, tooth-shaped), Gaussian cross profile FWHM 3-12 px, noise up
 //! to 3 DN on 8-bit, some with speckle: RMS distance <= 0.05 px and |bias| <= 0.02 px.
 
-mod extract_support;
+use crate::extract_support;
 
 use extract_support::{errors, render_u8, Curve, ErrorStats, Render};
 use threadgauge::vision::line::{ExtractParams, ImageView, LineExtractor, Polyline, Region};

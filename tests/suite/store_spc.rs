@@ -1,6 +1,6 @@
 //! SPC: I-MR statistics on a hand-computed series, Western Electric rules, the chart's content.
 
-mod store_support;
+use crate::store_support;
 
 use std::time::Duration;
 use store_support::record;

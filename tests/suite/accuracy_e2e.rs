@@ -3,7 +3,7 @@
 //! width, and the per-frame calibration self-check (a wrong lens distortion flagged on every
 //! frame, the right calibration on none).
 
-mod measure_common;
+use crate::measure_common;
 
 use measure_common::reference_rig;
 use threadgauge::base::rig::Rig;

@@ -2,7 +2,7 @@
 //! into one folder, and a recording onto a full disk (a 2 MB tmpfs, where the test runs as
 //! root; otherwise a read-only frames directory on the writer).
 
-mod acquire_support;
+use crate::acquire_support;
 
 use std::path::Path;
 use std::process::{Command, Output, Stdio};

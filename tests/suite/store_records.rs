@@ -1,7 +1,7 @@
 //! The results store against real SQLite files: write, read back, export, supersede,
 //! admission refusal and override, a busy database, a killed writer, bad files.
 
-mod store_support;
+use crate::store_support;
 
 use std::path::Path;
 use std::process::Command;

@@ -4,7 +4,7 @@
 //! input may make them panic (proptest reports a panicking case as a failure) or allocate
 //! without bound (the frame loader's limits).
 
-mod fuzz_support;
+use crate::fuzz_support;
 
 use fuzz_support as fz;
 use proptest::prelude::*;

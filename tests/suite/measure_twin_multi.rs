@@ -2,7 +2,7 @@
 //! the single frame (height <= 0.005 mm, taper <= 0.5 mm/m against the twin's truth).
 //! The wider evaluation (12 captures) is `cargo bench --bench measure_eval -- multi`.
 
-mod measure_common;
+use crate::measure_common;
 use measure_common::{params, render_and_measure};
 use threadgauge::thread::params::ThreadNominal;
 use threadgauge::thread::spec::{ThreadErrors, ThreadForm};

@@ -2,7 +2,7 @@
 //! (20 poses, 1 DN noise) solved with --split-halves (both virtual cameras share the real
 //! lens's intrinsics), against the twin's true calibration and the true corner positions.
 
-mod calib_common;
+use crate::calib_common;
 
 use std::sync::OnceLock;
 use std::time::Instant;

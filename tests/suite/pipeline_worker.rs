@@ -3,7 +3,7 @@
 //! its results identical to the single-threaded pipeline's on the twin's frames.
 //! One test only, so no other test's threads come and go in the counted window.
 
-mod acquire_support;
+use crate::acquire_support;
 
 use acquire_support::{quiet, replay, twin_capture};
 use threadgauge::acquire::FramePath;

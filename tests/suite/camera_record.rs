@@ -1,7 +1,7 @@
 //! `threadgauge cameras` and `record` end to end through the real binary, with the laser
 //! controller emulated on a real pty (in this process, or inside `record`).
 
-mod acquire_support;
+use crate::acquire_support;
 
 use std::path::Path;
 use std::process::{Command, Stdio};

@@ -1,9 +1,9 @@
 //! The dot-target check (paper Fig. 15) on the twin: rendered dot-grid views of the reference
 //! rig, reconstructed with the twin's true calibration, every grid-adjacent distance vs nominal.
-//! (With a calibration solved from rendered checkerboards: tests/calib_twin.rs and
+//! (With a calibration solved from rendered checkerboards: tests/suite/calib_twin.rs and
 //! calib/reference/README.md.)
 
-mod calib_common;
+use crate::calib_common;
 
 use threadgauge::calib::{verify, workflow};
 use threadgauge::optics::true_calibration;

@@ -3,7 +3,7 @@
 //! reference rig sees about 10.9 mm of each wall: 2.1 buttress teeth (pitch 5.08 mm), so each
 //! wall gives 1-2 whole teeth for the per-tooth pitch; the form fit uses every lit point.
 
-mod measure_common;
+use crate::measure_common;
 use measure_common::{params, reference_rig, render_and_measure_with, Measured};
 use threadgauge::base::rig::Rig;
 use threadgauge::base::View;

@@ -3,7 +3,7 @@
 //! calibration kept unless --force; `verify --json` with its keys and the histogram PNG.
 //! Real photographs from ../shared/reference-data/opencv-samples; dots rendered by the twin.
 
-mod calib_common;
+use crate::calib_common;
 
 use std::path::{Path, PathBuf};
 use std::process::Output;

@@ -3,7 +3,7 @@
 //! calibration capture of the twin followed by its solve; and the JSON of `run` and `record`
 //! read back into the app's own types.
 
-mod acquire_support;
+use crate::acquire_support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,7 +3,7 @@
 //! 10-round), and deliberate errors caught as fail. A representative subset of the 20
 //! captures runs here; the full 20-capture evaluation is `cargo bench --bench measure_eval`.
 
-mod measure_common;
+use crate::measure_common;
 use measure_common::{params, render_and_measure};
 use threadgauge::thread::spec::{ThreadErrors, ThreadForm};
 

@@ -1,0 +1,75 @@
+//! The integration tests, one module per area, in one test binary: one link instead of fifty,
+//! and the tests of every area spread over both cores (the suite's build and run time,
+//! docs/architecture.md "Build time"). Each module keeps its fixtures in its own statics, made
+//! once per run. Tests with process-wide effects or timing under load keep binaries of their
+//! own: the allocation counters (tests/acquire_alloc.rs, tests/params_alloc.rs: the counting
+//! allocator is the process's), the panic hook and stop flag (tests/laser_panic.rs), libaravis's
+//! in-process Fake interface (tests/camera_genicam.rs, tests/laser_state.rs,
+//! tests/calib_capture.rs), and the watchdog, kill, signal and drop-accounting tests whose
+//! deadlines assume an otherwise idle process (tests/laser_link.rs, tests/laser_kill.rs,
+//! tests/shutdown_signals.rs, tests/acquire_accounting.rs).
+
+#[path = "../acquire_support/mod.rs"]
+#[allow(dead_code)]
+mod acquire_support;
+#[path = "../calib_common/mod.rs"]
+#[allow(dead_code)]
+mod calib_common;
+#[path = "../extract_support/mod.rs"]
+#[allow(dead_code)]
+mod extract_support;
+#[path = "../fuzz_support/mod.rs"]
+#[allow(dead_code)]
+mod fuzz_support;
+#[path = "../measure_common/mod.rs"]
+#[allow(dead_code)]
+mod measure_common;
+#[path = "../store_support/mod.rs"]
+#[allow(dead_code)]
+mod store_support;
+mod accuracy_e2e;
+mod app_rig;
+mod app_workflows;
+mod calib_cli;
+mod calib_faces;
+mod calib_opencv_samples;
+mod calib_twin;
+mod calib_verify_dots;
+mod calib_zhang;
+mod camera_record;
+mod camera_run;
+mod camera_sim;
+mod capture_record;
+mod extract_accuracy;
+mod extract_photo;
+mod extract_twin;
+mod fuzz_inputs;
+mod input_checks;
+mod laser_firmware;
+mod laser_protocol;
+mod laser_pty;
+mod layering;
+mod measure_cli;
+mod measure_synthetic;
+mod measure_twin_buttress;
+mod measure_twin_multi;
+mod measure_twin_single;
+mod optics_core;
+mod optics_design;
+mod pipeline_worker;
+mod scan_cli;
+mod scan_stitch;
+mod scan_twin;
+mod sim_capture;
+mod sim_render;
+mod sim_ring;
+mod sim_scan;
+mod stage_cli;
+mod stage_grbl;
+mod stage_protocol;
+mod stage_sim;
+mod stage_tgc;
+mod store_cli;
+mod store_records;
+mod store_spc;
+mod udev_rules;
