@@ -9,28 +9,16 @@
 //! deadlines assume an otherwise idle process (tests/laser_link.rs, tests/laser_kill.rs,
 //! tests/shutdown_signals.rs, tests/acquire_accounting.rs).
 
+mod accuracy_e2e;
 #[path = "../acquire_support/mod.rs"]
 #[allow(dead_code)]
 mod acquire_support;
-#[path = "../calib_common/mod.rs"]
-#[allow(dead_code)]
-mod calib_common;
-#[path = "../extract_support/mod.rs"]
-#[allow(dead_code)]
-mod extract_support;
-#[path = "../fuzz_support/mod.rs"]
-#[allow(dead_code)]
-mod fuzz_support;
-#[path = "../measure_common/mod.rs"]
-#[allow(dead_code)]
-mod measure_common;
-#[path = "../store_support/mod.rs"]
-#[allow(dead_code)]
-mod store_support;
-mod accuracy_e2e;
 mod app_rig;
 mod app_workflows;
 mod calib_cli;
+#[path = "../calib_common/mod.rs"]
+#[allow(dead_code)]
+mod calib_common;
 mod calib_faces;
 mod calib_opencv_samples;
 mod calib_twin;
@@ -42,14 +30,23 @@ mod camera_sim;
 mod capture_record;
 mod extract_accuracy;
 mod extract_photo;
+#[path = "../extract_support/mod.rs"]
+#[allow(dead_code)]
+mod extract_support;
 mod extract_twin;
 mod fuzz_inputs;
+#[path = "../fuzz_support/mod.rs"]
+#[allow(dead_code)]
+mod fuzz_support;
 mod input_checks;
 mod laser_firmware;
 mod laser_protocol;
 mod laser_pty;
 mod layering;
 mod measure_cli;
+#[path = "../measure_common/mod.rs"]
+#[allow(dead_code)]
+mod measure_common;
 mod measure_synthetic;
 mod measure_twin_buttress;
 mod measure_twin_multi;
@@ -72,4 +69,7 @@ mod stage_tgc;
 mod store_cli;
 mod store_records;
 mod store_spc;
+#[path = "../store_support/mod.rs"]
+#[allow(dead_code)]
+mod store_support;
 mod udev_rules;
