@@ -15,6 +15,7 @@ pub mod capture;
 pub mod cli;
 pub mod driver;
 pub mod optics;
+pub mod report;
 pub mod sim;
 pub mod store;
 pub mod thread;

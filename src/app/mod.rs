@@ -16,6 +16,7 @@ pub mod output;
 pub mod processor;
 pub mod record;
 pub mod replay;
+pub mod report;
 pub mod rig;
 pub mod ring;
 pub mod scan;

@@ -25,6 +25,7 @@ pub mod inspections;
 pub mod laser;
 pub mod measure;
 pub mod progress;
+pub mod report;
 pub mod scan;
 pub mod simulate;
 pub mod spc;
@@ -84,6 +85,8 @@ pub enum Command {
     Verifications(inspections::VerificationsCommand),
     /// Individuals and moving-range chart of an element over the stored inspections.
     Spc(spc::SpcArgs),
+    /// The report of one stored inspection as PDF or HTML, for a QA engineer to file.
+    Report(report::ReportArgs),
 }
 
 /// Entry point of the binary.
@@ -109,6 +112,7 @@ pub fn main() -> ExitCode {
         Command::Calibrations(c) => inspections::run_calibrations(c),
         Command::Verifications(c) => inspections::run_verifications(c),
         Command::Spc(a) => spc::run(a),
+        Command::Report(a) => report::run(a),
     };
     let status = match result {
         Ok(()) => ExitCode::SUCCESS,
