@@ -212,11 +212,11 @@ pub fn report_data(
         Field::new("Grade", or_dash(&j.grade)),
         Field::new("Connection type", or_dash(&j.connection_type)),
         Field::new("Thread form", r.thread_form.clone()),
-        Field::new("Operator", r.operator.clone()),
         Field::new("Rig", r.rig.clone()),
+        Field::new("Operator", r.operator.clone()),
+        Field::new("Recorded (UTC)", s.recorded_at.clone()),
         Field::new("Started (UTC)", r.started_at.clone()),
         Field::new("Finished (UTC)", r.finished_at.clone()),
-        Field::new("Recorded (UTC)", s.recorded_at.clone()),
         Field::new("Software version", r.software_version.clone()),
     ];
     match calibration {
