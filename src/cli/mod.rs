@@ -26,6 +26,7 @@ pub mod inspections;
 pub mod laser;
 pub mod measure;
 pub mod progress;
+pub mod report;
 pub mod scan;
 pub mod simulate;
 pub mod spc;
@@ -92,6 +93,8 @@ pub enum Command {
     /// The configuration file: check it.
     #[command(subcommand)]
     Config(config::ConfigCommand),
+    /// The report of one stored inspection as PDF or HTML, for a QA engineer to file.
+    Report(report::ReportArgs),
 }
 
 /// Entry point of the binary.
@@ -120,6 +123,7 @@ pub fn main() -> ExitCode {
         Command::Verifications(c) => inspections::run_verifications(c),
         Command::Spc(a) => spc::run(a),
         Command::Config(c) => config::run(c),
+        Command::Report(a) => report::run(a),
     };
     let status = match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -73,3 +73,4 @@ mod store_spc;
 #[allow(dead_code)]
 mod store_support;
 mod udev_rules;
+mod report;
