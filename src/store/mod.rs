@@ -3,12 +3,15 @@
 //! new row that supersedes the old one; triggers refuse every UPDATE and DELETE. One
 //! transaction per inspection, so a killed writer leaves it absent or complete. A busy or
 //! unavailable database never loses a result: [`write_or_queue`] puts it in a spool file of
-//! JSON lines next to the database, delivered (once, by UUID) by the next writer.
+//! JSON lines next to the database, delivered (once, by UUID) by the next writer. Every
+//! inspection and disposition written also enqueues a row of the outbox, which [`sync`]
+//! pushes to the plant's PostgreSQL server.
 //!
 //! The store knows plain records only; the app layer fills them from its results.
 
 pub mod spc;
 pub mod spool;
+pub mod sync;
 pub mod time;
 
 use rusqlite::{params, Connection, ErrorCode, OpenFlags, OptionalExtension, TransactionBehavior};
@@ -16,8 +19,8 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// The schema version this build writes (`PRAGMA user_version`).
-pub const SCHEMA_VERSION: i64 = 1;
+/// The schema version this build writes (`PRAGMA user_version`): 1 the records, 2 the outbox.
+pub const SCHEMA_VERSION: i64 = 2;
 /// `PRAGMA application_id` of a threadgauge store ("TGDB").
 pub const APPLICATION_ID: i64 = 0x5447_4442;
 /// The environment variable naming the database when `--db` is not given.
@@ -491,6 +494,43 @@ CREATE TABLE dispositions (
 );
 "#;
 
+/// Version 2: the outbox of the plant server (docs/store.md, "Plant server"). Every inspection
+/// and disposition inserted enqueues a row in the same transaction (triggers); a row's
+/// `delivered_at`, `attempts`, `last_attempt_at` and `last_error` are the only columns that
+/// change, a delivered row stays delivered, and no row is deleted. The inspections already
+/// stored are enqueued by the migration, so they are pushed too.
+const SCHEMA_V2: &str = r#"
+CREATE TABLE outbox (
+    id INTEGER PRIMARY KEY,
+    kind TEXT NOT NULL CHECK (kind IN ('inspection', 'disposition')),
+    inspection TEXT NOT NULL REFERENCES inspections(uuid),
+    disposition_id INTEGER REFERENCES dispositions(id),
+    enqueued_at TEXT NOT NULL,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    last_attempt_at TEXT,
+    last_error TEXT,
+    delivered_at TEXT
+);
+CREATE INDEX outbox_pending ON outbox(delivered_at, id);
+INSERT INTO outbox (kind, inspection, enqueued_at)
+    SELECT 'inspection', uuid, strftime('%Y-%m-%dT%H:%M:%fZ', 'now') FROM inspections ORDER BY started_at, recorded_at;
+CREATE TRIGGER inspections_enqueue AFTER INSERT ON inspections BEGIN
+    INSERT INTO outbox (kind, inspection, enqueued_at) VALUES ('inspection', NEW.uuid, strftime('%Y-%m-%dT%H:%M:%fZ', 'now'));
+END;
+CREATE TRIGGER dispositions_enqueue AFTER INSERT ON dispositions BEGIN
+    INSERT INTO outbox (kind, inspection, disposition_id, enqueued_at) VALUES ('disposition', NEW.inspection, NEW.id, strftime('%Y-%m-%dT%H:%M:%fZ', 'now'));
+END;
+CREATE TRIGGER outbox_fixed BEFORE UPDATE OF id, kind, inspection, disposition_id, enqueued_at ON outbox BEGIN
+    SELECT RAISE(ABORT, 'outbox: only delivered_at, attempts, last_attempt_at and last_error change');
+END;
+CREATE TRIGGER outbox_delivered_once BEFORE UPDATE OF delivered_at ON outbox WHEN OLD.delivered_at IS NOT NULL BEGIN
+    SELECT RAISE(ABORT, 'outbox: a delivered row stays delivered (enqueue the inspection again to resend it)');
+END;
+CREATE TRIGGER outbox_no_delete BEFORE DELETE ON outbox BEGIN
+    SELECT RAISE(ABORT, 'outbox rows are kept');
+END;
+"#;
+
 const APPEND_ONLY_TABLES: [&str; 6] = [
     "joints",
     "calibrations",
@@ -543,6 +583,14 @@ impl Store {
     /// Opens (creating and migrating if new) the store at `path`; waits at most `busy` for a
     /// lock. A file that is not a threadgauge store, or is newer, is refused and left alone.
     pub fn open(path: &Path, busy: Duration) -> Result<Store, StoreError> {
+        Store::open_at_version(path, busy, SCHEMA_VERSION)
+    }
+
+    /// Opens the store like [`Store::open`] but migrates a new or older file only up to
+    /// `version` (at most [`SCHEMA_VERSION`]): for tests of the migrations and for tools that
+    /// make a store an older threadgauge can read.
+    pub fn open_at_version(path: &Path, busy: Duration, version: i64) -> Result<Store, StoreError> {
+        let target = version.clamp(1, SCHEMA_VERSION);
         if let Ok(meta) = std::fs::metadata(path) {
             if meta.is_dir() {
                 return Err(StoreError::Unavailable {
@@ -550,18 +598,11 @@ impl Store {
                     reason: "is a directory".into(),
                 });
             }
-            if meta.len() > 0 {
-                let mut head = [0u8; 16];
-                let ok = std::fs::File::open(path)
-                    .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
-                    .is_ok();
-                if !ok || &head != b"SQLite format 3\0" {
-                    return Err(StoreError::Corrupt {
-                        path: path.to_path_buf(),
-                        reason: "no SQLite header".into(),
-                    });
-                }
-            }
+            // The header is checked by SQLite itself (the first query of `migrate` fails with
+            // "file is not a database"), not by reading the file here: closing a second
+            // descriptor of the file would drop the POSIX locks of every SQLite connection of
+            // this process to it, and another process could then checkpoint and reset the WAL
+            // under them, losing their next writes.
         }
         let conn = Connection::open_with_flags(
             path,
@@ -575,7 +616,7 @@ impl Store {
             conn,
             path: path.to_path_buf(),
         };
-        store.migrate()?;
+        store.migrate(target)?;
         Ok(store)
     }
 
@@ -588,7 +629,7 @@ impl Store {
         classify(&self.path, e)
     }
 
-    fn migrate(&mut self) -> Result<(), StoreError> {
+    fn migrate(&mut self, target: i64) -> Result<(), StoreError> {
         let path = self.path.clone();
         let c = |e| classify(&path, e);
         let version: i64 = self
@@ -634,7 +675,7 @@ impl Store {
         self.conn
             .execute_batch("PRAGMA foreign_keys = ON; PRAGMA synchronous = FULL;")
             .map_err(c)?;
-        if version == SCHEMA_VERSION {
+        if version >= target {
             return Ok(());
         }
         let tx = self
@@ -654,10 +695,15 @@ impl Store {
                 ))
                 .map_err(c)?;
             }
-            tx.execute_batch(&format!(
-                "PRAGMA application_id = {APPLICATION_ID}; PRAGMA user_version = {SCHEMA_VERSION};"
-            ))
-            .map_err(c)?;
+            tx.execute_batch(&format!("PRAGMA application_id = {APPLICATION_ID};"))
+                .map_err(c)?;
+        }
+        if now_version < 2 && target >= 2 {
+            tx.execute_batch(SCHEMA_V2).map_err(c)?;
+        }
+        if now_version < target {
+            tx.execute_batch(&format!("PRAGMA user_version = {target};"))
+                .map_err(c)?;
         }
         tx.commit().map_err(c)
     }
