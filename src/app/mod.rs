@@ -24,3 +24,4 @@ pub mod shutdown;
 pub mod simulate;
 pub mod stage;
 pub mod stages;
+pub mod sync;

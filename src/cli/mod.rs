@@ -29,6 +29,7 @@ pub mod scan;
 pub mod simulate;
 pub mod spc;
 pub mod stage;
+pub mod sync;
 
 /// threadgauge: laser stereo-vision gauging of internal oilfield pipe threads.
 #[derive(Debug, Parser)]
@@ -84,6 +85,9 @@ pub enum Command {
     Verifications(inspections::VerificationsCommand),
     /// Individuals and moving-range chart of an element over the stored inspections.
     Spc(spc::SpcArgs),
+    /// The plant server: the outbox's status, and its delivery (docs/store.md, "Plant server").
+    #[command(subcommand)]
+    Sync(sync::SyncCommand),
 }
 
 /// Entry point of the binary.
@@ -109,6 +113,7 @@ pub fn main() -> ExitCode {
         Command::Calibrations(c) => inspections::run_calibrations(c),
         Command::Verifications(c) => inspections::run_verifications(c),
         Command::Spc(a) => spc::run(a),
+        Command::Sync(c) => sync::run(c),
     };
     let status = match result {
         Ok(()) => ExitCode::SUCCESS,
