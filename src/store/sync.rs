@@ -206,7 +206,7 @@ fn redact_query(tail: &str) -> String {
     let parts: Vec<String> = query
         .split('&')
         .map(|kv| match kv.split_once('=') {
-            Some((k, _)) if k == "password" => "password=***".to_string(),
+            Some(("password", _)) => "password=***".to_string(),
             _ => kv.to_string(),
         })
         .collect();

@@ -33,7 +33,7 @@ fn bindir() -> PathBuf {
         let d = PathBuf::from(d);
         assert!(
             has(&d),
-            "${BINDIR_ENV}={}: no initdb, pg_ctl and postgres there",
+            "${BINDIR_ENV}={}: no initdb, pg_ctl and postgres there (unset it, and run scripts/test-all to install Debian's postgresql package)",
             d.display()
         );
         return d;
