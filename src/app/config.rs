@@ -317,7 +317,7 @@ impl Config {
 }
 
 /// The environment variable naming the plant server's URL.
-pub const PLANT_URL_ENV: &str = "THREADGAUGE_PLANT_URL";
+pub use crate::store::sync::PLANT_URL_ENV;
 
 /// One finding of `config check`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -447,7 +447,7 @@ pub fn check(cfg: &Config) -> CheckReport {
         push("store.verification_interval_h", Ok(format!("{h} h")));
     }
     if let Some(u) = &cfg.file.plant.url {
-        push("plant.url", Ok(redact_url(u)));
+        push("plant.url", Ok(crate::store::sync::redact(u)));
     }
     push(
         "station.bind",
@@ -470,21 +470,6 @@ pub fn check(cfg: &Config) -> CheckReport {
         path: cfg.path.clone(),
         items,
         ok,
-    }
-}
-
-/// A URL with its password replaced by `***`.
-pub fn redact_url(url: &str) -> String {
-    let Some((scheme, rest)) = url.split_once("://") else {
-        return url.to_string();
-    };
-    let (auth, host) = match rest.rsplit_once('@') {
-        Some(x) => x,
-        None => return url.to_string(),
-    };
-    match auth.split_once(':') {
-        Some((user, _)) => format!("{scheme}://{user}:***@{host}"),
-        None => url.to_string(),
     }
 }
 
@@ -602,14 +587,5 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("different tokens"), "{e}");
-    }
-
-    #[test]
-    fn passwords_are_redacted() {
-        assert_eq!(
-            redact_url("postgresql://qa:secret@plant:5432/tg"),
-            "postgresql://qa:***@plant:5432/tg"
-        );
-        assert_eq!(redact_url("postgresql://plant/tg"), "postgresql://plant/tg");
     }
 }

@@ -26,3 +26,4 @@ pub mod shutdown;
 pub mod simulate;
 pub mod stage;
 pub mod stages;
+pub mod sync;

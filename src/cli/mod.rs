@@ -31,6 +31,7 @@ pub mod scan;
 pub mod simulate;
 pub mod spc;
 pub mod stage;
+pub mod sync;
 
 /// threadgauge: laser stereo-vision gauging of internal oilfield pipe threads.
 #[derive(Debug, Parser)]
@@ -95,6 +96,9 @@ pub enum Command {
     Config(config::ConfigCommand),
     /// The report of one stored inspection as PDF or HTML, for a QA engineer to file.
     Report(report::ReportArgs),
+    /// The plant server: the outbox's status, and its delivery (docs/store.md, "Plant server").
+    #[command(subcommand)]
+    Sync(sync::SyncCommand),
 }
 
 /// Entry point of the binary.
@@ -124,6 +128,7 @@ pub fn main() -> ExitCode {
         Command::Spc(a) => spc::run(a),
         Command::Config(c) => config::run(c),
         Command::Report(a) => report::run(a),
+        Command::Sync(c) => sync::run(c),
     };
     let status = match result {
         Ok(()) => ExitCode::SUCCESS,

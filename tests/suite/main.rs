@@ -54,6 +54,7 @@ mod measure_twin_single;
 mod optics_core;
 mod optics_design;
 mod pipeline_worker;
+mod report;
 mod scan_cli;
 mod scan_stitch;
 mod scan_twin;
@@ -72,5 +73,5 @@ mod store_spc;
 #[path = "../store_support/mod.rs"]
 #[allow(dead_code)]
 mod store_support;
+mod store_sync;
 mod udev_rules;
-mod report;
