@@ -16,6 +16,7 @@ pub mod cli;
 pub mod driver;
 pub mod optics;
 pub mod sim;
+pub mod station;
 pub mod store;
 pub mod thread;
 pub mod vision;

@@ -42,10 +42,16 @@ pub enum Measured {
     Background(Result<(), FrameError>),
 }
 
+/// Called on the processing thread after each frame with the frame, the pipeline (its
+/// centrelines and profiles of that frame) and the result; must not block (the operator
+/// station's latest-value slot uses `try_lock` only).
+pub type FrameTap = Box<dyn FnMut(&Frame, &Pipeline, &Measured) + Send>;
+
 /// Measures every frame with a [`Pipeline`] on a borrowed view of the pooled buffer.
 pub struct MeasureProcessor {
     pipeline: Pipeline,
     dark_frames_as_background: bool,
+    tap: Option<FrameTap>,
 }
 
 impl MeasureProcessor {
@@ -54,7 +60,14 @@ impl MeasureProcessor {
         MeasureProcessor {
             pipeline,
             dark_frames_as_background: false,
+            tap: None,
         }
+    }
+
+    /// Adds a tap called after every frame (see [`FrameTap`]).
+    pub fn with_tap(mut self, tap: Option<FrameTap>) -> MeasureProcessor {
+        self.tap = tap;
+        self
     }
 
     /// As [`MeasureProcessor::new`], but a frame exposed with the laser off becomes the
@@ -63,6 +76,7 @@ impl MeasureProcessor {
         MeasureProcessor {
             pipeline,
             dark_frames_as_background: true,
+            tap: None,
         }
     }
 }
@@ -91,6 +105,16 @@ impl Processor for MeasureProcessor {
     }
 
     fn process(&mut self, frame: &Frame) -> Measured {
+        let out = self.measure(frame);
+        if let Some(tap) = &mut self.tap {
+            tap(frame, &self.pipeline, &out);
+        }
+        out
+    }
+}
+
+impl MeasureProcessor {
+    fn measure(&mut self, frame: &Frame) -> Measured {
         let view = match frame_view(frame) {
             Ok(v) => v,
             Err(e) => return Measured::Frame(Err(e)),

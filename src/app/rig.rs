@@ -444,11 +444,33 @@ fn validate(opts: &RunOptions) -> Result<(), RigError> {
     Ok(())
 }
 
+/// What a long-running caller (the operator station) adds to the rig loop.
+#[derive(Default)]
+pub struct RunHooks {
+    /// Called on the processing thread after each frame (must not block).
+    pub tap: Option<crate::app::processor::FrameTap>,
+    /// Exposure time asked of the camera, µs.
+    pub exposure_us: Option<f64>,
+    /// Given the laser controller once it is open (for status queries from another thread).
+    pub on_laser: Option<Box<dyn FnOnce(std::sync::Arc<crate::driver::laser::LaserController>) + Send>>,
+}
+
 /// Runs the rig loop with `pipeline` until the frame count, the camera's end or `stop`; each
 /// frame's result, each acquisition event and the periodic statistics go to `on_event`.
 pub fn run(
     opts: &RunOptions,
     pipeline: Pipeline,
+    stop: &AtomicBool,
+    on_event: &mut dyn FnMut(RunEvent),
+) -> Result<RunSummary, RigError> {
+    run_with(opts, pipeline, RunHooks::default(), stop, on_event)
+}
+
+/// [`run`] with the station's hooks.
+pub fn run_with(
+    opts: &RunOptions,
+    pipeline: Pipeline,
+    hooks: RunHooks,
     stop: &AtomicBool,
     on_event: &mut dyn FnMut(RunEvent),
 ) -> Result<RunSummary, RigError> {
@@ -475,6 +497,7 @@ pub fn run(
     let settings = cam
         .configure(&CameraConfig {
             frame_rate_hz: opts.fps,
+            exposure_us: hooks.exposure_us,
             trigger: trigger.clone(),
             ..CameraConfig::default()
         })
@@ -498,6 +521,9 @@ pub fn run(
         }
     }
     let laser = LaserSession::open(&opts.laser, wiring)?;
+    if let Some(f) = hooks.on_laser {
+        f(laser.controller.clone());
+    }
     let hook = match strobe_hook(strobe, &laser, &laser_line, settings.exposure_us) {
         Ok(h) => h,
         Err(e) => {
@@ -511,7 +537,8 @@ pub fn run(
         MeasureProcessor::with_dark_frames(pipeline)
     } else {
         MeasureProcessor::new(pipeline)
-    };
+    }
+    .with_tap(hooks.tap);
     let path = FramePath::start(
         cam,
         processor,

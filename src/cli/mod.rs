@@ -26,6 +26,7 @@ pub mod laser;
 pub mod measure;
 pub mod progress;
 pub mod scan;
+pub mod serve;
 pub mod simulate;
 pub mod spc;
 pub mod stage;
@@ -64,6 +65,8 @@ pub enum Command {
     LaserEmulator(laser::EmulatorArgs),
     /// Scan a whole connection along the stage: live per position, stitched at the end.
     Scan(scan::ScanArgs),
+    /// The operator station: the rig, the inspection workflow and the store in a browser.
+    Serve(serve::ServeArgs),
     /// Home, move or query the probe's axial stage.
     Stage(stage::StageArgs),
     /// Emulate a stage controller (GRBL, or the controller board's axis) on a pseudo-terminal.
@@ -101,6 +104,7 @@ pub fn main() -> ExitCode {
         Command::Laser(a) => laser::run_laser(a),
         Command::LaserEmulator(a) => laser::run_emulator(a),
         Command::Scan(a) => scan::run(a),
+        Command::Serve(a) => serve::run(a),
         Command::Stage(a) => stage::run_stage(a),
         Command::StageEmulator(a) => stage::run_emulator(a),
         Command::Extract(a) => extract::run(a),

@@ -1,0 +1,142 @@
+//! `threadgauge serve`: the operator station (docs/api.md): the rig loop, the inspection
+//! workflow and the store in a browser.
+
+use super::args;
+use crate::app::inspect::AdmissionPolicy;
+use crate::app::session::{ScanPlan, Session, SessionOptions};
+use crate::station::{self, ServeOptions};
+use anyhow::Context;
+use clap::Args;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Arguments of `serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Address to listen on (default 127.0.0.1:8080; port 0: any free port, printed). Any
+    /// address but loopback needs [station] token in the config file.
+    #[arg(long)]
+    pub bind: Option<SocketAddr>,
+    /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim.
+    #[arg(long, value_parser = args::non_empty_string)]
+    pub camera: Option<String>,
+    /// Laser controller port, or `emulator`.
+    #[arg(long, value_parser = args::non_empty_string)]
+    pub laser: Option<String>,
+    /// The stage: `sim`, `tgc:PORT` or `grbl:PORT`.
+    #[arg(long, value_parser = args::non_empty_string)]
+    pub stage: Option<String>,
+    /// Rig file.
+    #[arg(long, value_parser = args::non_empty_path)]
+    pub rig: Option<PathBuf>,
+    /// Calibration file (the `sim` camera uses the twin's own without it).
+    #[arg(long, value_parser = args::non_empty_path)]
+    pub calib: Option<PathBuf>,
+    /// Results store (SQLite); without it inspections cannot be started.
+    #[arg(long, value_parser = args::non_empty_path)]
+    pub db: Option<PathBuf>,
+    /// Thread form: api-10rd, api-8rd or buttress.
+    #[arg(long, value_parser = args::non_empty_string)]
+    pub thread: Option<String>,
+    /// Where inspection scans and grabbed frames are written (default: ./threadgauge-data).
+    #[arg(long, value_parser = args::non_empty_path)]
+    pub data_dir: Option<PathBuf>,
+    /// Live view frame rate, frames per second.
+    #[arg(long, value_parser = args::fps, allow_negative_numbers = true)]
+    pub fps: Option<f64>,
+    /// Inspection scan: first position, mm of stage travel.
+    #[arg(long, default_value_t = 30.0, value_parser = args::finite_f64, allow_negative_numbers = true)]
+    pub scan_from: f64,
+    /// Inspection scan: last position, mm of stage travel.
+    #[arg(long, default_value_t = 45.9, value_parser = args::finite_f64, allow_negative_numbers = true)]
+    pub scan_to: f64,
+    /// Inspection scan: step, mm.
+    #[arg(long, default_value_t = 5.3, value_parser = args::positive_f64)]
+    pub scan_step: f64,
+    /// Inspection scan: frames at each position.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub frames_per_position: u32,
+    /// `sim` camera in the scan: render at this fraction of the rig camera's resolution.
+    #[arg(long, default_value_t = 1.0, value_parser = args::positive_f64)]
+    pub pixel_scale: f64,
+    /// Hours a passed verification stays in force.
+    #[arg(long, default_value_t = 12.0, value_parser = args::positive_f64)]
+    pub verification_interval_h: f64,
+}
+
+/// The tokens: from the environment until the config file has them.
+fn tokens() -> (Option<String>, Option<String>) {
+    let get = |k: &str| std::env::var(k).ok().filter(|v| !v.is_empty());
+    (
+        get("THREADGAUGE_STATION_TOKEN"),
+        get("THREADGAUGE_STATION_ENGINEER_TOKEN"),
+    )
+}
+
+/// Runs `serve` until SIGINT / SIGTERM.
+pub fn run(a: ServeArgs) -> anyhow::Result<()> {
+    let camera = a.camera.clone().unwrap_or_else(|| "sim".into());
+    let laser = a.laser.clone().unwrap_or_else(|| "emulator".into());
+    let stage = a.stage.clone().unwrap_or_else(|| "sim".into());
+    let rig = a
+        .rig
+        .clone()
+        .context("--rig FILE is required (or [devices] rig in the config file)")?;
+    let opts = SessionOptions {
+        camera,
+        laser,
+        stage,
+        rig,
+        calib: a.calib.clone(),
+        thread: a.thread.clone().unwrap_or_else(|| "api-10rd".into()),
+        db: a.db.clone(),
+        data_dir: a
+            .data_dir
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("threadgauge-data")),
+        fps: a.fps,
+        scan: ScanPlan {
+            from_mm: a.scan_from,
+            to_mm: a.scan_to,
+            step_mm: a.scan_step,
+            frames_per_position: a.frames_per_position,
+            sim_pixel_scale: a.pixel_scale,
+        },
+        policy: AdmissionPolicy {
+            verification_interval_h: a.verification_interval_h,
+        },
+    };
+    let (token, engineer_token) = tokens();
+    let bind = a
+        .bind
+        .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080)));
+    let serve = ServeOptions {
+        bind,
+        token,
+        engineer_token,
+    };
+    if station::token_required(&bind) && serve.token.is_none() {
+        anyhow::bail!(
+            "--bind {bind}: any address but loopback needs the operator token ([station] token)"
+        );
+    }
+    let session = Arc::new(Session::start(opts).context("starting the rig session")?);
+    let server = match station::start(session.clone(), serve) {
+        Ok(s) => s,
+        Err(e) => {
+            session.shutdown();
+            return Err(e.into());
+        }
+    };
+    outln!("listening on http://{}", server.addr);
+    let stop = crate::app::shutdown::stop_flag();
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    server.stop();
+    session.shutdown();
+    Ok(())
+}
