@@ -68,7 +68,7 @@ async fn browser(d: &Driver) -> fantoccini::Client {
             "args": [
                 "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                "--disable-dev-shm-usage", "--window-size=1500,1250",
+                "--disable-dev-shm-usage", "--window-size=1500,1500",
                 format!("--user-data-dir={}", d._profile.path().display()),
             ]
         }),

@@ -213,6 +213,13 @@ pub struct LiveStats {
     pub errors: u64,
     /// Host latency of the last frame, µs.
     pub latency_us: Option<f64>,
+    /// Host latency over this run's frames (receipt to result), µs: median, 99th percentile,
+    /// mean (in 50 µs bins).
+    pub latency_p50_us: Option<f64>,
+    /// See `latency_p50_us`.
+    pub latency_p99_us: Option<f64>,
+    /// See `latency_p50_us`.
+    pub latency_mean_us: Option<f64>,
     /// Sequence number of the last frame.
     pub last_frame: Option<u64>,
     /// Live runs started (each laser or exposure change restarts the loop).
@@ -304,6 +311,9 @@ pub struct InspectionResult {
     pub capture_dir: String,
     /// Why the scan stopped early, where it did.
     pub stopped: Option<String>,
+    /// What the stitching said: elements not judged and why, anomalies found (z, azimuth,
+    /// depth), in words.
+    pub notes: Vec<String>,
     /// Where the report is (`/api/inspections/{id}/report`).
     pub report_url: Option<String>,
     /// What the store said (queued, not recorded).
@@ -483,8 +493,8 @@ impl LiveSlot {
 pub enum Command {
     /// Laser mode.
     Laser(LaserMode),
-    /// Exposure, µs.
-    Exposure(f64),
+    /// Exposure, µs (None: the camera's own again).
+    Exposure(Option<f64>),
 }
 
 /// An inspection to start.
@@ -734,12 +744,15 @@ impl Session {
                 self.shared.update(|s| s.laser.mode = word.into());
             }
             Command::Exposure(e) => {
-                if !(e.is_finite() && e > 0.0 && e <= 1e6) {
-                    return Err(SessionError::Invalid(format!(
-                        "exposure_us {e}: expected a time above 0 and at most 1000000 µs"
-                    )));
+                if let Some(e) = e {
+                    if !(e.is_finite() && e > 0.0 && e <= 1e6) {
+                        return Err(SessionError::Invalid(format!(
+                            "exposure_us {e}: expected a time above 0 and at most 1000000 µs \
+                             (null: the camera's own)"
+                        )));
+                    }
                 }
-                self.shared.update(|s| s.exposure_us = Some(e));
+                self.shared.update(|s| s.exposure_us = e);
             }
         }
         self.shared.stop_live.store(true, Ordering::Release);
@@ -1207,9 +1220,11 @@ fn run_live(sh: &Arc<Shared>, strobe: bool, exposure_us: Option<f64>) -> Result<
         s.live.accounting = Default::default();
     });
     let stop = &sh.stop_live;
+    let mut lat = LatencyHistogram::default();
     let result = rig::run_with(&opts, pipeline, hooks, stop, &mut |ev| match ev {
         RunEvent::Frame(f) => {
             sh.live.frames.fetch_add(1, Ordering::AcqRel);
+            lat.add(f.latency_us);
             // The last frame's number and latency only; the state's version moves with the
             // once-a-second statistics, not per frame.
             if let Ok(mut s) = sh.state.try_lock() {
@@ -1225,6 +1240,9 @@ fn run_live(sh: &Arc<Shared>, strobe: bool, exposure_us: Option<f64>) -> Result<
             s.live.passed = st.passed;
             s.live.laser_off_dropped = st.laser_off_dropped;
             s.live.errors = st.errors;
+            s.live.latency_p50_us = lat.quantile(0.5);
+            s.live.latency_p99_us = lat.quantile(0.99);
+            s.live.latency_mean_us = lat.mean();
         }),
     });
     if let Ok(mut g) = sh.laser.lock() {
@@ -1246,6 +1264,56 @@ fn run_live(sh: &Arc<Shared>, strobe: bool, exposure_us: Option<f64>) -> Result<
         return Err(SessionError::Device("the camera ended".into()));
     }
     Ok(())
+}
+
+/// Latencies of a run in 50 µs bins up to 1 s (the last bin holds everything above).
+struct LatencyHistogram {
+    bins: Vec<u32>,
+    n: u64,
+    sum: f64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        LatencyHistogram {
+            bins: vec![0; 20_000],
+            n: 0,
+            sum: 0.0,
+        }
+    }
+}
+
+impl LatencyHistogram {
+    const BIN_US: f64 = 50.0;
+
+    fn add(&mut self, us: f64) {
+        if !us.is_finite() || us < 0.0 {
+            return;
+        }
+        let k = ((us / Self::BIN_US) as usize).min(self.bins.len() - 1);
+        self.bins[k] += 1;
+        self.n += 1;
+        self.sum += us;
+    }
+
+    fn quantile(&self, q: f64) -> Option<f64> {
+        if self.n == 0 {
+            return None;
+        }
+        let want = (q * self.n as f64).ceil().max(1.0) as u64;
+        let mut seen = 0u64;
+        for (k, c) in self.bins.iter().enumerate() {
+            seen += u64::from(*c);
+            if seen >= want {
+                return Some((k as f64 + 0.5) * Self::BIN_US);
+            }
+        }
+        None
+    }
+
+    fn mean(&self) -> Option<f64> {
+        (self.n > 0).then(|| self.sum / self.n as f64)
+    }
 }
 
 /// The real-time thread's tap: copies a downscaled frame, its centrelines and profiles when a
@@ -1531,6 +1599,27 @@ fn run_job(sh: &Arc<Shared>, job: StartInspection) {
     });
 }
 
+/// The stitching's notes and anomalies of a scan, in words.
+fn connection_notes(summary: &ScanSummary) -> Vec<String> {
+    let mut out = Vec::new();
+    if let Some(e) = &summary.stitch_error {
+        out.push(format!("not stitched: {e}"));
+    }
+    if let Some(c) = &summary.connection {
+        out.extend(c.result.notes.iter().cloned());
+        for a in &c.result.anomalies {
+            out.push(format!(
+                "anomaly at z {:.2} mm, azimuth {:.0}°: {} {:.3} mm",
+                a.z_mm,
+                a.azimuth_deg,
+                if a.depth_mm >= 0.0 { "dent" } else { "material missing" },
+                a.depth_mm.abs()
+            ));
+        }
+    }
+    out
+}
+
 /// Records the scan into the store and builds the result shown to the operator.
 fn record_inspection(
     sh: &Shared,
@@ -1588,6 +1677,7 @@ fn record_inspection(
         elements,
         capture_dir: summary.out.display().to_string(),
         stopped: summary.stopped.clone(),
+        notes: connection_notes(summary),
         report_url: rec
             .stored
             .then(|| format!("/api/inspections/{}/report", rec.record.uuid)),

@@ -45,8 +45,9 @@ function renderState(s) {
   $("mode").textContent = s.mode;
   setChip("mode-chip", s.mode === "error", s.mode === "idle");
   const l = s.laser;
-  const on = l.on === true ? "ON" : (l.on === false ? "off" : "?");
-  $("laser-state").textContent = l.mode + " / " + on + (l.latched ? " LATCHED: " + l.latched : "");
+  const on = l.on === true ? "ON" : (l.on === false ? "OFF" : "?");
+  const how = l.mode === "strobe" ? " (strobed)" : (l.mode === "off" ? " (switched off)" : "");
+  $("laser-state").textContent = on + how + (l.latched ? ", LATCHED: " + l.latched : "");
   setChip("laser-chip", !!l.latched, false);
   $("interlock").textContent = l.interlock_open === null || l.interlock_open === undefined ? "-" : (l.interlock_open ? "OPEN" : "closed");
   setChip("interlock-chip", l.interlock_open === true, false);
@@ -59,7 +60,8 @@ function renderState(s) {
     "acquired " + a.acquired + ", processed " + a.processed + "; dropped: channel full " + a.dropped_channel_full +
     ", late " + a.dropped_late + ", before acquisition " + a.lost_before_acquisition + ", results " + a.results_dropped +
     ", laser off " + s.live.laser_off_dropped + "; camera errors " + a.camera_errors +
-    "; latency " + fmt(s.live.latency_us === null ? null : s.live.latency_us / 1000, 1) + " ms";
+    "; latency " + fmt(s.live.latency_p50_us === null ? null : s.live.latency_p50_us / 1000, 1) + " ms median, " +
+    fmt(s.live.latency_p99_us === null ? null : s.live.latency_p99_us / 1000, 1) + " ms p99";
   $("exposure").textContent = s.exposure_us ? fmt(s.exposure_us, 0) + " µs" : "camera's";
   if (s.live.last_frame !== null && s.live.last_frame !== undefined) $("frame-seq").textContent = s.live.last_frame;
   const st = s.stage;
@@ -108,6 +110,7 @@ function renderJob(j) {
   $("job-progress").textContent = t;
 }
 
+function limits(e) { return (e.lower === null && e.upper === null) ? "no limit" : fmt(e.lower, 4) + " .. " + fmt(e.upper, 4); }
 function unitFor(e) { return e.startsWith("taper") ? "mm/m" : "mm"; }
 
 function renderResult(r) {
@@ -120,6 +123,7 @@ function renderResult(r) {
   $("result-who").textContent = "pipe " + r.pipe_number + ", " + r.end + ", " + r.thread + ", operator " + r.operator +
     (r.id ? ", inspection " + r.id.slice(0, 8) : "") + (r.store_note ? " (store: " + r.store_note + ")" : "") +
     (r.stopped ? "; stopped: " + r.stopped : "");
+  $("result-notes").innerHTML = r.notes.map((n) => "<li>" + esc(n) + "</li>").join("");
   const f = r.failing;
   $("failing").innerHTML = f.length === 0 ? "" :
     "<tr><th>failing element</th><th>value</th><th>limits</th><th>z</th></tr>" + f.slice(0, 12).map((e) =>
@@ -128,7 +132,7 @@ function renderResult(r) {
     (f.length > 12 ? "<tr><td colspan=4>and " + (f.length - 12) + " more</td></tr>" : "");
   $("result-elements").innerHTML = "<tr><th>element</th><th>value</th><th>limits</th><th></th></tr>" + r.elements.map((e) =>
     "<tr class='" + (e.pass === false ? "fail" : "") + "'><td>" + esc(e.element) + "</td><td class='num'>" + fmt(e.value, 4) + " " + unitFor(e.element) +
-    (e.uncertainty ? " \u00b1 " + fmt(e.uncertainty, 4) : "") + "</td><td class='num'>" + fmt(e.lower, 4) + " .. " + fmt(e.upper, 4) + "</td><td>" +
+    (e.uncertainty ? " \u00b1 " + fmt(e.uncertainty, 4) : "") + "</td><td class='num'>" + limits(e) + "</td><td>" +
     (e.pass === true ? "pass" : (e.pass === false ? "\u2716 FAIL" : "")) + "</td></tr>").join("");
   const link = $("report-link");
   if (r.report_url) { link.href = r.report_url; link.hidden = false; link.textContent = "Report of inspection " + r.id.slice(0, 8); }
@@ -148,8 +152,12 @@ function drawFrame(d) {
     g.drawImage(img, 0, 0);
     const k = d.size[0] / d.sensor[0];
     if ($("show-regions").checked && state) {
-      g.lineWidth = 1; g.strokeStyle = "rgba(120,200,255,0.9)"; g.setLineDash([4, 3]);
-      for (const r of state.regions) g.strokeRect(r.x * k, r.y * k, r.width * k, r.height * k);
+      g.lineWidth = 1; g.strokeStyle = "rgba(120,190,255,0.55)"; g.setLineDash([3, 4]);
+      g.font = "11px sans-serif"; g.fillStyle = "rgba(150,210,255,0.9)";
+      for (const r of state.regions) {
+        g.strokeRect(r.x * k + 0.5, r.y * k + 0.5, r.width * k - 1, r.height * k - 1);
+        g.fillText((r.view ? "R" : "L") + r.face, r.x * k + 4, r.y * k + 13);
+      }
       g.setLineDash([]);
     }
     if ($("show-lines").checked) {
@@ -181,6 +189,9 @@ function drawHistogram(d) {
     g.fillStyle = i === n - 1 && h[i] > 0 ? "#b00020" : "#555";
     g.fillRect(i * w, cv.height * (1 - v), w - 1, cv.height * v);
   }
+  g.fillStyle = "#333"; g.font = "11px sans-serif";
+  g.fillText("0", 2, cv.height - 2); g.fillText("255 DN", cv.width - 42, 11);
+  g.fillText("intensity (log count)", cv.width / 2 - 50, 11);
   const sat = d.saturated_fraction * 100;
   $("saturation").textContent = sat > 0.05 ? "\u26A0 SATURATED " + sat.toFixed(2) + " % of pixels" : "saturated " + sat.toFixed(2) + " %";
   $("saturation").style.fontWeight = sat > 0.05 ? "700" : "400";

@@ -621,7 +621,7 @@ async fn laser(State(app): State<Arc<App>>, b: Bytes) -> ApiResult<Response> {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ExposureBody {
-    exposure_us: f64,
+    exposure_us: Option<f64>,
 }
 
 async fn exposure(State(app): State<Arc<App>>, b: Bytes) -> ApiResult<Response> {

@@ -44,12 +44,27 @@ impl Station {
         let db = dir.path().join("tg.db");
         let stderr = dir.path().join("serve.stderr");
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_threadgauge"));
-        cmd.args([
-            "serve", "--bind", "127.0.0.1:0", "--camera", "sim", "--laser", "emulator", "--stage",
-            "sim", "--rig", RIG, "--thread", "api-10rd", "--fps", "8", "--scan-from", "30",
-            "--scan-to", "35.3", "--scan-step", "5.3", "--frames-per-position", "2",
-        ])
-        .arg("--db")
+        cmd.arg("serve");
+        // The defaults, each left out where `extra` gives its flag.
+        let defaults = [
+            ("--bind", "127.0.0.1:0"),
+            ("--camera", "sim"),
+            ("--laser", "emulator"),
+            ("--stage", "sim"),
+            ("--rig", RIG),
+            ("--thread", "api-10rd"),
+            ("--fps", "8"),
+            ("--scan-from", "30"),
+            ("--scan-to", "45.9"),
+            ("--scan-step", "5.3"),
+            ("--frames-per-position", "2"),
+        ];
+        for (k, v) in defaults {
+            if !extra.contains(&k) {
+                cmd.args([k, v]);
+            }
+        }
+        cmd.arg("--db")
         .arg(&db)
         .arg("--data-dir")
         .arg(dir.path().join("data"))
