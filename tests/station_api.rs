@@ -89,7 +89,12 @@ fn bad_input_gets_clear_json_errors_and_nothing_is_lost() {
     assert_eq!(s, 400, "{b}");
     assert!(error_of(400, &b).contains("end"), "{b}");
     // A wrong token is refused even on loopback.
-    let (s, b) = st.http("GET", "/api/state", None, &[("Authorization", "Bearer nope")]);
+    let (s, b) = st.http(
+        "GET",
+        "/api/state",
+        None,
+        &[("Authorization", "Bearer nope")],
+    );
     assert_eq!(s, 401, "{b}");
     assert!(error_of(401, &b).contains("wrong token"), "{b}");
 
@@ -126,10 +131,20 @@ fn bad_input_gets_clear_json_errors_and_nothing_is_lost() {
     assert_eq!(rows[0]["verdict"], result["verdict"]);
     // Bad dispositions, then a good one.
     let path = format!("/api/inspections/{id}/disposition");
-    let (s, b) = st.http("POST", &path, Some(r#"{"disposition": "maybe", "by": "Ana"}"#), &[]);
+    let (s, b) = st.http(
+        "POST",
+        &path,
+        Some(r#"{"disposition": "maybe", "by": "Ana"}"#),
+        &[],
+    );
     assert_eq!(s, 400, "{b}");
     assert!(error_of(400, &b).contains("accepted, rejected"), "{b}");
-    let (s, b) = st.http("POST", &path, Some(r#"{"disposition": "accepted", "by": " "}"#), &[]);
+    let (s, b) = st.http(
+        "POST",
+        &path,
+        Some(r#"{"disposition": "accepted", "by": " "}"#),
+        &[],
+    );
     assert_eq!(s, 400, "{b}");
     let (s, b) = st.http(
         "POST",
@@ -138,16 +153,26 @@ fn bad_input_gets_clear_json_errors_and_nothing_is_lost() {
         &[],
     );
     assert_eq!(s, 404, "{b}");
-    let (s, b) = st.http("POST", &path, Some(r#"{"disposition": "accepted", "by": "Ana"}"#), &[]);
+    let (s, b) = st.http(
+        "POST",
+        &path,
+        Some(r#"{"disposition": "accepted", "by": "Ana"}"#),
+        &[],
+    );
     assert_eq!(s, 201, "{b}");
     let (s, b) = st.http("GET", "/api/inspections?verdict=maybe", None, &[]);
     assert_eq!(s, 400, "{b}");
     let (s, b) = st.http("GET", "/api/inspections/zz%20top", None, &[]);
     assert_eq!(s, 400, "{b}");
     let shown = st.get_json(&format!("/api/inspections/{id}"));
-    assert_eq!(shown["dispositions"][0]["disposition"], "accepted", "{shown}");
+    assert_eq!(
+        shown["dispositions"][0]["disposition"], "accepted",
+        "{shown}"
+    );
     // The live view is back after the scan and goes on.
-    let a = st.wait_state(60, "live again", |s| s["mode"] == "live" && s["live"]["last_frame"].is_u64());
+    let a = st.wait_state(60, "live again", |s| {
+        s["mode"] == "live" && s["live"]["last_frame"].is_u64()
+    });
     let f0 = a["live"]["last_frame"].as_u64().unwrap_or(0);
     st.wait_state(30, "new frames", |s| {
         s["live"]["last_frame"].as_u64().is_some_and(|f| f > f0)
@@ -169,7 +194,12 @@ fn the_token_is_checked_on_every_request_off_loopback() {
         let (s, b) = st.http(method, path, body, &[]);
         assert_eq!(s, 401, "{method} {path}: {b}");
         assert!(error_of(401, &b).contains("token"), "{b}");
-        let (s, b) = st.http(method, path, body, &[("Authorization", "Bearer wrong-token-xx")]);
+        let (s, b) = st.http(
+            method,
+            path,
+            body,
+            &[("Authorization", "Bearer wrong-token-xx")],
+        );
         assert_eq!(s, 401, "{method} {path}: {b}");
         assert!(error_of(401, &b).contains("wrong token"), "{b}");
     }
@@ -179,7 +209,12 @@ fn the_token_is_checked_on_every_request_off_loopback() {
     // The page opened with ?token= sets the cookie its own requests carry.
     let (s, _) = http(&st.addr, "GET", &format!("/?token={TOKEN}"), None, &[]);
     assert_eq!(s, 200);
-    let (s, b) = st.http("GET", "/api/state", None, &[("Cookie", &format!("tg_token={TOKEN}"))]);
+    let (s, b) = st.http(
+        "GET",
+        "/api/state",
+        None,
+        &[("Cookie", &format!("tg_token={TOKEN}"))],
+    );
     assert_eq!(s, 200, "{b}");
     // The operator's token does not make an engineer.
     let (s, b) = st.http(
@@ -203,8 +238,16 @@ fn the_token_is_checked_on_every_request_off_loopback() {
 fn a_bind_off_loopback_without_a_token_does_not_start() {
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_threadgauge"))
         .args([
-            "serve", "--bind", "0.0.0.0:0", "--camera", "sim", "--laser", "emulator", "--stage",
-            "sim", "--rig",
+            "serve",
+            "--bind",
+            "0.0.0.0:0",
+            "--camera",
+            "sim",
+            "--laser",
+            "emulator",
+            "--stage",
+            "sim",
+            "--rig",
         ])
         .arg(station_support::RIG)
         .env_remove("THREADGAUGE_STATION_TOKEN")

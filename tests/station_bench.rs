@@ -34,7 +34,9 @@ fn figures(s: &serde_json::Value) -> String {
 
 /// Restarts the live run (laser on again) so the next figures are the next run's alone.
 fn restart(st: &Station) -> u64 {
-    let before = st.get_json("/api/state")["live"]["runs"].as_u64().unwrap_or(0);
+    let before = st.get_json("/api/state")["live"]["runs"]
+        .as_u64()
+        .unwrap_or(0);
     let (s, b) = st.http("POST", "/api/laser", Some(r#"{"mode": "on"}"#), &[]);
     assert_eq!(s, 200, "{b}");
     st.wait_state(30, "the run restarted", |s| {
@@ -55,7 +57,10 @@ fn rig_loop_at_100_fps_with_and_without_two_clients() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let cap = tmp.path().join("cap");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_threadgauge"))
-        .args(["simulate", "--rig", RIG, "--thread", "api-10rd", "--frames", "4", "--seed", "3", "--out"])
+        .args([
+            "simulate", "--rig", RIG, "--thread", "api-10rd", "--frames", "4", "--seed", "3",
+            "--out",
+        ])
         .arg(&cap)
         .output()
         .expect("simulate");
@@ -94,7 +99,9 @@ fn rig_loop_at_100_fps_with_and_without_two_clients() {
             let (addr, halt) = (st.addr.clone(), stop.clone());
             threads.push(std::thread::spawn(move || {
                 use std::io::Write;
-                let Ok(mut s) = std::net::TcpStream::connect(&addr) else { return };
+                let Ok(mut s) = std::net::TcpStream::connect(&addr) else {
+                    return;
+                };
                 let _ = s.set_read_timeout(Some(Duration::from_millis(500)));
                 let _ = s.write_all(
                     format!("GET /api/events HTTP/1.1\r\nHost: {addr}\r\n\r\n").as_bytes(),

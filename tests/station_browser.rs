@@ -49,7 +49,10 @@ fn start_driver() -> Driver {
         .expect("chromedriver (apt-get install chromium-driver) starts");
     let t0 = Instant::now();
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(t0.elapsed() < Duration::from_secs(20), "chromedriver did not listen");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "chromedriver did not listen"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
     Driver {
@@ -147,7 +150,10 @@ async fn an_operator_inspects_a_connection_in_the_browser() {
     c.goto(&st.url("/")).await.expect("the page opens");
 
     // The live view updates: the frame drawn changes.
-    let first = wait_text(&c, "frame-seq", 60, "a first frame", |t| t.parse::<u64>().is_ok()).await;
+    let first = wait_text(&c, "frame-seq", 60, "a first frame", |t| {
+        t.parse::<u64>().is_ok()
+    })
+    .await;
     let f0: u64 = first.parse().unwrap_or(0);
     wait_text(&c, "frame-seq", 30, "a newer frame", |t| {
         t.parse::<u64>().is_ok_and(|f| f > f0 + 1)
@@ -167,11 +173,17 @@ async fn an_operator_inspects_a_connection_in_the_browser() {
     assert!(drawn, "the live image shows lit pixels");
     wait_text(&c, "laser-state", 10, "the laser on", |t| t.contains("ON")).await;
     // Let the measurement panel fill before the picture.
-    wait_text(&c, "figures", 20, "a live measurement", |t| t.contains("pitch")).await;
+    wait_text(&c, "figures", 20, "a live measurement", |t| {
+        t.contains("pitch")
+    })
+    .await;
     screenshot(&c, "station-live.png").await;
 
     // The inspection: operator's name, then the pipe number and Enter, as a scanner types it.
-    let op = c.find(Locator::Id("operator")).await.expect("operator field");
+    let op = c
+        .find(Locator::Id("operator"))
+        .await
+        .expect("operator field");
     op.send_keys("Ana Operator").await.expect("type");
     let pipe = c.find(Locator::Id("pipe")).await.expect("pipe field");
     pipe.click().await.expect("focus");
@@ -206,11 +218,19 @@ async fn an_operator_inspects_a_connection_in_the_browser() {
     })
     .await;
     let stored = store_list(&st);
-    assert_eq!(stored[0]["dispositions"][0]["disposition"], "recheck", "{stored:?}");
+    assert_eq!(
+        stored[0]["dispositions"][0]["disposition"], "recheck",
+        "{stored:?}"
+    );
     assert_eq!(stored[0]["dispositions"][0]["by"], "Ana Operator");
     // The history shows it.
-    wait_text(&c, "hist-table", 20, "the history row", |t| t.contains("J-1001")).await;
-    c.execute("window.scrollTo(0, 0)", vec![]).await.expect("scroll");
+    wait_text(&c, "hist-table", 20, "the history row", |t| {
+        t.contains("J-1001")
+    })
+    .await;
+    c.execute("window.scrollTo(0, 0)", vec![])
+        .await
+        .expect("scroll");
     screenshot(&c, "station-result.png").await;
 
     // The report link opens.
@@ -222,7 +242,10 @@ async fn an_operator_inspects_a_connection_in_the_browser() {
         .await
         .expect("href")
         .expect("a report link");
-    assert!(href.contains(&format!("/api/inspections/{id}/report")), "{href}");
+    assert!(
+        href.contains(&format!("/api/inspections/{id}/report")),
+        "{href}"
+    );
     c.goto(&href).await.expect("the report opens");
     let src = c.source().await.expect("source");
     assert!(src.contains(&id), "the report is the inspection's: {src}");
@@ -232,7 +255,10 @@ async fn an_operator_inspects_a_connection_in_the_browser() {
     let s0 = st.wait_state(60, "live after the scan", |s| {
         s["mode"] == "live" && s["live"]["accounting"]["processed"].as_u64().unwrap_or(0) >= 3
     });
-    wait_text(&c, "frame-seq", 30, "frames in the page", |t| t.parse::<u64>().is_ok()).await;
+    wait_text(&c, "frame-seq", 30, "frames in the page", |t| {
+        t.parse::<u64>().is_ok()
+    })
+    .await;
     let (run, dropped0) = (s0["live"]["runs"].clone(), drops(&s0));
     let p0 = s0["live"]["accounting"]["processed"].as_u64().unwrap_or(0);
     // Navigating away mid-stream closes the event stream and any frame request in flight.

@@ -452,7 +452,8 @@ pub struct RunHooks {
     /// Exposure time asked of the camera, µs.
     pub exposure_us: Option<f64>,
     /// Given the laser controller once it is open (for status queries from another thread).
-    pub on_laser: Option<Box<dyn FnOnce(std::sync::Arc<crate::driver::laser::LaserController>) + Send>>,
+    pub on_laser:
+        Option<Box<dyn FnOnce(std::sync::Arc<crate::driver::laser::LaserController>) + Send>>,
 }
 
 /// Runs the rig loop with `pipeline` until the frame count, the camera's end or `stop`; each

@@ -9,7 +9,9 @@
 //! reader holding the slot costs that frame's copy, never a wait.
 
 use crate::app::error::AppError;
-use crate::app::inspect::{self, AdmissionPolicy, CalibrationRecord, InspectError, VerificationRecord};
+use crate::app::inspect::{
+    self, AdmissionPolicy, CalibrationRecord, InspectError, VerificationRecord,
+};
 use crate::app::measure::{thread_nominal, FrameReport};
 use crate::app::output::format_version;
 use crate::app::processor::{FrameTap, Measured};
@@ -587,7 +589,9 @@ pub fn check_pipe_number(p: &str) -> Result<String, SessionError> {
 fn check_name(field: &str, v: &str) -> Result<String, SessionError> {
     let t = v.trim();
     if t.is_empty() {
-        return Err(SessionError::Invalid(format!("{field}: empty; a name is required")));
+        return Err(SessionError::Invalid(format!(
+            "{field}: empty; a name is required"
+        )));
     }
     if t.chars().count() > MAX_NAME || t.chars().any(char::is_control) {
         return Err(SessionError::Invalid(format!(
@@ -631,9 +635,8 @@ impl Session {
                 )))
             }
         };
-        Calibration::load(&calib_path).map_err(|e| {
-            SessionError::Invalid(format!("--calib {}: {e}", calib_path.display()))
-        })?;
+        Calibration::load(&calib_path)
+            .map_err(|e| SessionError::Invalid(format!("--calib {}: {e}", calib_path.display())))?;
         let stage = crate::app::stages::open(&opts.stage)
             .map_err(|e| SessionError::Invalid(format!("--stage {}: {e}", opts.stage)))?;
         let state = StationState {
@@ -783,7 +786,8 @@ impl Session {
         &self,
         f: impl FnOnce(
             &mut dyn crate::driver::stage::Stage,
-        ) -> Result<crate::driver::stage::StageStatus, crate::driver::stage::StageError>,
+        )
+            -> Result<crate::driver::stage::StageStatus, crate::driver::stage::StageError>,
     ) -> Result<StageView, SessionError> {
         if self.shared.job_busy.load(Ordering::Acquire) {
             return Err(SessionError::Busy(
@@ -1030,14 +1034,21 @@ impl Session {
         };
         let points = store.series(&q).map_err(InspectError::from)?;
         let values: Vec<f64> = points.iter().map(|p| p.value).collect();
-        let (lsl, usl) = points.last().map(|p| (p.lower, p.upper)).unwrap_or((None, None));
+        let (lsl, usl) = points
+            .last()
+            .map(|p| (p.lower, p.upper))
+            .unwrap_or((None, None));
         let stats = spc::imr(&values, lsl, usl).ok_or_else(|| {
             SessionError::NotFound(format!(
                 "spc {element}: {} stored value(s); a chart needs at least 2",
                 points.len()
             ))
         })?;
-        let unit = if element.starts_with("taper") { "mm/m" } else { "mm" };
+        let unit = if element.starts_with("taper") {
+            "mm/m"
+        } else {
+            "mm"
+        };
         spc::chart_svg(element, unit, &points, &stats)
             .map_err(|e| SessionError::Device(format!("drawing the chart: {e}")))
     }
@@ -1080,7 +1091,10 @@ fn admission_view(sh: &Shared) -> AdmissionView {
     };
     v.checked = true;
     v.calibration = store.calibration(&id).ok().flatten();
-    v.verification = store.latest_verification(&sh.rig.name, &v.at).ok().flatten();
+    v.verification = store
+        .latest_verification(&sh.rig.name, &v.at)
+        .ok()
+        .flatten();
     v.verification_due = v.verification.as_ref().and_then(|r| {
         time::plus(
             &r.at,
@@ -1201,7 +1215,8 @@ fn run_live(sh: &Arc<Shared>, strobe: bool, exposure_us: Option<f64>) -> Result<
         ..RunOptions::default()
     };
     let tap_shared = sh.clone();
-    let tap: FrameTap = Box::new(move |frame, pipe, out| tap_frame(&tap_shared.live, frame, pipe, out));
+    let tap: FrameTap =
+        Box::new(move |frame, pipe, out| tap_frame(&tap_shared.live, frame, pipe, out));
     let laser_shared = sh.clone();
     let hooks = RunHooks {
         tap: Some(tap),
@@ -1473,7 +1488,11 @@ impl FormParams {
             return Vec::new();
         }
         let half_v = 0.433 * self.pitch;
-        let sign = if self.crest_env >= self.centre { 1.0 } else { -1.0 };
+        let sign = if self.crest_env >= self.centre {
+            1.0
+        } else {
+            -1.0
+        };
         let (lo, hi) = (
             self.crest_env.min(self.root_env),
             self.crest_env.max(self.root_env),
@@ -1495,7 +1514,13 @@ impl FormParams {
 
 fn sanitize(p: &str) -> String {
     p.chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect()
 }
 
@@ -1510,6 +1535,37 @@ fn run_job(sh: &Arc<Shared>, job: StartInspection) {
     if let Some(parent) = out.parent() {
         let _ = std::fs::create_dir_all(parent);
     }
+    let Some(db) = sh.opts.db.clone() else {
+        sh.update(|s| {
+            if let Some(j) = &mut s.job {
+                j.phase = "failed".into();
+                j.error = Some("no results store".into());
+            }
+        });
+        return;
+    };
+    let iopts = crate::app::station_record::options(
+        &db,
+        &sh.opts.policy,
+        &job.pipe_number,
+        &job.end,
+        &job.operator,
+        job.override_reason.clone(),
+    );
+    // Refused here, nothing is scanned.
+    let admitted = match crate::app::station_record::admit(&iopts, &sh.rig.name, &sh.calib_path) {
+        Ok(a) => a,
+        Err(e) => {
+            let msg = format!("refused before the scan: {e}");
+            sh.update(|s| {
+                if let Some(j) = &mut s.job {
+                    j.phase = "failed".into();
+                    j.error = Some(msg);
+                }
+            });
+            return;
+        }
+    };
     let plan = &sh.opts.scan;
     let mut so = ScanOptions::new(
         sh.opts.stage.clone(),
@@ -1550,7 +1606,10 @@ fn run_job(sh: &Arc<Shared>, job: StartInspection) {
             });
         }
     });
-    tracing::info!("inspection scan took {:.1} s", started.elapsed().as_secs_f64());
+    tracing::info!(
+        "inspection scan took {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
     match crate::app::stages::open(&sh.opts.stage) {
         Ok(st) => {
             if let Ok(mut g) = sh.stage.lock() {
@@ -1577,7 +1636,7 @@ fn run_job(sh: &Arc<Shared>, job: StartInspection) {
             j.phase = "recording".into();
         }
     });
-    let result = record_inspection(sh, &job, &thread, &summary);
+    let result = record_inspection(&iopts, &admitted, &job, &thread, &summary);
     let stopped = summary.stopped.is_some();
     sh.update(|s| {
         if let Some(j) = &mut s.job {
@@ -1612,7 +1671,11 @@ fn connection_notes(summary: &ScanSummary) -> Vec<String> {
                 "anomaly at z {:.2} mm, azimuth {:.0}°: {} {:.3} mm",
                 a.z_mm,
                 a.azimuth_deg,
-                if a.depth_mm >= 0.0 { "dent" } else { "material missing" },
+                if a.depth_mm >= 0.0 {
+                    "dent"
+                } else {
+                    "material missing"
+                },
                 a.depth_mm.abs()
             ));
         }
@@ -1622,27 +1685,13 @@ fn connection_notes(summary: &ScanSummary) -> Vec<String> {
 
 /// Records the scan into the store and builds the result shown to the operator.
 fn record_inspection(
-    sh: &Shared,
+    iopts: &inspect::InspectOptions,
+    admitted: &inspect::Admitted,
     job: &StartInspection,
     thread: &str,
     summary: &ScanSummary,
 ) -> Result<InspectionResult, SessionError> {
-    let db = sh
-        .opts
-        .db
-        .clone()
-        .ok_or_else(|| SessionError::Refused("no results store".into()))?;
-    let rec = crate::app::station_record::record_scan(
-        &db,
-        &sh.opts.policy,
-        &sh.rig.name,
-        &sh.calib_path,
-        summary,
-        &job.pipe_number,
-        &job.end,
-        &job.operator,
-        job.override_reason.clone(),
-    )?;
+    let rec = crate::app::station_record::record(iopts, admitted, thread, summary)?;
     let unit = |e: &str| if e.starts_with("taper") { "mm/m" } else { "mm" }.to_string();
     let failing = rec
         .record

@@ -1,10 +1,11 @@
-//! Recording an operator station's inspection (a live scan's capture) into the results store:
-//! the admission check, the capture replayed to the same connection (`app::replay`), its
-//! elements and verdict mapped as `replay --db` maps them (`app::inspect`), and written (or
-//! queued when the store is busy: nothing is lost).
+//! Recording an operator station's inspection (a live scan) into the results store: the
+//! admission check before the stage moves (`app::inspect::admit_before_capture`), the scan's
+//! connection mapped to the store's record as `scan --db` maps it
+//! (`app::inspect::record_of_scan`), written, or queued when the store is busy (nothing lost).
 
-use crate::app::inspect::{self, AdmissionPolicy, InspectError, InspectOptions, InspectionRecord, JointRecord};
-use crate::app::replay::{self, ReplayOptions};
+use crate::app::inspect::{
+    self, AdmissionPolicy, Admitted, InspectError, InspectOptions, InspectionRecord, JointRecord,
+};
 use crate::app::scan_live::ScanSummary;
 use std::path::Path;
 
@@ -19,20 +20,16 @@ pub struct Recorded {
     pub note: Option<String>,
 }
 
-/// Records a finished scan as an inspection of `pipe_number` / `end` by `operator`.
-#[allow(clippy::too_many_arguments)]
-pub fn record_scan(
+/// The store options of an inspection of `pipe_number` / `end` by `operator`.
+pub fn options(
     db: &Path,
     policy: &AdmissionPolicy,
-    rig: &str,
-    calib: &Path,
-    summary: &ScanSummary,
     pipe_number: &str,
     end: &str,
     operator: &str,
     override_reason: Option<String>,
-) -> Result<Recorded, InspectError> {
-    let opts = InspectOptions {
+) -> InspectOptions {
+    InspectOptions {
         db: db.to_path_buf(),
         joint: JointRecord {
             pipe_number: pipe_number.into(),
@@ -44,26 +41,23 @@ pub fn record_scan(
         override_reason,
         policy: policy.clone(),
         busy: inspect::DEFAULT_BUSY,
-    };
-    let admitted = inspect::admit(&opts, rig, calib, &summary.out.join("manifest.json"))?;
-    let report = replay::replay(
-        &ReplayOptions {
-            dir: summary.out.clone(),
-            rig: None,
-            calib: Some(calib.to_path_buf()),
-            thread: None,
-            truth: false,
-            no_background: false,
-            ply: None,
-            force: false,
-        },
-        |_, _, _| {},
-    )?;
-    let mut record = inspect::record_of(&opts, &admitted, &report)?;
-    if summary.stopped.is_some() {
-        record.verdict = inspect::Verdict::Incomplete;
     }
-    let outcome = inspect::write(db, opts.busy, &record, policy)?;
+}
+
+/// The admission check before the scan (refused: nothing is scanned).
+pub fn admit(opts: &InspectOptions, rig: &str, calib: &Path) -> Result<Admitted, InspectError> {
+    inspect::admit_before_capture(opts, rig, calib)
+}
+
+/// Records a finished scan.
+pub fn record(
+    opts: &InspectOptions,
+    admitted: &Admitted,
+    thread: &str,
+    summary: &ScanSummary,
+) -> Result<Recorded, InspectError> {
+    let record = inspect::record_of_scan(opts, admitted, thread, summary)?;
+    let outcome = inspect::write(&opts.db, opts.busy, &record, &opts.policy)?;
     Ok(Recorded {
         stored: outcome.written,
         note: outcome.queued.clone(),

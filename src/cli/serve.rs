@@ -2,6 +2,7 @@
 //! workflow and the store in a browser.
 
 use super::args;
+use crate::app::config::Config;
 use crate::app::inspect::AdmissionPolicy;
 use crate::app::session::{ScanPlan, Session, SessionOptions};
 use crate::station::{self, ServeOptions};
@@ -16,8 +17,8 @@ use std::time::Duration;
 /// Arguments of `serve`.
 #[derive(Debug, Args)]
 pub struct ServeArgs {
-    /// Address to listen on (default 127.0.0.1:8080; port 0: any free port, printed). Any
-    /// address but loopback needs [station] token in the config file.
+    /// Address to listen on (default: station.bind of the config file, else 127.0.0.1:8470;
+    /// port 0: any free port, printed). Any address but loopback needs station.token.
     #[arg(long)]
     pub bind: Option<SocketAddr>,
     /// Camera id: genicam:<aravis id>, v4l2:<path>, replay:<dir> or sim.
@@ -62,37 +63,50 @@ pub struct ServeArgs {
     /// `sim` camera in the scan: render at this fraction of the rig camera's resolution.
     #[arg(long, default_value_t = 1.0, value_parser = args::positive_f64)]
     pub pixel_scale: f64,
-    /// Hours a passed verification stays in force.
-    #[arg(long, default_value_t = 12.0, value_parser = args::positive_f64)]
-    pub verification_interval_h: f64,
+    /// Hours a passed verification stays in force (default: store.verification_interval_h of
+    /// the config file, else 12).
+    #[arg(long, value_parser = args::positive_f64)]
+    pub verification_interval_h: Option<f64>,
 }
 
-/// The tokens: from the environment until the config file has them.
-fn tokens() -> (Option<String>, Option<String>) {
+/// The tokens: `[station] token` / `engineer_token` of the config file, else the environment
+/// (`THREADGAUGE_STATION_TOKEN`, `THREADGAUGE_STATION_ENGINEER_TOKEN`).
+fn tokens(cfg: &Config) -> (Option<String>, Option<String>) {
     let get = |k: &str| std::env::var(k).ok().filter(|v| !v.is_empty());
     (
-        get("THREADGAUGE_STATION_TOKEN"),
-        get("THREADGAUGE_STATION_ENGINEER_TOKEN"),
+        cfg.file
+            .station
+            .token
+            .clone()
+            .or_else(|| get("THREADGAUGE_STATION_TOKEN")),
+        cfg.file
+            .station
+            .engineer_token
+            .clone()
+            .or_else(|| get("THREADGAUGE_STATION_ENGINEER_TOKEN")),
     )
 }
 
 /// Runs `serve` until SIGINT / SIGTERM.
 pub fn run(a: ServeArgs) -> anyhow::Result<()> {
-    let camera = a.camera.clone().unwrap_or_else(|| "sim".into());
-    let laser = a.laser.clone().unwrap_or_else(|| "emulator".into());
-    let stage = a.stage.clone().unwrap_or_else(|| "sim".into());
-    let rig = a
-        .rig
-        .clone()
-        .context("--rig FILE is required (or [devices] rig in the config file)")?;
+    let cfg = super::config()?;
+    let d = &cfg.file.devices;
+    let camera = super::devices::camera_of(a.camera.as_deref())?;
+    let laser = Config::device(a.laser.as_deref(), &d.laser)
+        .context("no laser: pass --laser PORT|emulator or set devices.laser in the config file")?;
+    let stage = Config::device(a.stage.as_deref(), &d.stage)
+        .context("no stage: pass --stage ID or set devices.stage in the config file")?;
+    let rig = cfg
+        .rig(a.rig.as_deref())
+        .context("no rig: pass --rig FILE or set devices.rig in the config file")?;
     let opts = SessionOptions {
         camera,
         laser,
         stage,
         rig,
-        calib: a.calib.clone(),
-        thread: a.thread.clone().unwrap_or_else(|| "api-10rd".into()),
-        db: a.db.clone(),
+        calib: cfg.calibration(a.calib.as_deref()),
+        thread: super::measure::thread_or_default(a.thread.as_deref())?,
+        db: cfg.db(a.db.as_deref()),
         data_dir: a
             .data_dir
             .clone()
@@ -106,13 +120,17 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             sim_pixel_scale: a.pixel_scale,
         },
         policy: AdmissionPolicy {
-            verification_interval_h: a.verification_interval_h,
+            verification_interval_h: a
+                .verification_interval_h
+                .or(cfg.file.store.verification_interval_h)
+                .unwrap_or(12.0),
         },
     };
-    let (token, engineer_token) = tokens();
-    let bind = a
-        .bind
-        .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080)));
+    let (token, engineer_token) = tokens(cfg);
+    let bind = match a.bind {
+        Some(b) => b,
+        None => cfg.bind_addr()?,
+    };
     let serve = ServeOptions {
         bind,
         token,

@@ -186,11 +186,14 @@ pub fn start(session: Arc<Session>, opts: ServeOptions) -> Result<Server, Statio
             opts.bind
         )));
     }
-    for (k, t) in [("token", &opts.token), ("engineer_token", &opts.engineer_token)] {
+    for (k, t) in [
+        ("token", &opts.token),
+        ("engineer_token", &opts.engineer_token),
+    ] {
         if let Some(t) = t {
-            if t.len() < 12 {
+            if t.len() < 16 {
                 return Err(StationError::Options(format!(
-                    "[station] {k}: at least 12 characters"
+                    "station.{k}: at least 16 characters"
                 )));
             }
         }
@@ -294,12 +297,18 @@ fn router(app: Arc<App>) -> Router {
 struct Caller(Role);
 
 fn token_of(headers: &HeaderMap, query: Option<&str>) -> Option<String> {
-    if let Some(v) = headers.get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()) {
+    if let Some(v) = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+    {
         if let Some(t) = v.strip_prefix("Bearer ") {
             return Some(t.trim().to_string());
         }
     }
-    if let Some(v) = headers.get("x-threadgauge-token").and_then(|v| v.to_str().ok()) {
+    if let Some(v) = headers
+        .get("x-threadgauge-token")
+        .and_then(|v| v.to_str().ok())
+    {
         return Some(v.trim().to_string());
     }
     if let Some(q) = query {
@@ -384,11 +393,7 @@ fn engineer_only(role: Role, what: &str) -> ApiResult<()> {
 }
 
 async fn page() -> Response {
-    (
-        [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
-        PAGE,
-    )
-        .into_response()
+    ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], PAGE).into_response()
 }
 
 async fn script() -> Response {
@@ -563,11 +568,11 @@ async fn frame(
         live.want();
         tokio::time::sleep(Duration::from_millis(15)).await;
     };
-    let cached = app
-        .jpeg
-        .lock()
-        .ok()
-        .and_then(|g| g.as_ref().filter(|(s, _)| *s == cap.seq).map(|(_, j)| j.clone()));
+    let cached = app.jpeg.lock().ok().and_then(|g| {
+        g.as_ref()
+            .filter(|(s, _)| *s == cap.seq)
+            .map(|(_, j)| j.clone())
+    });
     let jpeg = match cached {
         Some(j) => j,
         None => {
@@ -731,7 +736,9 @@ async fn list(
             _ => {
                 return Err(ApiError::new(
                     StatusCode::BAD_REQUEST,
-                    format!("unknown filter {k:?}: expected joint, verdict, since, rig, last or all"),
+                    format!(
+                        "unknown filter {k:?}: expected joint, verdict, since, rig, last or all"
+                    ),
                 ))
             }
         }
@@ -867,9 +874,16 @@ async fn add_verification(
             ))
         }
     };
-    for (k, x) in [("standard", &v.standard), ("certificate", &v.certificate), ("by", &v.by)] {
+    for (k, x) in [
+        ("standard", &v.standard),
+        ("certificate", &v.certificate),
+        ("by", &v.by),
+    ] {
         if x.trim().is_empty() {
-            return Err(ApiError::new(StatusCode::BAD_REQUEST, format!("{k}: empty")));
+            return Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                format!("{k}: empty"),
+            ));
         }
     }
     let s = app.session.clone();

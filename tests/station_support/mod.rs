@@ -65,16 +65,16 @@ impl Station {
             }
         }
         cmd.arg("--db")
-        .arg(&db)
-        .arg("--data-dir")
-        .arg(dir.path().join("data"))
-        .args(extra)
-        .env("THREADGAUGE_STATION_TOKEN", TOKEN)
-        .env("THREADGAUGE_STATION_ENGINEER_TOKEN", ENGINEER)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::from(
-            std::fs::File::create(&stderr).expect("stderr file"),
-        ));
+            .arg(&db)
+            .arg("--data-dir")
+            .arg(dir.path().join("data"))
+            .args(extra)
+            .env("THREADGAUGE_STATION_TOKEN", TOKEN)
+            .env("THREADGAUGE_STATION_ENGINEER_TOKEN", ENGINEER)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(
+                std::fs::File::create(&stderr).expect("stderr file"),
+            ));
         for (k, v) in env {
             cmd.env(k, v);
         }
@@ -208,7 +208,10 @@ pub fn http(
         .nth(1)
         .and_then(|c| c.parse().ok())
         .unwrap_or(0);
-    let body = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") {
+    let body = if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
         dechunk(rest)
     } else {
         rest.to_string()
