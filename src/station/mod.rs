@@ -554,6 +554,12 @@ async fn frame(
             )
         })?),
     };
+    // A client that has a frame gets the next one no sooner than 100 ms later: the live view
+    // is for eyes (10 fps per client at most), and every frame copied, encoded and sent takes
+    // the two cores from the rig loop (docs/api.md, "Performance with clients").
+    if after.is_some() {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
     let live = app.session.live();
     live.want();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
