@@ -17,6 +17,7 @@ pub mod driver;
 pub mod optics;
 pub mod report;
 pub mod sim;
+pub mod station;
 pub mod store;
 pub mod thread;
 pub mod vision;

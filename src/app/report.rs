@@ -126,20 +126,58 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutcome, ReportAppError> {
     if opts.out.exists() && !opts.force {
         return Err(ReportAppError::Exists(opts.out.clone()));
     }
-    if !opts.db.exists() {
-        return Err(ReportAppError::NoDatabase(opts.db.clone()));
+    let r = render(&opts.db, &opts.id, format)?;
+    crate::base::fs::write_atomic(&opts.out, &r.bytes).map_err(|source| ReportAppError::Io {
+        path: opts.out.clone(),
+        source,
+    })?;
+    Ok(ReportOutcome {
+        format_version: crate::app::output::format_version(),
+        inspection: r.uuid,
+        out: opts.out.display().to_string(),
+        format,
+        bytes: r.bytes.len(),
+        verdict: r.verdict,
+        frame_shown: r.frame_shown,
+        scan_plots: r.scan_plots,
+        notes: r.notes,
+    })
+}
+
+/// A report rendered in memory (`report` writes it; the operator station serves it).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rendered {
+    /// The inspection's UUID.
+    pub uuid: String,
+    /// The file's bytes.
+    pub bytes: Vec<u8>,
+    /// Its verdict.
+    pub verdict: crate::store::Verdict,
+    /// True if a frame with its profiles is shown.
+    pub frame_shown: bool,
+    /// True if the scan plots are drawn.
+    pub scan_plots: bool,
+    /// What could not be shown, and why.
+    pub notes: Vec<String>,
+}
+
+/// Renders the report of inspection `id` (a UUID or a unique prefix) of the store `db`; the
+/// database is never created.
+pub fn render(db: &Path, id: &str, format: ReportFormat) -> Result<Rendered, ReportAppError> {
+    if !db.exists() {
+        return Err(ReportAppError::NoDatabase(db.to_path_buf()));
     }
-    let store = Store::open(&opts.db, DEFAULT_BUSY)?;
-    let uuid = store.resolve(&opts.id)?;
+    let store = Store::open(db, DEFAULT_BUSY)?;
+    let uuid = store.resolve(id)?;
     let stored = store
         .inspection(&uuid)?
-        .ok_or_else(|| StoreError::NotFound(format!("no inspection {}", opts.id)))?;
+        .ok_or_else(|| StoreError::NotFound(format!("no inspection {id}")))?;
     let rec = &stored.record;
     let calibration = store.calibration(&rec.calibration_id)?;
     let verification = match rec.verification_id {
-        Some(id) => store
+        Some(vid) => store
             .latest_verification(&rec.rig, &rec.started_at)?
-            .filter(|v| v.id == id),
+            .filter(|v| v.id == vid),
         None => None,
     };
     let data = report_data(&stored, calibration.as_ref(), verification.as_ref());
@@ -147,22 +185,15 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutcome, ReportAppError> {
         ReportFormat::Html => crate::report::html::render(&data)?.into_bytes(),
         ReportFormat::Pdf => crate::report::pdf::render(&data)?,
     };
-    crate::base::fs::write_atomic(&opts.out, &bytes).map_err(|source| ReportAppError::Io {
-        path: opts.out.clone(),
-        source,
-    })?;
     let notes = data
         .scan_note
         .iter()
         .chain(data.frame_note.iter())
         .cloned()
         .collect();
-    Ok(ReportOutcome {
-        format_version: crate::app::output::format_version(),
-        inspection: uuid,
-        out: opts.out.display().to_string(),
-        format,
-        bytes: bytes.len(),
+    Ok(Rendered {
+        uuid,
+        bytes,
         verdict: rec.verdict,
         frame_shown: data.frame.is_some(),
         scan_plots: data.scan.is_some(),

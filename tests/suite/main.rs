@@ -7,17 +7,17 @@
 //! in-process Fake interface (tests/camera_genicam.rs, tests/laser_state.rs,
 //! tests/calib_capture.rs), and the watchdog, kill, signal and drop-accounting tests whose
 //! deadlines assume an otherwise idle process (tests/laser_link.rs, tests/laser_kill.rs,
-//! tests/shutdown_signals.rs, tests/acquire_accounting.rs).
+//! tests/shutdown_signals.rs, tests/acquire_accounting.rs), and the operator station in a real
+//! browser (tests/station_browser.rs: its drop count before and after a browser leaves assumes
+//! nothing else loads the machine).
 
 mod accuracy_e2e;
 #[path = "../acquire_support/mod.rs"]
-#[allow(dead_code)]
 mod acquire_support;
 mod app_rig;
 mod app_workflows;
 mod calib_cli;
 #[path = "../calib_common/mod.rs"]
-#[allow(dead_code)]
 mod calib_common;
 mod calib_faces;
 mod calib_opencv_samples;
@@ -31,12 +31,10 @@ mod capture_record;
 mod extract_accuracy;
 mod extract_photo;
 #[path = "../extract_support/mod.rs"]
-#[allow(dead_code)]
 mod extract_support;
 mod extract_twin;
 mod fuzz_inputs;
 #[path = "../fuzz_support/mod.rs"]
-#[allow(dead_code)]
 mod fuzz_support;
 mod input_checks;
 mod laser_firmware;
@@ -45,7 +43,6 @@ mod laser_pty;
 mod layering;
 mod measure_cli;
 #[path = "../measure_common/mod.rs"]
-#[allow(dead_code)]
 mod measure_common;
 mod measure_synthetic;
 mod measure_twin_buttress;
@@ -67,11 +64,14 @@ mod stage_grbl;
 mod stage_protocol;
 mod stage_sim;
 mod stage_tgc;
+mod station_api;
+mod station_bench;
+#[path = "../station_support/mod.rs"]
+mod station_support;
 mod store_cli;
 mod store_records;
 mod store_spc;
 #[path = "../store_support/mod.rs"]
-#[allow(dead_code)]
 mod store_support;
 mod store_sync;
 mod udev_rules;
