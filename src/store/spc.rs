@@ -268,7 +268,9 @@ pub fn chart_svg(
             .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), (lo - pad)..(hi + pad))
             .map_err(|e| e.to_string())?;
         c.configure_mesh()
-            .x_desc("inspection")
+            .x_desc("inspection (oldest first)")
+            .x_label_formatter(&inspection_label)
+            .light_line_style(RGBColor(238, 238, 238))
             .y_desc(unit)
             .draw()
             .map_err(|e| e.to_string())?;
@@ -342,7 +344,9 @@ pub fn chart_svg(
             .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0.0..mr_hi)
             .map_err(|e| e.to_string())?;
         m.configure_mesh()
-            .x_desc("inspection")
+            .x_desc("inspection (oldest first)")
+            .x_label_formatter(&inspection_label)
+            .light_line_style(RGBColor(238, 238, 238))
             .draw()
             .map_err(|e| e.to_string())?;
         m.draw_series(LineSeries::new(
@@ -399,5 +403,14 @@ pub fn csv_field(s: &str) -> String {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
         s.to_string()
+    }
+}
+
+/// An x-axis label: the inspection's number, counted from 1, at whole positions only.
+fn inspection_label(x: &f64) -> String {
+    if (x - x.round()).abs() < 1e-9 && *x >= 0.0 {
+        format!("{}", x.round() as i64 + 1)
+    } else {
+        String::new()
     }
 }
