@@ -1553,19 +1553,20 @@ fn run_job(sh: &Arc<Shared>, job: StartInspection) {
         job.override_reason.clone(),
     );
     // Refused here, nothing is scanned.
-    let admitted = match crate::app::station_record::admit(&iopts, &sh.rig.name, &sh.calib_path) {
-        Ok(a) => a,
-        Err(e) => {
-            let msg = format!("refused before the scan: {e}");
-            sh.update(|s| {
-                if let Some(j) = &mut s.job {
-                    j.phase = "failed".into();
-                    j.error = Some(msg);
-                }
-            });
-            return;
-        }
-    };
+    let admitted =
+        match crate::app::inspect::admit_before_capture(&iopts, &sh.rig.name, &sh.calib_path) {
+            Ok(a) => a,
+            Err(e) => {
+                let msg = format!("refused before the scan: {e}");
+                sh.update(|s| {
+                    if let Some(j) = &mut s.job {
+                        j.phase = "failed".into();
+                        j.error = Some(msg);
+                    }
+                });
+                return;
+            }
+        };
     let plan = &sh.opts.scan;
     let mut so = ScanOptions::new(
         sh.opts.stage.clone(),

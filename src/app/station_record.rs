@@ -44,11 +44,6 @@ pub fn options(
     }
 }
 
-/// The admission check before the scan (refused: nothing is scanned).
-pub fn admit(opts: &InspectOptions, rig: &str, calib: &Path) -> Result<Admitted, InspectError> {
-    inspect::admit_before_capture(opts, rig, calib)
-}
-
 /// Records a finished scan.
 pub fn record(
     opts: &InspectOptions,
