@@ -129,12 +129,11 @@ fn frame_path_allocates_nothing_per_frame_in_steady_state() {
     );
     println!("do-nothing: {total} allocations over {frames} processed frames\n{r}");
     assert_eq!(frames, 1000, "the window closed: {r}");
-    // The first time a thread blocks on a crossbeam channel, crossbeam makes that thread's
-    // blocking context (once per thread) and grows the channel's waker list (once: it never
-    // shrinks); on a loaded machine that first block can fall inside the window. That is at
-    // most 2 allocations in all, never one per frame.
-    assert!(
-        total <= 2,
+    // The first park of a thread on a crossbeam channel allocates (its blocking context, the
+    // channel's waiter list): the frame path makes the processing thread park once before the
+    // first frame, so not even that falls inside the window, on a loaded machine either.
+    assert_eq!(
+        total, 0,
         "allocations on the frame path in steady state ({total} over {frames} frames): {r}"
     );
     assert_eq!(r.acquired, r.processed + r.dropped(), "{r}");

@@ -254,6 +254,13 @@ impl SpinThenPark {
 /// The longest single wait for a frame, so that a stop request is seen within it.
 pub const STOP_SLICE: Duration = Duration::from_millis(100);
 
+/// How long the acquisition thread waits for the processing thread to be ready at start.
+const READY_WAIT: Duration = Duration::from_secs(10);
+
+/// The processing thread's one park on the empty job channel at start (long enough that
+/// crossbeam's spin-then-yield phase ends and the receiver really registers and parks).
+const WARM_PARK: Duration = Duration::from_millis(5);
+
 /// A running frame path.
 pub struct FramePath<O> {
     stop: Arc<AtomicBool>,
@@ -293,6 +300,9 @@ impl<O: Send + 'static> FramePath<O> {
         let (job_tx, job_rx) = crossbeam_channel::bounded::<Job>(config.channel_capacity.max(1));
         let (res_tx, res_rx) = crossbeam_channel::bounded(config.results_capacity.max(1));
         let (ev_tx, ev_rx) = crossbeam_channel::bounded(256);
+        // The processing thread says it is ready (its worker made, its blocking machinery
+        // warmed) before the acquisition thread hands it the first frame.
+        let (ready_tx, ready_rx) = crossbeam_channel::bounded::<()>(1);
 
         // Acquisition thread: never blocks on the consumer.
         let acq = {
@@ -310,6 +320,11 @@ impl<O: Send + 'static> FramePath<O> {
                             *s = Some(status);
                         }
                     }
+                    // Until the processing thread is ready (or gone: then the channel is
+                    // disconnected and the loop below ends at the first send); the camera's own
+                    // queue holds the frames meanwhile. Bounded, so a processor whose start
+                    // hangs cannot hold the acquisition for ever.
+                    let _ = ready_rx.recv_timeout(READY_WAIT);
                     let mut last_seq: Option<u64> = None;
                     let mut acquired = 0u64;
                     let mut trigger_at: Option<Instant> = None;
@@ -561,8 +576,28 @@ impl<O: Send + 'static> FramePath<O> {
                     if let Ok(mut s) = worker_rt.lock() {
                         *s = worker_status;
                     }
+                    // One park on the (still empty) job channel now, not at the first empty
+                    // moment mid-run: crossbeam makes this thread's blocking context and grows
+                    // the channel's waiter list the first time a receiver parks (once each,
+                    // never again), so no allocation of that first park falls among the
+                    // frames. Nothing is sent before `ready_tx` is, so nothing is lost here.
+                    // (A job can only be there if the acquisition stopped waiting for us.)
+                    let mut first = match job_rx.recv_timeout(WARM_PARK) {
+                        Ok(job) => Some(job),
+                        Err(crossbeam_channel::RecvTimeoutError::Timeout) => None,
+                        Err(crossbeam_channel::RecvTimeoutError::Disconnected) => return,
+                    };
+                    let _ = ready_tx.send(());
+                    drop(ready_tx);
                     let mut waiter = SpinThenPark::new(cfg.spin_before_park);
-                    while let Some((job, parked)) = waiter.recv(&job_rx) {
+                    loop {
+                        let (job, parked) = match first.take() {
+                            Some(job) => (job, true),
+                            None => match waiter.recv(&job_rx) {
+                                Some(next) => next,
+                                None => break,
+                            },
+                        };
                         if abort.load(Ordering::Relaxed) {
                             // A shutdown: what is queued is returned to the pool unprocessed.
                             stats.discarded_at_stop.fetch_add(1, Ordering::Relaxed);
