@@ -540,6 +540,19 @@ pub fn record_of_scan(
     Ok(rec)
 }
 
+/// Records a finished live scan (the CLI's `scan --db` and the station's guided scan): its
+/// record made by [`record_of_scan`], written or queued by [`write`].
+pub fn record_scan(
+    opts: &InspectOptions,
+    admitted: &Admitted,
+    thread: &str,
+    scan: &crate::app::scan_live::ScanSummary,
+) -> Result<(InspectionRecord, WriteOutcome), InspectError> {
+    let rec = record_of_scan(opts, admitted, thread, scan)?;
+    let out = write(&opts.db, opts.busy, &rec, &opts.policy)?;
+    Ok((rec, out))
+}
+
 /// Writes a record, queueing it when the store is busy or unavailable; says so on stderr.
 pub fn write(
     db: &Path,

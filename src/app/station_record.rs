@@ -1,7 +1,8 @@
 //! Recording an operator station's inspection (a live scan) into the results store: the
 //! admission check before the stage moves (`app::inspect::admit_before_capture`), the scan's
 //! connection mapped to the store's record as `scan --db` maps it
-//! (`app::inspect::record_of_scan`), written, or queued when the store is busy (nothing lost).
+//! and recorded by `app::inspect::record_scan`, written or queued when the store is busy
+//! (nothing lost).
 
 use crate::app::inspect::{
     self, AdmissionPolicy, Admitted, InspectError, InspectOptions, InspectionRecord, JointRecord,
@@ -51,8 +52,7 @@ pub fn record(
     thread: &str,
     summary: &ScanSummary,
 ) -> Result<Recorded, InspectError> {
-    let record = inspect::record_of_scan(opts, admitted, thread, summary)?;
-    let outcome = inspect::write(&opts.db, opts.busy, &record, &opts.policy)?;
+    let (record, outcome) = inspect::record_scan(opts, admitted, thread, summary)?;
     Ok(Recorded {
         stored: outcome.written,
         note: outcome.queued.clone(),

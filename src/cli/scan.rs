@@ -158,8 +158,7 @@ pub fn run(args: ScanArgs) -> anyhow::Result<()> {
     })?;
     // Recorded first, whatever follows: a stopped scan is an incomplete inspection.
     if let (Some(o), Some(a)) = (&record, &admitted) {
-        let rec = inspect::record_of_scan(o, a, &opts.thread, &summary)?;
-        let out = inspect::write(&o.db, o.busy, &rec, &o.policy)?;
+        let (rec, out) = inspect::record_scan(o, a, &opts.thread, &summary)?;
         if out.written {
             eprintln!(
                 "store: inspection {} recorded in {} ({})",
