@@ -553,6 +553,71 @@ pub fn record_scan(
     Ok((rec, out))
 }
 
+/// The store record of a rig loop (`run --db`): the frames measured at the probe's position
+/// (kept with `RunOptions::keep_params`) combined and judged as a replay of them would be; a
+/// replayed capture's directory and manifest are recorded, a live camera's frames are not kept
+/// (the capture directory is empty). A run the laser ended by itself, or with nothing
+/// measured, is incomplete.
+pub fn record_of_run(
+    opts: &InspectOptions,
+    admitted: &Admitted,
+    thread: &str,
+    camera: &str,
+    run: &crate::app::rig::RunSummary,
+) -> Result<InspectionRecord, InspectError> {
+    use crate::app::replay::{summary_of_frames, FrameCounts};
+    let nominal = thread_nominal(thread)?;
+    let m = &run.measured;
+    let mut totals = m.totals_us.clone();
+    let summary = summary_of_frames(
+        &m.params,
+        &m.seqs,
+        &mut totals,
+        &nominal,
+        FrameCounts {
+            frames: m.params.len(),
+            backgrounds: usize::try_from(run.stats.backgrounds).unwrap_or(usize::MAX),
+            suspect: usize::try_from(run.stats.calibration_suspect).unwrap_or(usize::MAX),
+        },
+    );
+    let mut admitted = admitted.clone();
+    let capture = match camera.strip_prefix("replay:") {
+        Some(dir) => {
+            admitted.manifest_sha256 = sha256_file(&Path::new(dir).join("manifest.json"))?;
+            dir.to_string()
+        }
+        None => String::new(),
+    };
+    let report = ReplayReport {
+        format_version: crate::app::output::OUTPUT_FORMAT_VERSION,
+        capture,
+        thread: thread.to_string(),
+        frames: Vec::new(),
+        summary,
+    };
+    let mut rec = record_of(opts, &admitted, &report)?;
+    if (run.laser_off.is_some() && rec.verdict == Verdict::Pass)
+        || report.summary.combined.is_none()
+    {
+        rec.verdict = Verdict::Incomplete;
+    }
+    Ok(rec)
+}
+
+/// Records a finished rig loop: its record made by [`record_of_run`], written or queued by
+/// [`write`].
+pub fn record_run(
+    opts: &InspectOptions,
+    admitted: &Admitted,
+    thread: &str,
+    camera: &str,
+    run: &crate::app::rig::RunSummary,
+) -> Result<(InspectionRecord, WriteOutcome), InspectError> {
+    let rec = record_of_run(opts, admitted, thread, camera, run)?;
+    let out = write(&opts.db, opts.busy, &rec, &opts.policy)?;
+    Ok((rec, out))
+}
+
 /// Writes a record, queueing it when the store is busy or unavailable; says so on stderr.
 pub fn write(
     db: &Path,

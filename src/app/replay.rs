@@ -8,6 +8,7 @@ use crate::app::scan::{compare, ConnectionReport, ScanCollector};
 use crate::base::{Calibration, LaserState};
 use crate::capture::Capture;
 use crate::thread::params::{combine_frames, lead_error_per_inch};
+use crate::thread::params::{ThreadNominal, ThreadParams};
 use crate::vision::pipeline::{FrameView, Pipeline, PipelineOptions};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -342,7 +343,6 @@ pub fn replay(
         .iter()
         .filter(|f| matches!(f, ReplayFrame::Measured(r) if r.calibration_suspect.is_some()))
         .count();
-    let combined = combine_frames(&results, &nominal);
     let connection = match &collector {
         Some(c) => {
             let result = c.finish(&nominal)?;
@@ -357,67 +357,28 @@ pub fn replay(
         }
         None => None,
     };
-    let mut summary = match &combined {
-        Some(s) => {
-            let value = Elements {
-                pitch_mm: s.pitch.value,
-                thread_height_mm: s.thread_height.value,
-                taper_mm_per_m: s.taper.value,
-            };
-            ReplaySummary {
-                frames: s.frames,
-                frames_measured: s.measured,
-                background_frames: backgrounds,
-                verdict: s.verdict.as_str().to_string(),
-                combined: Some(CombinedReport {
-                    frames_used: s.used,
-                    pitch_mm: s.pitch.value,
-                    lead_error_per_inch_mm: lead_error_per_inch(
-                        s.pitch.value,
-                        nominal.form.pitch_mm,
-                    ),
-                    teeth: s.teeth,
-                    thread_height_mm: s.thread_height.value,
-                    taper_mm_per_m: s.taper.value,
-                    margins: Margins::from(&s.verdict),
-                    spread: Elements {
-                        pitch_mm: s.pitch.spread,
-                        thread_height_mm: s.thread_height.spread,
-                        taper_mm_per_m: s.taper.spread,
-                    },
-                    uncertainty: Elements {
-                        pitch_mm: s.pitch.u,
-                        thread_height_mm: s.thread_height.u,
-                        taper_mm_per_m: s.taper.u,
-                    },
-                    rejected: s
-                        .rejected
-                        .iter()
-                        .map(|r| RejectedReport {
-                            frame: seqs.get(r.index).copied().unwrap_or(r.index as u64),
-                            reason: r.reason.clone(),
-                        })
-                        .collect(),
-                    median_total_us: crate::base::stats::median(&mut totals),
-                }),
-                error: truth.map(|tr| value.minus(&tr)),
-                truth,
-                connection: None,
-                calibration_suspect_frames: suspect,
-            }
-        }
-        None => ReplaySummary {
+    let mut summary = summary_of_frames(
+        &results,
+        &seqs,
+        &mut totals,
+        &nominal,
+        FrameCounts {
             frames: n,
-            frames_measured: 0,
-            background_frames: backgrounds,
-            verdict: "no measurement".into(),
-            combined: None,
-            error: None,
-            truth: None,
-            connection: None,
-            calibration_suspect_frames: suspect,
+            backgrounds,
+            suspect,
         },
-    };
+    );
+    if let (Some(tr), Some(c)) = (truth, &summary.combined) {
+        summary.error = Some(
+            Elements {
+                pitch_mm: c.pitch_mm,
+                thread_height_mm: c.thread_height_mm,
+                taper_mm_per_m: c.taper_mm_per_m,
+            }
+            .minus(&tr),
+        );
+        summary.truth = Some(tr);
+    }
     if let Some(c) = connection {
         summary.verdict = c.result.verdict.word(c.result.incomplete).into();
         summary.connection = Some(c);
@@ -429,4 +390,80 @@ pub fn replay(
         frames,
         summary,
     })
+}
+
+/// Frame counts of a capture or run that the combined summary reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameCounts {
+    /// Laser-on frames (all frames when none was measured).
+    pub frames: usize,
+    /// Laser-off frames used as background.
+    pub backgrounds: usize,
+    /// Measured frames whose calibration self-check found the calibration suspect.
+    pub suspect: usize,
+}
+
+/// The summary of the frames measured at one probe position (a replayed capture or a rig
+/// loop): the frames combined (outliers rejected, with their reasons) and judged. `results`
+/// holds one entry per laser-on frame (`None`: no measurement), `seqs` their sequence numbers,
+/// `totals_us` the measured frames' pipeline times.
+pub fn summary_of_frames(
+    results: &[Option<ThreadParams>],
+    seqs: &[u64],
+    totals_us: &mut [f64],
+    nominal: &ThreadNominal,
+    counts: FrameCounts,
+) -> ReplaySummary {
+    let combined = combine_frames(results, nominal);
+    match &combined {
+        Some(s) => ReplaySummary {
+            frames: s.frames,
+            frames_measured: s.measured,
+            background_frames: counts.backgrounds,
+            verdict: s.verdict.as_str().to_string(),
+            combined: Some(CombinedReport {
+                frames_used: s.used,
+                pitch_mm: s.pitch.value,
+                lead_error_per_inch_mm: lead_error_per_inch(s.pitch.value, nominal.form.pitch_mm),
+                teeth: s.teeth,
+                thread_height_mm: s.thread_height.value,
+                taper_mm_per_m: s.taper.value,
+                margins: Margins::from(&s.verdict),
+                spread: Elements {
+                    pitch_mm: s.pitch.spread,
+                    thread_height_mm: s.thread_height.spread,
+                    taper_mm_per_m: s.taper.spread,
+                },
+                uncertainty: Elements {
+                    pitch_mm: s.pitch.u,
+                    thread_height_mm: s.thread_height.u,
+                    taper_mm_per_m: s.taper.u,
+                },
+                rejected: s
+                    .rejected
+                    .iter()
+                    .map(|r| RejectedReport {
+                        frame: seqs.get(r.index).copied().unwrap_or(r.index as u64),
+                        reason: r.reason.clone(),
+                    })
+                    .collect(),
+                median_total_us: crate::base::stats::median(totals_us),
+            }),
+            error: None,
+            truth: None,
+            connection: None,
+            calibration_suspect_frames: counts.suspect,
+        },
+        None => ReplaySummary {
+            frames: counts.frames,
+            frames_measured: 0,
+            background_frames: counts.backgrounds,
+            verdict: "no measurement".into(),
+            combined: None,
+            error: None,
+            truth: None,
+            connection: None,
+            calibration_suspect_frames: counts.suspect,
+        },
+    }
 }

@@ -169,6 +169,9 @@ pub struct RunOptions {
     /// Keep every frame's result in the summary (off for long runs: the results stream
     /// through the callback either way).
     pub keep_frames: bool,
+    /// Keep every measured frame's thread parameters in the summary
+    /// ([`RunSummary::measured`]), for an inspection of the run's position.
+    pub keep_params: bool,
     /// Send a [`RunEvent::Stats`] this often (`None`: never).
     pub stats_every: Option<Duration>,
     /// Real-time scheduling: the processing thread and the pipeline's worker pinned to their
@@ -348,6 +351,21 @@ pub struct RunStats {
     pub thread_height_mm: Option<Spread>,
     /// Taper over the measured frames, mm/m.
     pub taper_mm_per_m: Option<Spread>,
+    /// Measured frames whose calibration self-check found the calibration suspect.
+    #[serde(default)]
+    pub calibration_suspect: u64,
+}
+
+/// The measured frames of a run as an inspection combines them (with
+/// [`RunOptions::keep_params`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MeasuredFrames {
+    /// One entry per laser-on frame processed (`None`: no measurement).
+    pub params: Vec<Option<crate::thread::params::ThreadParams>>,
+    /// Their sequence numbers.
+    pub seqs: Vec<u64>,
+    /// Pipeline time of each measured frame, µs.
+    pub totals_us: Vec<f64>,
 }
 
 /// The result of a rig loop.
@@ -371,6 +389,10 @@ pub struct RunSummary {
     pub stats: RunStats,
     /// Every frame's result (with [`RunOptions::keep_frames`]).
     pub frames: Vec<RunFrame>,
+    /// The measured frames' parameters (with [`RunOptions::keep_params`]); not part of the
+    /// JSON.
+    #[serde(skip)]
+    pub measured: MeasuredFrames,
     /// The frame path's full report (latencies, camera counters); not part of the JSON.
     #[serde(skip)]
     pub report: StatsReport,
@@ -570,6 +592,7 @@ pub fn run_with(
     }
     let mut stats = RunStats::default();
     let mut frames = Vec::new();
+    let mut measured = MeasuredFrames::default();
     let mut take = |r: Processed<Measured>, stats: &mut RunStats, on: &mut dyn FnMut(RunEvent)| {
         stats.results += 1;
         let latency_us = r.latency.as_secs_f64() * 1e6;
@@ -584,6 +607,14 @@ pub fn run_with(
                         Spread::add(&mut stats.taper_mm_per_m, p.taper_mm_per_m);
                     }
                     None => stats.no_measurement += 1,
+                }
+                stats.calibration_suspect += u64::from(res.calibration.suspect);
+                if opts.keep_params {
+                    measured.params.push(res.params.clone());
+                    measured.seqs.push(r.meta.seq);
+                    if res.params.is_some() {
+                        measured.totals_us.push(res.timing.total);
+                    }
                 }
                 RunFrameResult::Measured(FrameReport::new(r.meta.seq, &res, 0.0))
             }
@@ -730,6 +761,7 @@ pub fn run_with(
         laser_off,
         stats,
         frames,
+        measured,
         report,
     })
 }

@@ -3,6 +3,7 @@
 use super::args;
 use super::progress::Progress;
 use crate::app::config::Config;
+use crate::app::inspect;
 use crate::app::laser::{TriggerFailures, MAX_TRIGGER_FAILURES_IN_A_ROW};
 use crate::app::record::{self, RecordEvent, RecordOptions, RecordSummary};
 use crate::app::rig::{self, RunEvent, RunOptions, Strobe, TriggerSource};
@@ -131,6 +132,10 @@ pub struct RunArgs {
     /// cores at SCHED_FIFO (where the OS permits; said on stderr if it refuses).
     #[arg(long)]
     pub realtime: bool,
+    /// Record the run as an inspection of the probe's position (docs/store.md): the measured
+    /// frames combined and judged, with the joint, end and operator.
+    #[command(flatten)]
+    pub record: super::inspections::RecordArgs,
 }
 
 /// Pacing of a replayed capture in `run`.
@@ -302,6 +307,7 @@ fn run_options(args: &RunArgs) -> anyhow::Result<RunOptions> {
         replay_loop: args.replay_loop,
         realtime: args.realtime,
         keep_frames: false,
+        keep_params: false,
         stats_every: Some(Duration::from_secs(1)),
     })
 }
@@ -309,8 +315,16 @@ fn run_options(args: &RunArgs) -> anyhow::Result<RunOptions> {
 /// Runs `run`: laser on (or strobed), camera, every frame measured in the real-time thread.
 pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     check_emulator_json(args.emulator_json.as_deref(), args.force)?;
-    let pipeline = args.setup.pipeline()?;
-    let opts = run_options(&args)?;
+    let setup = args.setup.to_setup()?;
+    let pipeline = setup.pipeline()?;
+    let mut opts = run_options(&args)?;
+    // Refused (expired calibration, overdue verification) before the laser goes on.
+    let record = args.record.options()?;
+    let admitted = match &record {
+        Some(o) => Some(inspect::admit_scan(o, &setup.rig, &setup.calib)?),
+        None => None,
+    };
+    opts.keep_params = record.is_some();
     let stop = stop_flag();
     let bar = live_bar(args.json, args.frames);
     let mut write_err: Option<std::io::Error> = None;
@@ -355,6 +369,18 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     });
     bar.finish_and_clear();
     let summary = summary?;
+    // Recorded first, whatever follows: a run the laser ended is an incomplete inspection.
+    if let (Some(o), Some(a)) = (&record, &admitted) {
+        let (rec, out) = inspect::record_run(o, a, &setup.thread, &opts.camera, &summary)?;
+        if out.written {
+            eprintln!(
+                "store: inspection {} recorded in {} ({})",
+                out.uuid,
+                o.db.display(),
+                rec.verdict.as_str()
+            );
+        }
+    }
     if let Some(e) = write_err {
         return Err(anyhow::Error::new(e).context("writing the results"));
     }

@@ -329,3 +329,163 @@ fn a_scan_capture_records_the_connection_elements() {
     assert_eq!(cum["value"], conn["cumulative_lead_error_mm"]);
     assert_eq!(cum["pass"], conn["verdict"]["lead_cumulative"]["pass"]);
 }
+
+/// `run --db` records the rig loop's position: refused before the laser goes on without a
+/// registered calibration; once registered, the frames it measured combined into the same
+/// elements and verdict as a replay of the same frames records.
+#[test]
+fn run_records_the_combined_frames_of_its_position() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cap = dir.path().join("cap");
+    let db = dir.path().join("tg.db");
+    ok(&tg(&[
+        "simulate",
+        "--rig",
+        RIG,
+        "--thread",
+        "api-10rd",
+        "--frames",
+        "3",
+        "--seed",
+        "11",
+        "--out",
+        s(&cap),
+    ]));
+    let calib = cap.join("calib.json");
+    let camera = format!("replay:{}", s(&cap));
+    let emulator_log = dir.path().join("laser.jsonl");
+    let run = |extra: &[&str]| {
+        let mut a = vec![
+            "run",
+            "--camera",
+            &camera,
+            "--laser",
+            "emulator",
+            "--rig",
+            RIG,
+            "--calib",
+            s(&calib),
+            "--thread",
+            "api-10rd",
+            "--frames",
+            "3",
+            "--fps",
+            "4",
+            "--db",
+            s(&db),
+            "--joint",
+            "J-77",
+            "--end",
+            "box",
+            "--operator",
+            "Ana",
+        ];
+        a.extend_from_slice(extra);
+        tg(&a)
+    };
+    // Nothing registered: refused with the reason, the laser never switched on.
+    let o = run(&["--emulator-json", s(&emulator_log)]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("inspection refused"), "{err}");
+    assert!(
+        !emulator_log.exists()
+            || !std::fs::read_to_string(&emulator_log)
+                .expect("emulator log")
+                .contains("\"on\""),
+        "the laser was switched on for a refused run"
+    );
+
+    let rig_name = toml::from_str::<toml::Value>(&std::fs::read_to_string(RIG).expect("rig"))
+        .expect("toml")["name"]
+        .as_str()
+        .expect("name")
+        .to_string();
+    ok(&tg(&[
+        "calibrations",
+        "add",
+        s(&calib),
+        "--db",
+        s(&db),
+        "--rig",
+        &rig_name,
+        "--valid-days",
+        "30",
+        "--approved-by",
+        "Eng Kim",
+    ]));
+    ok(&tg(&[
+        "verifications",
+        "add",
+        "--db",
+        s(&db),
+        "--rig",
+        &rig_name,
+        "--standard",
+        "RING-88",
+        "--certificate",
+        "CERT-2026-1",
+        "--result",
+        "pass",
+    ]));
+    let o = run(&["--json"]);
+    let out = ok(&o);
+    let measured = out.lines().filter(|l| l.contains("\"pitch_mm\"")).count();
+    assert_eq!(measured, 3, "every frame measured at 4 fps: {out}");
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("recorded in"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+
+    let list = ok(&tg(&["inspections", "list", "--db", s(&db), "--json"]));
+    let rows: Vec<Value> = list
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    assert_eq!(rows.len(), 1, "{list}");
+    let r = &rows[0];
+    assert_eq!(r["joint"]["pipe_number"], "J-77");
+    let manifest_sha =
+        threadgauge::app::inspect::sha256_file(&cap.join("manifest.json")).expect("sha");
+    assert_eq!(r["manifest_sha256"], manifest_sha.as_str());
+    let canonical = std::fs::canonicalize(&cap).expect("canonical");
+    assert_eq!(r["capture_dir"], s(&canonical));
+
+    // The same three frames replayed: the same combined values and verdict.
+    let replay = ok(&tg(&["replay", s(&cap), "--json"]));
+    let last: Value =
+        serde_json::from_str(replay.lines().last().expect("summary line")).expect("json");
+    let summary = &last["summary"];
+    assert_eq!(r["verdict"], summary["verdict"]);
+    let elements = r["elements"].as_array().expect("elements");
+    let value = |name: &str| {
+        elements
+            .iter()
+            .find(|e| e["element"] == name)
+            .and_then(|e| e["value"].as_f64())
+            .unwrap_or_else(|| panic!("element {name} in {elements:?}"))
+    };
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+    assert!(
+        close(
+            value("taper"),
+            summary["taper_mm_per_m"].as_f64().expect("taper")
+        ),
+        "{elements:?} vs {summary}"
+    );
+    assert!(
+        close(
+            value("thread_height"),
+            summary["thread_height_mm"].as_f64().expect("height")
+        ),
+        "{elements:?} vs {summary}"
+    );
+    assert!(
+        close(
+            value("lead_1in"),
+            summary["lead_error_per_inch_mm"].as_f64().expect("lead")
+        ),
+        "{elements:?} vs {summary}"
+    );
+}
