@@ -238,6 +238,48 @@ pub fn western_electric(values: &[f64], mean: f64, sigma: f64) -> Vec<RuleFlag> 
     out
 }
 
+/// A chart's legend, one line sample (solid or dashed) and label per entry; with `markers`
+/// also the point markers and the rule flags explained.
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    entries: &[(String, RGBColor, bool)],
+    markers: bool,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let font = ("sans-serif", 14).into_font();
+    let (x0, mut y) = (6i32, 60i32);
+    for (label, color, dashed) in entries {
+        let style = color.stroke_width(2);
+        if *dashed {
+            area.draw(&plotters::element::DashedPathElement::new(
+                vec![(x0, y), (x0 + 28, y)],
+                7,
+                4,
+                style,
+            ))?;
+        } else {
+            area.draw(&PathElement::new(vec![(x0, y), (x0 + 28, y)], style))?;
+        }
+        area.draw(&Text::new(label.clone(), (x0 + 36, y - 7), font.clone()))?;
+        y += 24;
+    }
+    if !markers {
+        return Ok(());
+    }
+    y += 8;
+    area.draw(&Circle::new((x0 + 14, y), 4, BLACK.filled()))?;
+    area.draw(&Text::new("inspection", (x0 + 36, y - 7), font.clone()))?;
+    y += 24;
+    area.draw(&Circle::new((x0 + 14, y), 4, RED.filled()))?;
+    area.draw(&Text::new("flagged (WEn:", (x0 + 36, y - 7), font.clone()))?;
+    y += 18;
+    area.draw(&Text::new(
+        "Western Electric rule n)",
+        (x0 + 36, y - 7),
+        font.clone(),
+    ))?;
+    Ok(())
+}
+
 /// Draws the I-MR chart as SVG text.
 pub fn chart_svg(
     element: &str,
@@ -249,7 +291,11 @@ pub fn chart_svg(
     {
         let root = SVGBackend::with_string(&mut svg, (1000, 700)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
-        let (top, bottom) = root.split_vertically(420);
+        let (top_all, bottom_all) = root.split_vertically(420);
+        // The legends in panels of their own, right of the charts (whose x axes line up): a
+        // legend never covers a point.
+        let (top, legend) = top_all.split_horizontally(800);
+        let (bottom, mr_legend) = bottom_all.split_horizontally(800);
         let values: Vec<f64> = points.iter().map(|p| p.value).collect();
         let n = values.len();
         let mut lo = values.iter().cloned().fold(s.lcl_x, f64::min);
@@ -275,28 +321,38 @@ pub fn chart_svg(
             .draw()
             .map_err(|e| e.to_string())?;
         let x_end = n as f64 - 0.5;
-        let hline = |c: &mut ChartContext<_, _>,
-                     y: f64,
-                     color: RGBColor,
-                     label: String|
+        // Control lines solid, specification limits dashed: told apart by more than colour.
+        let mut entries: Vec<(String, RGBColor, bool)> = Vec::new();
+        let mut hline = |c: &mut ChartContext<_, _>,
+                         y: f64,
+                         color: RGBColor,
+                         dashed: bool,
+                         label: String|
          -> Result<(), String> {
-            c.draw_series(LineSeries::new(
-                vec![(-0.5, y), (x_end, y)],
-                color.stroke_width(2),
-            ))
-            .map_err(|e| e.to_string())?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            let style = color.stroke_width(2);
+            if dashed {
+                c.draw_series(DashedLineSeries::new(
+                    vec![(-0.5, y), (x_end, y)],
+                    10,
+                    6,
+                    style,
+                ))
+                .map_err(|e| e.to_string())?;
+            } else {
+                c.draw_series(LineSeries::new(vec![(-0.5, y), (x_end, y)], style))
+                    .map_err(|e| e.to_string())?;
+            }
+            entries.push((label, color, dashed));
             Ok(())
         };
-        hline(&mut c, s.mean, BLACK, format!("CL {:.5}", s.mean))?;
-        hline(&mut c, s.ucl_x, RED, format!("UCL {:.5}", s.ucl_x))?;
-        hline(&mut c, s.lcl_x, RED, format!("LCL {:.5}", s.lcl_x))?;
+        hline(&mut c, s.mean, BLACK, false, format!("CL {:.5}", s.mean))?;
+        hline(&mut c, s.ucl_x, RED, false, format!("UCL {:.5}", s.ucl_x))?;
+        hline(&mut c, s.lcl_x, RED, false, format!("LCL {:.5}", s.lcl_x))?;
         if let Some(u) = s.usl {
-            hline(&mut c, u, BLUE, format!("USL {u:.5}"))?;
+            hline(&mut c, u, BLUE, true, format!("USL {u:.5}"))?;
         }
         if let Some(l) = s.lsl {
-            hline(&mut c, l, BLUE, format!("LSL {l:.5}"))?;
+            hline(&mut c, l, BLUE, true, format!("LSL {l:.5}"))?;
         }
         c.draw_series(LineSeries::new(
             values.iter().enumerate().map(|(i, v)| (i as f64, *v)),
@@ -323,11 +379,7 @@ pub fn chart_svg(
                 .map_err(|e| e.to_string())?;
             }
         }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| e.to_string())?;
+        draw_legend(&legend, &entries, true).map_err(|e| e.to_string())?;
 
         let mr_hi = s.moving_ranges.iter().cloned().fold(s.ucl_mr, f64::max) * 1.1 + 1e-12;
         let mut m = ChartBuilder::on(&bottom)
@@ -367,6 +419,11 @@ pub fn chart_svg(
             BLACK,
         ))
         .map_err(|e| e.to_string())?;
+        let mr_entries = [
+            (format!("MR-bar {:.5}", s.mr_bar), BLACK, false),
+            (format!("UCL_MR {:.5}", s.ucl_mr), RED, false),
+        ];
+        draw_legend(&mr_legend, &mr_entries, false).map_err(|e| e.to_string())?;
         root.present().map_err(|e| e.to_string())?;
     }
     Ok(svg)
