@@ -74,6 +74,9 @@ pub struct LiveScanOptions {
     pub positions_mm: Vec<f64>,
     /// Frames taken at each position.
     pub frames_per_position: u32,
+    /// Acquisitions a position may have: a position whose frames were rejected (no measurement)
+    /// takes as many frames again, up to this many tries in all (1: no retake).
+    pub max_tries: u32,
     /// Output capture directory (must not hold a capture).
     pub out: PathBuf,
     /// Pipe z of the probe frame's origin at stage travel 0, where known, mm.
@@ -98,16 +101,26 @@ pub struct PositionLine {
     pub commanded_mm: f64,
     /// Travel the stage reported after the move, mm.
     pub reported_mm: Option<f64>,
-    /// Frames recorded here.
+    /// Frames recorded here (every try's).
     pub frames: u32,
-    /// Frames measured (at least one section).
+    /// Frames measured (at least one section); the others are rejected.
     pub measured: u32,
+    /// Acquisitions made here (1: no retake).
+    #[serde(default = "one")]
+    pub tries: u32,
+    /// Frames taken again because frames of an earlier try were rejected.
+    #[serde(default)]
+    pub retaken: u32,
     /// Teeth found over the frames (all faces).
     pub teeth: usize,
     /// Mean pitch of the measured frames, mm.
     pub pitch_mm: Option<f64>,
     /// Frame errors, in words.
     pub errors: Vec<String>,
+}
+
+fn one() -> u32 {
+    1
 }
 
 /// The result of a live scan (`scan --json`'s last line).
@@ -163,6 +176,56 @@ pub struct ScanDevices<'a> {
 
 /// Frames a position's acquisition handed over.
 type Grabbed = Arc<Mutex<Vec<(FrameImage, FrameMeta)>>>;
+
+/// Takes `n` frames with the laser on (switched on here; the caller switches it off): the
+/// camera is handed to a frame path and back. `Err` says why no frames could be taken.
+fn take_frames(
+    camera: &mut Option<Box<dyn Camera>>,
+    n: u32,
+    laser: &Option<Arc<LaserController>>,
+    laser_line: &LaserLine,
+    stop: &AtomicBool,
+    frame_timeout: Duration,
+) -> Result<Vec<(FrameImage, FrameMeta)>, String> {
+    if let Some(l) = laser {
+        l.on().map_err(|e| format!("switching the laser on: {e}"))?;
+    }
+    laser_line.set(LaserState::On);
+    let grabbed: Grabbed = Arc::new(Mutex::new(Vec::new()));
+    let sink = grabbed.clone();
+    let processor = move |f: &Frame| {
+        if let Ok(mut v) = sink.lock() {
+            v.push((f.to_frame_image(), *f.meta()));
+        }
+    };
+    let cam = camera.take().ok_or("the camera was lost")?;
+    let path = FramePath::start(
+        cam,
+        processor,
+        AcquireConfig {
+            max_frames: Some(u64::from(n)),
+            channel_capacity: 8,
+            frame_timeout,
+            ..AcquireConfig::default()
+        },
+        None,
+    )
+    .map_err(|e| format!("the camera did not start: {e}"))?;
+    while !path.acquisition_finished() && !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (cam, _report) = if stop.load(Ordering::Relaxed) {
+        path.abort()
+    } else {
+        path.stop()
+    };
+    *camera = cam;
+    let frames = match grabbed.lock() {
+        Ok(mut v) => std::mem::take(&mut *v),
+        Err(_) => Vec::new(),
+    };
+    Ok(frames)
+}
 
 /// Runs a live scan with `devices`, measuring with `rig`, `calib` and `nominal`.
 pub fn live_scan(
@@ -255,56 +318,6 @@ pub fn live_scan(
             commanded_mm: target,
             reported_mm: status.position_mm,
         };
-        // Frames at this position, laser on.
-        if let Some(l) = &laser {
-            if let Err(e) = l.on() {
-                stopped = Some(format!("position {k}: switching the laser on: {e}"));
-                break;
-            }
-        }
-        laser_line.set(LaserState::On);
-        let grabbed: Grabbed = Arc::new(Mutex::new(Vec::new()));
-        let sink = grabbed.clone();
-        let processor = move |f: &Frame| {
-            if let Ok(mut v) = sink.lock() {
-                v.push((f.to_frame_image(), *f.meta()));
-            }
-        };
-        let Some(cam) = camera.take() else {
-            stopped = Some(format!("position {k}: the camera was lost"));
-            break;
-        };
-        let path = match FramePath::start(
-            cam,
-            processor,
-            AcquireConfig {
-                max_frames: Some(u64::from(opts.frames_per_position)),
-                channel_capacity: 8,
-                frame_timeout: opts.frame_timeout,
-                ..AcquireConfig::default()
-            },
-            None,
-        ) {
-            Ok(p) => p,
-            Err(e) => {
-                stopped = Some(format!("position {k}: the camera did not start: {e}"));
-                break;
-            }
-        };
-        while !path.acquisition_finished() && !stop.load(Ordering::Relaxed) {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let (cam, _report) = if stop.load(Ordering::Relaxed) {
-            path.abort()
-        } else {
-            path.stop()
-        };
-        camera = cam;
-        laser_off("position done", &mut stopped);
-        let frames: Vec<(FrameImage, FrameMeta)> = match grabbed.lock() {
-            Ok(mut v) => std::mem::take(&mut *v),
-            Err(_) => Vec::new(),
-        };
         let mut line = PositionLine {
             format_version: format_version(),
             position: k as u32,
@@ -312,38 +325,77 @@ pub fn live_scan(
             reported_mm: status.position_mm,
             frames: 0,
             measured: 0,
+            tries: 0,
+            retaken: 0,
             teeth: 0,
             pitch_mm: None,
             errors: Vec::new(),
         };
         let mut pitches = Vec::new();
-        for (img, meta) in frames {
-            let rec = FrameRecord {
-                seq: meta.seq,
-                file: String::new(),
-                timestamp_us: meta
-                    .host_timestamp
-                    .saturating_duration_since(t0)
-                    .as_micros() as u64,
-                device_timestamp_ns: meta.device_timestamp_ns,
-                exposure_us: meta.exposure_us,
-                laser: meta.laser,
-                probe_rotation_deg: meta.probe_rotation_deg,
-                stage: Some(stage_pos),
-            };
-            writer.add_frame(&img, rec)?;
-            frames_recorded += 1;
-            line.frames += 1;
-            match pipe.measure_frame(&img) {
-                Ok(res) => {
-                    if let Some(p) = &res.params {
-                        line.measured += 1;
-                        line.teeth += p.teeth;
-                        pitches.push(p.pitch_mm);
-                    }
-                    collector.add(meta.seq, &stage_pos, meta.probe_rotation_deg, &res, &pipe);
+        // Frames still wanted here: a rejected frame (no measurement) is taken again while the
+        // tries last, the stage staying where it is.
+        let mut wanted = opts.frames_per_position;
+        let mut failed: Option<String> = None;
+        while wanted > 0 && line.tries < opts.max_tries.max(1) {
+            if line.tries > 0 && stop.load(Ordering::Relaxed) {
+                break;
+            }
+            let frames = match take_frames(
+                &mut camera,
+                wanted,
+                &laser,
+                &laser_line,
+                stop,
+                opts.frame_timeout,
+            ) {
+                Ok(f) => f,
+                Err(why) => {
+                    failed = Some(format!("position {k}: {why}"));
+                    break;
                 }
-                Err(e) => line.errors.push(format!("frame {}: {e}", meta.seq)),
+            };
+            laser_off("position done", &mut stopped);
+            if line.tries > 0 {
+                line.retaken += frames.len() as u32;
+            }
+            line.tries += 1;
+            let measured_before = line.measured;
+            for (img, meta) in frames {
+                let rec = FrameRecord {
+                    seq: meta.seq,
+                    file: String::new(),
+                    timestamp_us: meta
+                        .host_timestamp
+                        .saturating_duration_since(t0)
+                        .as_micros() as u64,
+                    device_timestamp_ns: meta.device_timestamp_ns,
+                    exposure_us: meta.exposure_us,
+                    laser: meta.laser,
+                    probe_rotation_deg: meta.probe_rotation_deg,
+                    stage: Some(stage_pos),
+                };
+                writer.add_frame(&img, rec)?;
+                frames_recorded += 1;
+                line.frames += 1;
+                match pipe.measure_frame(&img) {
+                    Ok(res) => {
+                        if let Some(p) = &res.params {
+                            line.measured += 1;
+                            line.teeth += p.teeth;
+                            pitches.push(p.pitch_mm);
+                        }
+                        collector.add(meta.seq, &stage_pos, meta.probe_rotation_deg, &res, &pipe);
+                    }
+                    Err(e) => line.errors.push(format!("frame {}: {e}", meta.seq)),
+                }
+            }
+            wanted = wanted.saturating_sub(line.measured - measured_before);
+        }
+        if line.frames == 0 {
+            if let Some(why) = failed {
+                // Nothing recorded here: the scan ends before this position.
+                stopped = Some(why);
+                break;
             }
         }
         if !pitches.is_empty() {
@@ -351,6 +403,10 @@ pub fn live_scan(
         }
         done += 1;
         on_event(&ScanEvent::Position(line));
+        if let Some(why) = failed {
+            stopped = Some(why);
+            break;
+        }
         if stop.load(Ordering::Relaxed) {
             stopped = Some(format!("stop requested at position {k}"));
             break;
@@ -452,6 +508,42 @@ pub struct ScanOptions {
     pub sim_pixel_scale: f64,
     /// The `sim` camera: pipe z of the prism base at stage travel 0, mm.
     pub sim_home_mm: f64,
+    /// The `sim` camera: laser dropouts (dark exposures) at given stage positions.
+    pub sim_laser_dropouts: Vec<LaserDropout>,
+    /// Acquisitions a position may have, retakes of rejected frames included (1: no retake).
+    pub max_tries: u32,
+}
+
+/// A laser dropout of the twin: the first `frames` exposures after the stage arrives at
+/// travel `at_mm` (within 0.01 mm) are dark, as if the laser had not emitted (a loose
+/// connector, a controller that stutters); later exposures there, and a retake, are lit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LaserDropout {
+    /// Stage travel, mm.
+    pub at_mm: f64,
+    /// Dark exposures after each arrival there.
+    pub frames: u32,
+}
+
+impl LaserDropout {
+    /// How close to `at_mm` the stage must be, mm.
+    pub const WINDOW_MM: f64 = 0.01;
+
+    /// Parses `Z_MM:FRAMES` (e.g. `35.3:2`).
+    pub fn parse(s: &str) -> Result<LaserDropout, AppError> {
+        let bad = || {
+            AppError::Invalid(format!(
+                "laser dropout {s:?}: expected Z_MM:FRAMES (stage travel in mm, dark exposures), e.g. 35.3:2"
+            ))
+        };
+        let (z, n) = s.split_once(':').ok_or_else(bad)?;
+        let at_mm: f64 = z.trim().parse().map_err(|_| bad())?;
+        let frames: u32 = n.trim().parse().map_err(|_| bad())?;
+        if !at_mm.is_finite() || frames == 0 {
+            return Err(bad());
+        }
+        Ok(LaserDropout { at_mm, frames })
+    }
 }
 
 impl ScanOptions {
@@ -476,6 +568,8 @@ impl ScanOptions {
             sim_rotate_deg_per_frame: 5.0,
             sim_pixel_scale: 1.0,
             sim_home_mm: crate::sim::scan::HOME_PRISM_Z_MM,
+            sim_laser_dropouts: Vec::new(),
+            max_tries: 1,
         }
     }
 }
@@ -487,6 +581,7 @@ struct StageFollowingRenderer {
     handle: crate::sim::stage_driver::SimStageHandle,
     home_mm: f64,
     rotate_deg_per_frame: f64,
+    dropouts: Vec<LaserDropout>,
     last: Option<crate::base::stage::CarriagePose>,
     turn: u32,
     rotation: f64,
@@ -505,7 +600,17 @@ impl crate::sim::camera::SimRenderer for StageFollowingRenderer {
             self.turn = 0;
         }
         self.rotation = self.rotate_deg_per_frame * f64::from(self.turn);
+        let turn = self.turn;
         self.turn += 1;
+        let travel = self.handle.position_mm();
+        let dark = self.dropouts.iter().any(|d| {
+            turn < d.frames
+                && travel.is_some_and(|t| (t - d.at_mm).abs() <= LaserDropout::WINDOW_MM)
+        });
+        if dark {
+            dark_frame(format, dst);
+            return;
+        }
         let carriage = crate::sim::scan::true_carriage(&self.sim, &stage);
         let pose = crate::sim::scan::probe_pose(&self.sim, &carriage, self.home_mm, self.rotation);
         let (image, _truth) = self.sim.render_frame_at(seq, &pose, true);
@@ -515,6 +620,20 @@ impl crate::sim::camera::SimRenderer for StageFollowingRenderer {
 
     fn probe_rotation_deg(&self, _seq: u64) -> Option<f64> {
         Some(self.rotation)
+    }
+}
+
+/// A dark exposure (the laser did not emit): the twin camera's black level.
+fn dark_frame(format: crate::driver::camera::PixelFormat, dst: &mut [u8]) {
+    let dn8 = crate::sim::camera::DARK_LEVEL_DN8;
+    match format {
+        crate::driver::camera::PixelFormat::Mono8 => dst.fill(dn8),
+        f => {
+            let v = u16::from(dn8) << f.bit_depth().saturating_sub(8);
+            for c in dst.chunks_exact_mut(2) {
+                c.copy_from_slice(&v.to_le_bytes());
+            }
+        }
     }
 }
 
@@ -589,6 +708,7 @@ pub fn scan(
             handle,
             home_mm: opts.sim_home_mm,
             rotate_deg_per_frame: opts.sim_rotate_deg_per_frame,
+            dropouts: opts.sim_laser_dropouts.clone(),
             last: None,
             turn: 0,
             rotation: 0.0,
@@ -636,6 +756,7 @@ pub fn scan(
         camera_id: opts.camera.clone(),
         positions_mm: positions,
         frames_per_position: opts.frames_per_position,
+        max_tries: opts.max_tries,
         out: opts.out.clone(),
         probe_origin_at_home_mm: origin,
         move_timeout: Duration::from_secs_f64(opts.move_timeout_s),

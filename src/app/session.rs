@@ -8,6 +8,7 @@
 //! only when a reader asked for one (an atomic flag) and hands it over with `try_lock`, so a
 //! reader holding the slot costs that frame's copy, never a wait.
 
+use crate::app::config::Units;
 use crate::app::error::AppError;
 use crate::app::inspect::{
     self, AdmissionPolicy, CalibrationRecord, InspectError, VerificationRecord,
@@ -16,7 +17,7 @@ use crate::app::measure::{thread_nominal, FrameReport};
 use crate::app::output::format_version;
 use crate::app::processor::{FrameTap, Measured};
 use crate::app::rig::{self, RunEvent, RunHooks, RunOptions, Strobe, TriggerSource};
-use crate::app::scan_live::{self, ScanEvent, ScanOptions, ScanSummary};
+use crate::app::scan_live::{self, LaserDropout, ScanEvent, ScanOptions, ScanSummary};
 use crate::app::stages::OpenedStage;
 use crate::base::rig::Rig;
 use crate::base::{Calibration, FrameImage, LaserState};
@@ -97,6 +98,20 @@ pub struct ScanPlan {
     pub frames_per_position: u32,
     /// The `sim` camera: fraction of the rig camera's resolution rendered.
     pub sim_pixel_scale: f64,
+    /// Acquisitions a position may have: its rejected frames (no measurement) are taken again
+    /// until it has `frames_per_position` measured frames or this many tries were made.
+    #[serde(default = "default_max_tries")]
+    pub max_tries: u32,
+    /// The `sim` camera: laser dropouts of the twin (dark exposures at given positions).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sim_laser_dropouts: Vec<LaserDropout>,
+}
+
+/// Tries a position of an inspection's scan gets by default (the first and two retakes).
+pub const DEFAULT_MAX_TRIES: u32 = 3;
+
+fn default_max_tries() -> u32 {
+    DEFAULT_MAX_TRIES
 }
 
 impl Default for ScanPlan {
@@ -107,6 +122,8 @@ impl Default for ScanPlan {
             step_mm: 5.3,
             frames_per_position: 2,
             sim_pixel_scale: 1.0,
+            max_tries: DEFAULT_MAX_TRIES,
+            sim_laser_dropouts: Vec::new(),
         }
     }
 }
@@ -136,6 +153,8 @@ pub struct SessionOptions {
     pub scan: ScanPlan,
     /// The store's admission rules.
     pub policy: AdmissionPolicy,
+    /// Units the page shows lengths in (the API keeps mm).
+    pub units: Units,
 }
 
 /// How the laser runs in the live view.
@@ -258,17 +277,43 @@ pub struct JobView {
     pub positions_planned: usize,
     /// Positions done.
     pub positions_done: usize,
-    /// Frames recorded.
+    /// Frames recorded (retakes included).
     pub frames: u64,
-    /// Frames at the done positions that gave no measurement (rejected); a position is not
-    /// retaken, its rejected frames are counted here.
+    /// Frames at the done positions that gave no measurement (rejected), every try's.
     pub frames_rejected: u64,
+    /// Frames taken again at a position because earlier frames there were rejected.
+    pub frames_retaken: u64,
+    /// Positions that needed a retake.
+    pub positions_retaken: usize,
+    /// Positions still short of measured frames after [`ScanPlan::max_tries`] tries.
+    pub positions_failed: Vec<PositionDone>,
+    /// Each done position: its frames, measured frames, tries.
+    pub positions: Vec<PositionDone>,
     /// The position being moved to, mm.
     pub moving_to_mm: Option<f64>,
     /// Why it failed or stopped.
     pub error: Option<String>,
     /// Started, UTC.
     pub started_at: String,
+}
+
+/// One done position of an inspection's scan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PositionDone {
+    /// Position index.
+    pub position: u32,
+    /// Commanded stage travel, mm.
+    pub z_mm: f64,
+    /// Frames recorded there (every try's).
+    pub frames: u32,
+    /// Of those, measured.
+    pub measured: u32,
+    /// Frames wanted measured (frames per position).
+    pub wanted: u32,
+    /// Acquisitions made there (1: no retake).
+    pub tries: u32,
+    /// Frames taken again.
+    pub retaken: u32,
 }
 
 /// One failing element of an inspection.
@@ -320,6 +365,13 @@ pub struct InspectionResult {
     pub report_url: Option<String>,
     /// What the store said (queued, not recorded).
     pub store_note: Option<String>,
+    /// Frames rejected over the scan (no measurement), every try's.
+    pub frames_rejected: u64,
+    /// Frames taken again at positions whose frames were rejected.
+    pub frames_retaken: u64,
+    /// Positions still short of measured frames after the tries (the verdict is then at best
+    /// `incomplete`).
+    pub positions_failed: Vec<PositionDone>,
 }
 
 /// Calibration and verification status, and whether an inspection may be recorded.
@@ -395,6 +447,9 @@ pub struct StationState {
     pub error: Option<String>,
     /// Scan plan.
     pub scan: ScanPlan,
+    /// Units the page shows lengths in (`mm` or `inch`, the config file's `units`); every
+    /// value of the API stays in mm.
+    pub units: Units,
 }
 
 /// One centreline of the live view, in downscaled pixels.
@@ -667,6 +722,7 @@ impl Session {
             last_grab: None,
             error: None,
             scan: opts.scan.clone(),
+            units: opts.units,
         };
         let shared = Arc::new(Shared {
             opts,
@@ -942,6 +998,10 @@ impl Session {
             positions_done: 0,
             frames: 0,
             frames_rejected: 0,
+            frames_retaken: 0,
+            positions_retaken: 0,
+            positions_failed: Vec::new(),
+            positions: Vec::new(),
             moving_to_mm: None,
             error: None,
             started_at: time::now(),
@@ -1015,8 +1075,14 @@ impl Session {
         }
     }
 
-    /// The I-MR chart of `element` over the stored inspections as SVG (the last `last`).
-    pub fn spc_svg(&self, element: &str, last: Option<usize>) -> Result<String, SessionError> {
+    /// The I-MR chart of `element` over the stored inspections as SVG (the last `last`),
+    /// its values in `units` (the store's mm converted; taper in mm/m or in/in).
+    pub fn spc_svg(
+        &self,
+        element: &str,
+        last: Option<usize>,
+        units: Units,
+    ) -> Result<String, SessionError> {
         use crate::store::spc;
         if !spc::ELEMENTS.contains(&element) {
             return Err(SessionError::Invalid(format!(
@@ -1032,7 +1098,14 @@ impl Session {
             since: None,
             last,
         };
-        let points = store.series(&q).map_err(InspectError::from)?;
+        let mut points = store.series(&q).map_err(InspectError::from)?;
+        let (k, unit) = display_unit(element, units);
+        for p in &mut points {
+            p.value *= k;
+            p.nominal = p.nominal.map(|v| v * k);
+            p.lower = p.lower.map(|v| v * k);
+            p.upper = p.upper.map(|v| v * k);
+        }
         let values: Vec<f64> = points.iter().map(|p| p.value).collect();
         let (lsl, usl) = points
             .last()
@@ -1044,13 +1117,19 @@ impl Session {
                 points.len()
             ))
         })?;
-        let unit = if element.starts_with("taper") {
-            "mm/m"
-        } else {
-            "mm"
-        };
         spc::chart_svg(element, unit, &points, &stats)
             .map_err(|e| SessionError::Device(format!("drawing the chart: {e}")))
+    }
+}
+
+/// The factor from the store's unit of `element` (mm, or mm/m for taper) to `units`, and the
+/// unit's name: mm or in; taper in mm/m or in/in (on diameter, as API 5B states it).
+pub fn display_unit(element: &str, units: Units) -> (f64, &'static str) {
+    match (element.starts_with("taper"), units) {
+        (true, Units::Mm) => (1.0, "mm/m"),
+        (true, Units::Inch) => (1e-3, "in/in"),
+        (false, Units::Mm) => (1.0, "mm"),
+        (false, Units::Inch) => (1.0 / 25.4, "in"),
     }
 }
 
@@ -1582,6 +1661,8 @@ fn run_job(sh: &Arc<Shared>, job: StartInspection) {
     so.step_mm = plan.step_mm;
     so.frames_per_position = plan.frames_per_position;
     so.sim_pixel_scale = plan.sim_pixel_scale;
+    so.sim_laser_dropouts = plan.sim_laser_dropouts.clone();
+    so.max_tries = plan.max_tries;
     // The scan opens the stage itself: the session's is closed for it and opened again after.
     let held = sh.stage.lock().ok().and_then(|mut g| g.take());
     drop(held);
@@ -1596,12 +1677,36 @@ fn run_job(sh: &Arc<Shared>, job: StartInspection) {
             });
         }
         ScanEvent::Position(p) => {
-            let p = p.clone();
+            let done = PositionDone {
+                position: p.position,
+                z_mm: p.commanded_mm,
+                frames: p.frames,
+                measured: p.measured,
+                wanted: plan.frames_per_position,
+                tries: p.tries,
+                retaken: p.retaken,
+            };
+            if done.measured < done.wanted {
+                tracing::warn!(
+                    "position {} (z {:.3} mm): {} of {} frames measured after {} tries",
+                    done.position,
+                    done.z_mm,
+                    done.measured,
+                    done.wanted,
+                    done.tries
+                );
+            }
             sh.update(|s| {
                 if let Some(j) = &mut s.job {
-                    j.positions_done = p.position as usize + 1;
-                    j.frames += u64::from(p.frames);
-                    j.frames_rejected += u64::from(p.frames.saturating_sub(p.measured));
+                    j.positions_done = done.position as usize + 1;
+                    j.frames += u64::from(done.frames);
+                    j.frames_rejected += u64::from(done.frames.saturating_sub(done.measured));
+                    j.frames_retaken += u64::from(done.retaken);
+                    j.positions_retaken += usize::from(done.tries > 1);
+                    if done.measured < done.wanted {
+                        j.positions_failed.push(done.clone());
+                    }
+                    j.positions.push(done);
                     j.moving_to_mm = None;
                 }
             });
@@ -1637,7 +1742,8 @@ fn run_job(sh: &Arc<Shared>, job: StartInspection) {
             j.phase = "recording".into();
         }
     });
-    let result = record_inspection(&iopts, &admitted, &job, &thread, &summary);
+    let scanned = sh.state().job.clone();
+    let result = record_inspection(&iopts, &admitted, &job, &thread, &summary, scanned.as_ref());
     let stopped = summary.stopped.is_some();
     sh.update(|s| {
         if let Some(j) = &mut s.job {
@@ -1691,8 +1797,13 @@ fn record_inspection(
     job: &StartInspection,
     thread: &str,
     summary: &ScanSummary,
+    scanned: Option<&JobView>,
 ) -> Result<InspectionResult, SessionError> {
-    let rec = crate::app::station_record::record(iopts, admitted, thread, summary)?;
+    let positions_failed = scanned
+        .map(|j| j.positions_failed.clone())
+        .unwrap_or_default();
+    let failed_z: Vec<f64> = positions_failed.iter().map(|p| p.z_mm).collect();
+    let rec = crate::app::station_record::record(iopts, admitted, thread, summary, &failed_z)?;
     let unit = |e: &str| if e.starts_with("taper") { "mm/m" } else { "mm" }.to_string();
     let failing = rec
         .record
@@ -1727,10 +1838,23 @@ fn record_inspection(
         elements,
         capture_dir: summary.out.display().to_string(),
         stopped: summary.stopped.clone(),
-        notes: connection_notes(summary),
+        notes: {
+            let mut n = connection_notes(summary);
+            n.extend(positions_failed.iter().map(|p| {
+                format!(
+                    "position {} at z {:.3} mm: {} of {} frames measured after {} tries: its \
+                     frames are rejected, the scan is incomplete there",
+                    p.position, p.z_mm, p.measured, p.wanted, p.tries
+                )
+            }));
+            n
+        },
         report_url: rec
             .stored
             .then(|| format!("/api/inspections/{}/report", rec.record.uuid)),
         store_note: rec.note,
+        frames_rejected: scanned.map_or(0, |j| j.frames_rejected),
+        frames_retaken: scanned.map_or(0, |j| j.frames_retaken),
+        positions_failed,
     })
 }

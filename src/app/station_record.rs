@@ -44,14 +44,19 @@ pub fn options(
     }
 }
 
-/// Records a finished scan.
+/// Records a finished scan; `failed_z_mm`: the stage travel of positions still short of
+/// measured frames after their retakes (a passing scan with any is recorded `incomplete`).
 pub fn record(
     opts: &InspectOptions,
     admitted: &Admitted,
     thread: &str,
     summary: &ScanSummary,
+    failed_z_mm: &[f64],
 ) -> Result<Recorded, InspectError> {
-    let record = inspect::record_of_scan(opts, admitted, thread, summary)?;
+    let mut record = inspect::record_of_scan(opts, admitted, thread, summary)?;
+    if !failed_z_mm.is_empty() && record.verdict == inspect::Verdict::Pass {
+        record.verdict = inspect::Verdict::Incomplete;
+    }
     let outcome = inspect::write(&opts.db, opts.busy, &record, &opts.policy)?;
     Ok(Recorded {
         stored: outcome.written,

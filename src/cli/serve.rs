@@ -63,10 +63,21 @@ pub struct ServeArgs {
     /// `sim` camera in the scan: render at this fraction of the rig camera's resolution.
     #[arg(long, default_value_t = 1.0, value_parser = args::positive_f64)]
     pub pixel_scale: f64,
+    /// Inspection scan: tries a position gets when its frames are rejected (1: no retake).
+    #[arg(long, default_value_t = crate::app::session::DEFAULT_MAX_TRIES, value_parser = clap::value_parser!(u32).range(1..=20))]
+    pub max_tries: u32,
+    /// `sim` camera in the scan: a laser dropout of the twin, Z_MM:FRAMES (the first FRAMES
+    /// exposures after each arrival at stage travel Z_MM are dark); repeatable.
+    #[arg(long, value_parser = laser_dropout)]
+    pub sim_laser_dropout: Vec<crate::app::scan_live::LaserDropout>,
     /// Hours a passed verification stays in force (default: store.verification_interval_h of
     /// the config file, else 12).
     #[arg(long, value_parser = args::positive_f64)]
     pub verification_interval_h: Option<f64>,
+}
+
+fn laser_dropout(s: &str) -> Result<crate::app::scan_live::LaserDropout, String> {
+    crate::app::scan_live::LaserDropout::parse(s).map_err(|e| e.to_string())
 }
 
 /// The tokens: `[station] token` / `engineer_token` of the config file, else the environment
@@ -118,6 +129,8 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             step_mm: a.scan_step,
             frames_per_position: a.frames_per_position,
             sim_pixel_scale: a.pixel_scale,
+            max_tries: a.max_tries,
+            sim_laser_dropouts: a.sim_laser_dropout.clone(),
         },
         policy: AdmissionPolicy {
             verification_interval_h: a
@@ -125,6 +138,7 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
                 .or(cfg.file.store.verification_interval_h)
                 .unwrap_or(12.0),
         },
+        units: cfg.file.units,
     };
     let (token, engineer_token) = tokens(cfg);
     let bind = match a.bind {

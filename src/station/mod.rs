@@ -888,8 +888,18 @@ async fn spc(
             )
         })?),
     };
+    let units = match q.get("units").map(String::as_str) {
+        None | Some("mm") => crate::app::config::Units::Mm,
+        Some("inch") => crate::app::config::Units::Inch,
+        Some(v) => {
+            return Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                format!("units={v:?}: expected \"mm\" or \"inch\""),
+            ))
+        }
+    };
     let s = app.session.clone();
-    let svg = blocking(move || s.spc_svg(&element, last)).await?;
+    let svg = blocking(move || s.spc_svg(&element, last, units)).await?;
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
 }
 

@@ -257,3 +257,145 @@ fn a_bind_off_loopback_without_a_token_does_not_start() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("0.0.0.0") && err.contains("token"), "{err}");
 }
+
+/// The job's position `z` (commanded stage travel, mm).
+fn position_at<'a>(job: &'a serde_json::Value, z: f64) -> &'a serde_json::Value {
+    job["positions"]
+        .as_array()
+        .and_then(|ps| {
+            ps.iter()
+                .find(|p| (p["z_mm"].as_f64().unwrap_or(f64::NAN) - z).abs() < 1e-6)
+        })
+        .unwrap_or_else(|| panic!("no position at z {z}: {job}"))
+}
+
+#[test]
+fn rejected_frames_are_retaken_and_a_position_still_dark_is_reported_by_its_z() {
+    // The twin's laser drops out for the first 2 exposures at 35.3 mm (the first try of that
+    // position: both frames dark, rejected; its retake lit) and for good at 40.6 mm.
+    let st = Station::start(
+        &[
+            "--sim-laser-dropout",
+            "35.3:2",
+            "--sim-laser-dropout",
+            "40.6:1000",
+            "--max-tries",
+            "3",
+        ],
+        &[],
+    );
+    let s = st.get_json("/api/state");
+    assert_eq!(s["scan"]["max_tries"], 3, "{s}");
+    assert_eq!(s["scan"]["sim_laser_dropouts"][1]["at_mm"], 40.6, "{s}");
+    st.admit();
+    let (s, b) = st.http(
+        "POST",
+        "/api/inspections",
+        Some(r#"{"pipe_number": "J-77", "end": "box", "operator": "Ana"}"#),
+        &[],
+    );
+    assert_eq!(s, 202, "{b}");
+    let done = st.wait_state(240, "the inspection's result", |s| {
+        s["job"]["phase"] != "scanning" && s["job"]["phase"] != "recording"
+    });
+    let job = &done["job"];
+    assert_eq!(job["phase"], "done", "{done}");
+    assert_eq!(job["positions_done"], 4, "{job}");
+
+    // 35.3 mm: the first try's 2 frames rejected, 2 retaken, both measured.
+    let p1 = position_at(job, 35.3);
+    assert_eq!(p1["tries"], 2, "{p1}");
+    assert_eq!(p1["retaken"], 2, "{p1}");
+    assert_eq!(p1["frames"], 4, "{p1}");
+    assert_eq!(p1["measured"], 2, "{p1}");
+    // 40.6 mm: three tries, nothing measured: a failed position.
+    let p2 = position_at(job, 40.6);
+    assert_eq!(p2["tries"], 3, "{p2}");
+    assert_eq!(p2["retaken"], 4, "{p2}");
+    assert_eq!(p2["measured"], 0, "{p2}");
+    // The twin's other positions measure at the first try.
+    for z in [30.0, 45.9] {
+        let p = position_at(job, z);
+        assert_eq!(
+            (p["tries"].as_u64(), p["measured"].as_u64()),
+            (Some(1), Some(2)),
+            "{p}"
+        );
+    }
+    let failed = job["positions_failed"]
+        .as_array()
+        .expect("failed positions");
+    assert_eq!(failed.len(), 1, "{job}");
+    assert_eq!(failed[0]["z_mm"], 40.6);
+    assert_eq!(job["frames_retaken"], 6, "{job}");
+    assert_eq!(job["frames_rejected"], 2 + 6, "{job}");
+    assert_eq!(job["positions_retaken"], 2, "{job}");
+    assert_eq!(job["frames"], 2 + 4 + 6 + 2, "{job}");
+
+    // The result: the failed position by its z, the scan incomplete (at best), the rest
+    // reported; the store has the same verdict.
+    let r = &done["result"];
+    assert_eq!(r["positions_failed"][0]["z_mm"], 40.6, "{r}");
+    assert_eq!(r["frames_retaken"], 6, "{r}");
+    assert_ne!(r["verdict"], "pass", "a position not measured: {r}");
+    let notes: Vec<&str> = r["notes"]
+        .as_array()
+        .expect("notes")
+        .iter()
+        .filter_map(|n| n.as_str())
+        .collect();
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.contains("z 40.600 mm") && n.contains("after 3 tries")),
+        "{notes:?}"
+    );
+    assert!(
+        !r["elements"].as_array().expect("elements").is_empty(),
+        "the rest still reported: {r}"
+    );
+    let id = r["id"].as_str().expect("stored");
+    let stored = st.get_json(&format!("/api/inspections/{id}"));
+    assert_eq!(stored["verdict"], r["verdict"], "{stored}");
+
+    // The final result uses the retaken frames: the capture holds all 4 frames of 35.3 mm
+    // (the 2 dark ones kept), and the store has per-position values from position 1 (only
+    // its retaken frames were lit) but none from position 2.
+    let capture = std::path::PathBuf::from(r["capture_dir"].as_str().expect("capture"));
+    let log = std::fs::read_to_string(capture.join("frames.jsonl")).expect("frames.jsonl");
+    let at_1: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("frame line"))
+        .filter(|f| f["stage"]["index"] == 1)
+        .collect();
+    assert_eq!(
+        at_1.len(),
+        4,
+        "every frame of position 1 recorded: {at_1:?}"
+    );
+    let brightest: Vec<u8> = at_1
+        .iter()
+        .map(|f| {
+            let file = capture.join(f["file"].as_str().expect("file"));
+            let img = image::open(&file).expect("frame PNG").to_luma8();
+            img.pixels().map(|p| p.0[0]).max().unwrap_or(0)
+        })
+        .collect();
+    assert!(
+        brightest[0] <= 2 && brightest[1] <= 2 && brightest[2] > 40 && brightest[3] > 40,
+        "first try dark, retake lit: brightest DN {brightest:?}"
+    );
+    let per_position = |k: u64| {
+        stored["elements"]
+            .as_array()
+            .expect("elements")
+            .iter()
+            .filter(|e| e["position"] == k)
+            .count()
+    };
+    assert!(
+        per_position(1) > 0,
+        "position 1 measured from its retake: {stored}"
+    );
+    assert_eq!(per_position(2), 0, "position 2 never lit: {stored}");
+}
