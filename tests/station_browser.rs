@@ -5,8 +5,13 @@
 //! whose text matches the store; a disposition is recorded; the report link opens; a browser
 //! that drops its connection does not disturb acquisition.
 //!
+//! With `units = "inch"` in the config file the page shows inches (in/in for taper) converted
+//! from the API's millimetres: the result's elements, the live figures, the stage position and
+//! the wall-profile charts' axes.
+//!
 //! With `STATION_SCREENSHOTS=DIR` the live view and the result page are saved there as
-//! station-live.png and station-result.png (docs/img holds the committed ones).
+//! station-live.png and station-result.png (docs/img holds the committed ones), and the page in
+//! inches as station-inch.png (for a look; not committed).
 
 mod station_support;
 
@@ -18,6 +23,9 @@ use std::time::{Duration, Instant};
 
 const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
 const CHROMIUM: &str = "/usr/bin/chromium";
+
+/// One browser and one station at a time (the machine has 2 cores).
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 struct Driver {
     child: Child,
@@ -71,7 +79,7 @@ async fn browser(d: &Driver) -> fantoccini::Client {
             "args": [
                 "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                "--disable-dev-shm-usage", "--window-size=1500,1500",
+                "--disable-dev-shm-usage", "--window-size=1500,1750",
                 format!("--user-data-dir={}", d._profile.path().display()),
             ]
         }),
@@ -120,6 +128,29 @@ async fn screenshot(c: &fantoccini::Client, name: &str) {
     std::fs::write(std::path::Path::new(&dir).join(name), png).expect("write screenshot");
 }
 
+/// The axes a chart of the page drew (its canvas's data-axes: labels and tick values).
+async fn chart_axes(c: &fantoccini::Client, id: &str) -> serde_json::Value {
+    let v = c
+        .execute(
+            "const e = document.getElementById(arguments[0]); return e && e.dataset.axes ? e.dataset.axes : '';",
+            vec![serde_json::json!(id)],
+        )
+        .await
+        .expect("script");
+    serde_json::from_str(v.as_str().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("#{id} axes: {e}: {v}"))
+}
+
+/// A number shown with its unit ("0.05561 in"): the number and the unit.
+fn shown(t: &str) -> (f64, String) {
+    let mut w = t.split_whitespace();
+    let v = w
+        .next()
+        .and_then(|x| x.parse().ok())
+        .unwrap_or_else(|| panic!("not a number: {t:?}"));
+    (v, w.next().unwrap_or("").to_string())
+}
+
 fn store_list(st: &Station) -> Vec<serde_json::Value> {
     let o = Command::new(env!("CARGO_BIN_EXE_threadgauge"))
         .args(["inspections", "list", "--json", "--db"])
@@ -143,6 +174,7 @@ fn drops(s: &serde_json::Value) -> u64 {
 
 #[tokio::test(flavor = "current_thread")]
 async fn an_operator_inspects_a_connection_in_the_browser() {
+    let _one = ONE_AT_A_TIME.lock().await;
     let st = Station::start(&[], &[]);
     st.admit();
     let d = start_driver();
@@ -177,6 +209,25 @@ async fn an_operator_inspects_a_connection_in_the_browser() {
         t.contains("pitch")
     })
     .await;
+    // The wall-profile charts have axes with units and tick values.
+    for face in 0..4 {
+        let axes = chart_axes(&c, &format!("profile-{face}")).await;
+        assert!(
+            axes["x"]["label"].as_str().unwrap_or("").contains("(mm)")
+                && axes["y"]["label"].as_str().unwrap_or("").contains("(mm)"),
+            "face {face}: {axes}"
+        );
+        assert!(
+            axes["x"]["ticks"].as_array().map_or(0, Vec::len) >= 2
+                && axes["y"]["ticks"].as_array().map_or(0, Vec::len) >= 2,
+            "face {face}: {axes}"
+        );
+    }
+    let axes = chart_axes(&c, "histogram").await;
+    assert!(
+        axes["x"]["label"].as_str().unwrap_or("").contains("DN"),
+        "{axes}"
+    );
     screenshot(&c, "station-live.png").await;
 
     // The inspection: operator's name, then the pipe number and Enter, as a scanner types it.
@@ -231,6 +282,11 @@ async fn an_operator_inspects_a_connection_in_the_browser() {
     c.execute("window.scrollTo(0, 0)", vec![])
         .await
         .expect("scroll");
+    // The live view back after the scan, in the picture too.
+    st.wait_state(60, "live again after the scan", |s| {
+        s["mode"] == "live" && s["live"]["accounting"]["processed"].as_u64().unwrap_or(0) >= 2
+    });
+    tokio::time::sleep(Duration::from_millis(1500)).await;
     screenshot(&c, "station-result.png").await;
 
     // The report link opens.
@@ -275,4 +331,129 @@ async fn an_operator_inspects_a_connection_in_the_browser() {
     assert_eq!(s1["live"]["runs"], run, "the live run was not restarted");
     assert_eq!(s1["mode"], "live");
     assert_eq!(drops(&s1), dropped0, "drops unchanged: {s1}");
+}
+
+#[tokio::test(flavor = "current_thread")]
+async fn with_units_inch_the_page_shows_inches_converted_from_the_stores_mm() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let cfg_dir = tempfile::tempdir().expect("tempdir");
+    let cfg = cfg_dir.path().join("threadgauge.toml");
+    std::fs::write(&cfg, "units = \"inch\"\n").expect("config file");
+    let cfg_s = cfg.display().to_string();
+    let st = Station::start(&[], &[("THREADGAUGE_CONFIG", cfg_s.as_str())]);
+    assert_eq!(st.get_json("/api/state")["units"], "inch");
+    st.admit();
+    // An inspection through the API (the workflow in the page is the other test's).
+    let (s, b) = st.http(
+        "POST",
+        "/api/inspections",
+        Some(r#"{"pipe_number": "J-2002", "end": "box", "operator": "Ana"}"#),
+        &[],
+    );
+    assert_eq!(s, 202, "{b}");
+    let done = st.wait_state(240, "the inspection's result", |s| {
+        s["job"]["phase"] != "scanning" && s["job"]["phase"] != "recording"
+    });
+    let id = done["result"]["id"].as_str().expect("stored").to_string();
+    let stored = st.get_json(&format!("/api/inspections/{id}"));
+    let d = start_driver();
+    let c = browser(&d).await;
+    c.goto(&st.url("/")).await.expect("the page opens");
+    wait_text(&c, "verdict", 60, "the verdict", |t| !t.is_empty()).await;
+
+    // The result's elements: each value as the store has it (mm, mm/m), converted.
+    let rows = c
+        .execute(
+            "return Array.from(document.querySelectorAll('#result-elements tr')).slice(1)\
+             .map((r) => [r.cells[0].textContent, r.cells[1].textContent]);",
+            vec![],
+        )
+        .await
+        .expect("script");
+    let rows = rows.as_array().expect("rows").clone();
+    let summary: Vec<&serde_json::Value> = stored["elements"]
+        .as_array()
+        .expect("elements")
+        .iter()
+        .filter(|e| e["z_from_mm"].is_null() && e["position"].is_null())
+        .collect();
+    assert_eq!(rows.len(), summary.len(), "{rows:?}");
+    assert!(!rows.is_empty());
+    for (row, e) in rows.iter().zip(&summary) {
+        let name = e["element"].as_str().expect("element");
+        assert_eq!(row[0], name);
+        let (v, unit) = shown(row[1].as_str().expect("text"));
+        let mm = e["value"].as_f64().expect("value");
+        let (want, want_unit) = if name.starts_with("taper") {
+            (mm / 1000.0, "in/in")
+        } else {
+            (mm / 25.4, "in")
+        };
+        assert_eq!(unit, want_unit, "{name}: {row}");
+        assert!(
+            (v - want).abs() <= 0.5e-5 + 1e-12,
+            "{name}: page {v} {unit}, store {mm} mm -> {want}"
+        );
+    }
+
+    // The live figures: the frame's pitch (mm in the API) in inches.
+    wait_text(&c, "figures", 60, "a live measurement", |t| {
+        t.contains("pitch")
+    })
+    .await;
+    let v = c
+        .execute(
+            "const r = document.querySelector('#figures tr:nth-child(2)');\
+             return [r.cells[1].textContent, lastFrame.report.pitch_mm, lastFrame.profiles];",
+            vec![],
+        )
+        .await
+        .expect("script");
+    let (pitch, unit) = shown(v[0].as_str().expect("pitch text"));
+    let pitch_mm = v[1].as_f64().expect("pitch mm");
+    assert_eq!(unit, "in");
+    assert!(
+        (pitch - pitch_mm / 25.4).abs() <= 0.5e-5 + 1e-12,
+        "page {pitch} in, frame {pitch_mm} mm"
+    );
+    // The wall-profile charts: axes in inches, ticks within the points' span in inches.
+    let axes = chart_axes(&c, "profile-0").await;
+    assert!(
+        axes["x"]["label"].as_str().unwrap_or("").contains("(in)")
+            && axes["y"]["label"].as_str().unwrap_or("").contains("(in)"),
+        "{axes}"
+    );
+    let pts = v[2][0]["points"].as_array().cloned().unwrap_or_default();
+    if pts.len() > 2 {
+        let zs: Vec<f64> = pts.iter().filter_map(|p| p[0].as_f64()).collect();
+        let (z0, z1) = zs
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), z| (a.min(*z), b.max(*z)));
+        for t in axes["x"]["ticks"].as_array().expect("ticks") {
+            let t: f64 = t.as_str().and_then(|x| x.parse().ok()).expect("tick");
+            assert!(
+                t >= z0 / 25.4 - 0.2 && t <= z1 / 25.4 + 0.2,
+                "tick {t} in outside {z0}..{z1} mm"
+            );
+        }
+    }
+    // The stage position: moved to 30 mm through the API, shown as 1.1811 in.
+    let (s, b) = st.http("POST", "/api/stage/home", None, &[]);
+    assert_eq!(s, 200, "{b}");
+    let (s, b) = st.http("POST", "/api/stage/move", Some(r#"{"z_mm": 30.0}"#), &[]);
+    assert_eq!(s, 200, "{b}");
+    let mm = st.get_json("/api/stage")["position_mm"]
+        .as_f64()
+        .expect("a homed stage's position");
+    wait_text(&c, "stage-pos", 20, "the stage position in inches", |t| {
+        let mut w = t.split_whitespace();
+        let v: Option<f64> = w.next().and_then(|x| x.parse().ok());
+        w.next() == Some("in") && v.is_some_and(|v| (v - mm / 25.4).abs() <= 0.5e-4 + 1e-12)
+    })
+    .await;
+    c.execute("window.scrollTo(0, 0)", vec![])
+        .await
+        .expect("scroll");
+    screenshot(&c, "station-inch.png").await;
+    c.close().await.expect("close the browser");
 }

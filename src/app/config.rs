@@ -57,7 +57,7 @@ pub enum Units {
     /// Millimetres (and mm/m for taper).
     #[default]
     Mm,
-    /// Inches (and in/ft for taper).
+    /// Inches (and in/in on diameter for taper, as API 5B states it).
     Inch,
 }
 

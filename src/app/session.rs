@@ -536,6 +536,13 @@ impl LiveSlot {
         self.frames.load(Ordering::Acquire)
     }
 
+    /// Forgets the last frame (a new live run numbers its frames from 0 again).
+    fn clear(&self) {
+        if let Ok(mut g) = self.latest.lock() {
+            *g = None;
+        }
+    }
+
     fn publish(&self, cap: LiveCapture) {
         // try_lock: a reader holding the slot costs this frame, never a wait.
         if let Ok(mut g) = self.latest.try_lock() {
@@ -1306,6 +1313,7 @@ fn run_live(sh: &Arc<Shared>, strobe: bool, exposure_us: Option<f64>) -> Result<
             }
         })),
     };
+    sh.live.clear();
     sh.update(|s| {
         s.mode = "live".into();
         s.error = None;

@@ -88,7 +88,8 @@ struct App {
     session: Arc<Session>,
     opts: ServeOptions,
     required: bool,
-    jpeg: Mutex<Option<(u64, Arc<String>)>>,
+    /// The last frame encoded (the capture itself: sequence numbers restart with each live run).
+    jpeg: Mutex<Option<(Arc<LiveCapture>, Arc<String>)>>,
     closing: AtomicBool,
 }
 
@@ -577,7 +578,7 @@ async fn frame(
     };
     let cached = app.jpeg.lock().ok().and_then(|g| {
         g.as_ref()
-            .filter(|(s, _)| *s == cap.seq)
+            .filter(|(c, _)| Arc::ptr_eq(c, &cap))
             .map(|(_, j)| j.clone())
     });
     let jpeg = match cached {
@@ -590,7 +591,7 @@ async fn frame(
                 .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e))?;
             let j = Arc::new(j);
             if let Ok(mut g) = app.jpeg.lock() {
-                *g = Some((cap.seq, j.clone()));
+                *g = Some((cap.clone(), j.clone()));
             }
             j
         }
