@@ -259,7 +259,7 @@ fn a_bind_off_loopback_without_a_token_does_not_start() {
 }
 
 /// The job's position `z` (commanded stage travel, mm).
-fn position_at<'a>(job: &'a serde_json::Value, z: f64) -> &'a serde_json::Value {
+fn position_at(job: &serde_json::Value, z: f64) -> &serde_json::Value {
     job["positions"]
         .as_array()
         .and_then(|ps| {
