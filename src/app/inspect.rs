@@ -541,14 +541,20 @@ pub fn record_of_scan(
 }
 
 /// Records a finished live scan (the CLI's `scan --db` and the station's guided scan): its
-/// record made by [`record_of_scan`], written or queued by [`write`].
+/// record made by [`record_of_scan`], written or queued by [`write`]; `failed_z_mm`: the stage
+/// travel of positions still short of measured frames after their retakes (a passing scan
+/// with any is recorded `incomplete`).
 pub fn record_scan(
     opts: &InspectOptions,
     admitted: &Admitted,
     thread: &str,
     scan: &crate::app::scan_live::ScanSummary,
+    failed_z_mm: &[f64],
 ) -> Result<(InspectionRecord, WriteOutcome), InspectError> {
-    let rec = record_of_scan(opts, admitted, thread, scan)?;
+    let mut rec = record_of_scan(opts, admitted, thread, scan)?;
+    if !failed_z_mm.is_empty() && rec.verdict == Verdict::Pass {
+        rec.verdict = Verdict::Incomplete;
+    }
     let out = write(&opts.db, opts.busy, &rec, &opts.policy)?;
     Ok((rec, out))
 }

@@ -45,14 +45,16 @@ pub fn options(
     }
 }
 
-/// Records a finished scan.
+/// Records a finished scan; `failed_z_mm`: the stage travel of positions still short of
+/// measured frames after their retakes (a passing scan with any is recorded `incomplete`).
 pub fn record(
     opts: &InspectOptions,
     admitted: &Admitted,
     thread: &str,
     summary: &ScanSummary,
+    failed_z_mm: &[f64],
 ) -> Result<Recorded, InspectError> {
-    let (record, outcome) = inspect::record_scan(opts, admitted, thread, summary)?;
+    let (record, outcome) = inspect::record_scan(opts, admitted, thread, summary, failed_z_mm)?;
     Ok(Recorded {
         stored: outcome.written,
         note: outcome.queued.clone(),
