@@ -3,10 +3,12 @@
 //! as `sim` ([`backend`]).
 
 use crate::base::LaserState;
+use crate::driver::camera::pool::PoolBuffer;
 use crate::driver::camera::{
     ActiveSettings, Camera, CameraConfig, CameraCounters, CameraDescriptor, CameraError, Frame,
     FrameMeta, FramePool, LaserLine, PixelFormat, TriggerInput, TriggerMode,
 };
+use crossbeam_channel::{Receiver, Sender};
 use std::time::{Duration, Instant};
 
 /// Renders one simulated exposure into a frame buffer.
@@ -47,9 +49,73 @@ impl Default for SimOptions {
 /// Black level of a dark (laser-off) frame, in 8-bit DN.
 pub const DARK_LEVEL_DN8: u8 = 2;
 
+/// A lit exposure handed to the render thread: its buffer comes back rendered.
+struct RenderJob {
+    generation: u64,
+    seq: u64,
+    format: PixelFormat,
+    buf: PoolBuffer,
+}
+
+/// A rendered exposure, with the scene's probe rotation at it.
+struct Rendered {
+    generation: u64,
+    buf: PoolBuffer,
+    probe_rotation_deg: Option<f64>,
+}
+
+/// The exposure the render thread is working on, waited for by `next_frame`.
+struct InFlight {
+    meta: FrameMeta,
+}
+
+/// The render thread: lit frames are rendered off the caller's thread, so `next_frame` waits
+/// no longer than its timeout and `stop` returns at once even while a frame (about 1 s at
+/// full size) is being rendered.
+struct RenderThread {
+    jobs: Sender<RenderJob>,
+    done: Receiver<Rendered>,
+}
+
+impl RenderThread {
+    fn spawn(mut renderer: Box<dyn SimRenderer>) -> Result<RenderThread, CameraError> {
+        let (jobs, job_rx) = crossbeam_channel::unbounded::<RenderJob>();
+        let (done_tx, done) = crossbeam_channel::unbounded();
+        std::thread::Builder::new()
+            .name("tg-sim-render".into())
+            .spawn(move || {
+                // Ends when the camera (the job sender) is dropped.
+                while let Ok(mut job) = job_rx.recv() {
+                    renderer.render_lit(job.seq, job.format, job.buf.as_mut_slice());
+                    let rendered = Rendered {
+                        generation: job.generation,
+                        probe_rotation_deg: renderer.probe_rotation_deg(job.seq),
+                        buf: job.buf,
+                    };
+                    if done_tx.send(rendered).is_err() {
+                        break;
+                    }
+                }
+            })
+            .map_err(|e| CameraError::Device {
+                id: "sim".into(),
+                what: "spawn the render thread".into(),
+                detail: e.to_string(),
+            })?;
+        Ok(RenderThread { jobs, done })
+    }
+}
+
 /// The digital twin served as a camera.
 pub struct SimCamera {
-    renderer: Box<dyn SimRenderer>,
+    /// The renderer until the render thread takes it at the first lit exposure.
+    renderer: Option<Box<dyn SimRenderer>>,
+    render: Option<RenderThread>,
+    /// Sensor size, pixels (the renderer's, fixed).
+    size: (u32, u32),
+    /// Bumped by `stop`: a frame still rendering for an earlier start is discarded.
+    generation: u64,
+    in_flight: Option<InFlight>,
     format: PixelFormat,
     frame_rate_hz: f64,
     exposure_us: f64,
@@ -90,7 +156,11 @@ impl SimCamera {
                 buffer_count,
                 w as usize * h as usize * options.pixel_format.bytes_per_pixel(),
             ),
-            renderer,
+            renderer: Some(renderer),
+            render: None,
+            size: (w, h),
+            generation: 0,
+            in_flight: None,
             format: options.pixel_format,
             frame_rate_hz: options.frame_rate_hz,
             exposure_us: options.exposure_us,
@@ -106,19 +176,72 @@ impl SimCamera {
         })
     }
 
-    fn render_into(&mut self, seq: u64, laser: LaserState, dst: &mut [u8]) {
-        if laser == LaserState::Off {
-            match self.format {
-                PixelFormat::Mono8 => dst.fill(DARK_LEVEL_DN8),
-                f => {
-                    let v = (DARK_LEVEL_DN8 as u16) << (f.bit_depth() - 8);
-                    for c in dst.chunks_exact_mut(2) {
-                        c.copy_from_slice(&v.to_le_bytes());
-                    }
+    /// Fills a laser-off exposure: the sensor's black level.
+    fn fill_dark(&self, dst: &mut [u8]) {
+        match self.format {
+            PixelFormat::Mono8 => dst.fill(DARK_LEVEL_DN8),
+            f => {
+                let v = (DARK_LEVEL_DN8 as u16) << (f.bit_depth() - 8);
+                for c in dst.chunks_exact_mut(2) {
+                    c.copy_from_slice(&v.to_le_bytes());
                 }
             }
-        } else {
-            self.renderer.render_lit(seq, self.format, dst);
+        }
+    }
+
+    /// The render thread, started at the first lit exposure.
+    fn render_thread(&mut self) -> Result<&RenderThread, CameraError> {
+        if self.render.is_none() {
+            let renderer = self.renderer.take().ok_or_else(|| CameraError::Device {
+                id: "sim".into(),
+                what: "render thread".into(),
+                detail: "the renderer was lost with an earlier render thread".into(),
+            })?;
+            self.render = Some(RenderThread::spawn(renderer)?);
+        }
+        self.render.as_ref().ok_or_else(|| CameraError::Device {
+            id: "sim".into(),
+            what: "render thread".into(),
+            detail: "not running".into(),
+        })
+    }
+
+    /// Waits up to `timeout` for the exposure in flight; it stays in flight on a timeout.
+    fn collect(&mut self, timeout: Duration, timed_out: CameraError) -> Result<Frame, CameraError> {
+        let Some(done) = self.render.as_ref().map(|r| r.done.clone()) else {
+            self.in_flight = None;
+            return Err(CameraError::Device {
+                id: "sim".into(),
+                what: "render thread".into(),
+                detail: "not running".into(),
+            });
+        };
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match done.recv_timeout(left) {
+                // An exposure of an earlier start: its buffer goes back to the pool.
+                Ok(r) if r.generation != self.generation => continue,
+                Ok(r) => {
+                    let Some(f) = self.in_flight.take() else {
+                        continue;
+                    };
+                    let mut meta = f.meta;
+                    meta.host_timestamp = Instant::now();
+                    meta.probe_rotation_deg = r.probe_rotation_deg;
+                    self.counters.delivered += 1;
+                    return Ok(Frame::from_pool(meta, r.buf));
+                }
+                Err(crossbeam_channel::RecvTimeoutError::Timeout) => return Err(timed_out),
+                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => {
+                    self.in_flight = None;
+                    return Err(CameraError::Device {
+                        id: "sim".into(),
+                        what: "render thread".into(),
+                        detail: "ended (the renderer panicked)".into(),
+                    });
+                }
+            }
         }
     }
 }
@@ -181,6 +304,13 @@ impl Camera for SimCamera {
     }
 
     fn configure(&mut self, config: &CameraConfig) -> Result<ActiveSettings, CameraError> {
+        if self.in_flight.is_some() {
+            return Err(CameraError::Device {
+                id: "sim".into(),
+                what: "configure".into(),
+                detail: "a frame is being rendered: stop the camera first".into(),
+            });
+        }
         if config.roi.is_some() {
             return Err(CameraError::Unsupported {
                 id: "sim".into(),
@@ -202,7 +332,7 @@ impl Camera for SimCamera {
         }
         self.trigger = config.trigger.clone();
         self.buffer_count = config.buffer_count.max(1);
-        let (w, h) = self.renderer.size();
+        let (w, h) = self.size;
         self.pool = FramePool::new(
             self.buffer_count,
             w as usize * h as usize * self.format.bytes_per_pixel(),
@@ -211,7 +341,7 @@ impl Camera for SimCamera {
     }
 
     fn settings(&self) -> ActiveSettings {
-        let (w, h) = self.renderer.size();
+        let (w, h) = self.size;
         ActiveSettings {
             width_px: w,
             height_px: h,
@@ -242,6 +372,9 @@ impl Camera for SimCamera {
 
     fn stop(&mut self) -> Result<(), CameraError> {
         self.started = None;
+        // A frame still rendering is not waited for: it is discarded when it comes back.
+        self.in_flight = None;
+        self.generation += 1;
         Ok(())
     }
 
@@ -257,10 +390,14 @@ impl Camera for SimCamera {
         let start = self
             .started
             .ok_or_else(|| CameraError::NotStarted { id: "sim".into() })?;
-        let timed_out = CameraError::Timeout {
+        let timed_out = || CameraError::Timeout {
             id: "sim".into(),
             timeout_ms: timeout.as_millis() as u64,
         };
+        if self.in_flight.is_some() {
+            return self.collect(timeout, timed_out());
+        }
+        let asked = Instant::now();
         // Laser light at the start of the exposure: the line's state, or what a hardware
         // trigger edge saw.
         let mut light = None;
@@ -268,19 +405,19 @@ impl Camera for SimCamera {
             TriggerMode::Software => {
                 if self.pending_triggers == 0 {
                     std::thread::sleep(timeout);
-                    return Err(timed_out);
+                    return Err(timed_out());
                 }
                 self.pending_triggers -= 1;
             }
             TriggerMode::Hardware { .. } => match &self.trigger_input {
                 Some(input) => match input.wait(timeout) {
                     Some(pulse) => light = Some(pulse.light),
-                    None => return Err(timed_out),
+                    None => return Err(timed_out()),
                 },
                 // No trigger input attached: hardware triggers arrive at the frame rate.
-                None => self.pace(start, timeout, timed_out)?,
+                None => self.pace(start, timeout, timed_out())?,
             },
-            TriggerMode::FreeRun => self.pace(start, timeout, timed_out)?,
+            TriggerMode::FreeRun => self.pace(start, timeout, timed_out())?,
         }
         let seq = self.seq;
         self.seq += 1;
@@ -295,8 +432,7 @@ impl Camera for SimCamera {
         };
         // The exposure starts now: the camera's timestamp is taken before the rendering.
         let exposed_ns = start.elapsed().as_nanos() as u64;
-        self.render_into(seq, laser, buf.as_mut_slice());
-        let (w, h) = self.renderer.size();
+        let (w, h) = self.size;
         let meta = FrameMeta {
             seq,
             device_timestamp_ns: Some(exposed_ns),
@@ -307,10 +443,30 @@ impl Camera for SimCamera {
             width_px: w,
             height_px: h,
             pixel_format: self.format,
-            probe_rotation_deg: self.renderer.probe_rotation_deg(seq),
+            probe_rotation_deg: None,
         };
-        self.counters.delivered += 1;
-        Ok(Frame::from_pool(meta, buf))
+        if laser == LaserState::Off {
+            self.fill_dark(buf.as_mut_slice());
+            self.counters.delivered += 1;
+            return Ok(Frame::from_pool(meta, buf));
+        }
+        let job = RenderJob {
+            generation: self.generation,
+            seq,
+            format: self.format,
+            buf,
+        };
+        if self.render_thread()?.jobs.send(job).is_err() {
+            return Err(CameraError::Device {
+                id: "sim".into(),
+                what: "render thread".into(),
+                detail: "ended (the renderer panicked)".into(),
+            });
+        }
+        self.in_flight = Some(InFlight { meta });
+        // What is left of this call's timeout for the rendering.
+        let left = timeout.saturating_sub(asked.elapsed());
+        self.collect(left, timed_out())
     }
 
     fn reconnect(&mut self) -> Result<(), CameraError> {

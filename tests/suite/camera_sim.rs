@@ -92,3 +92,71 @@ fn sim_camera_in_hardware_trigger_mode_exposes_on_each_edge_with_its_light() {
     );
     cam.stop().expect("stop");
 }
+
+/// A renderer that renders only when the test lets it: frame `seq` is filled with `seq + 10`.
+struct Gated {
+    go: crossbeam_channel::Receiver<()>,
+}
+
+impl threadgauge::sim::camera::SimRenderer for Gated {
+    fn size(&self) -> (u32, u32) {
+        (8, 4)
+    }
+    fn render_lit(
+        &mut self,
+        seq: u64,
+        _format: threadgauge::driver::camera::PixelFormat,
+        dst: &mut [u8],
+    ) {
+        let _ = self.go.recv();
+        dst.fill(seq as u8 + 10);
+    }
+}
+
+/// The twin renders off the caller's thread: a frame still rendering makes `next_frame` time
+/// out (and come back later, not lost), `stop` does not wait for it, and after a restart the
+/// frame of the earlier start is discarded, not delivered.
+#[test]
+fn sim_camera_stops_without_waiting_for_the_frame_in_the_renderer() {
+    use threadgauge::driver::camera::{Camera, CameraError};
+    use threadgauge::sim::camera::{SimCamera, SimOptions};
+    let (go, gate) = crossbeam_channel::unbounded();
+    let mut cam = SimCamera::new(SimOptions {
+        renderer: Some(Box::new(Gated { go: gate })),
+        frame_rate_hz: 0.0,
+        ..SimOptions::default()
+    })
+    .expect("sim camera");
+    cam.start().expect("start");
+    // Frame 0 is in the renderer, which waits: the call times out, and so does the next.
+    for _ in 0..2 {
+        match cam.next_frame(Duration::from_millis(20)) {
+            Err(CameraError::Timeout { .. }) => {}
+            other => panic!("expected a timeout while rendering, got {other:?}"),
+        }
+    }
+    go.send(()).expect("release frame 0");
+    let f = cam
+        .next_frame(Duration::from_secs(10))
+        .expect("frame 0 once rendered");
+    assert_eq!(f.meta().seq, 0);
+    assert!(f.bytes().iter().all(|&v| v == 10), "frame 0's pixels");
+    drop(f);
+
+    // Frame 1 starts rendering; the camera is stopped while it does (stop returns at once:
+    // the renderer is still blocked) and started again.
+    assert!(matches!(
+        cam.next_frame(Duration::from_millis(20)),
+        Err(CameraError::Timeout { .. })
+    ));
+    cam.stop().expect("stop while a frame renders");
+    cam.start().expect("start again");
+    go.send(()).expect("release frame 1");
+    go.send(()).expect("release frame 2");
+    let f = cam
+        .next_frame(Duration::from_secs(10))
+        .expect("a frame of the new start");
+    assert_eq!(f.meta().seq, 2, "frame 1 belonged to the earlier start");
+    assert!(f.bytes().iter().all(|&v| v == 12), "frame 2's pixels");
+    assert_eq!(cam.counters().delivered, 2);
+}
