@@ -52,6 +52,7 @@ mod optics_core;
 mod optics_design;
 mod pipeline_worker;
 mod report;
+mod scan_anomaly;
 mod scan_cli;
 mod scan_stitch;
 mod scan_twin;

@@ -794,9 +794,20 @@ fn tooth_positions(
     }
     // Every tooth whose period the wall covers (kept points or not: a dent's points are
     // outliers of the form fit): its largest departure from the form, as the mean residual of
-    // the worst two adjacent eighths of the period (one stray point cannot make it).
+    // the worst two adjacent eighths of the period (one stray point cannot make it). The last
+    // [`DEVIATION_LINE_END_MM`] of the line at either end is left out: there the line's image
+    // is cut (at the prism base it meets the next face's line) and its points lie up to 0.3 mm
+    // off the wall, enough to make a clean end period look dented.
     let (mut all_lo, mut all_hi) = (i64::MAX, i64::MIN);
+    let (mut z_lo, mut z_hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for q in pts {
+        z_lo = z_lo.min(q[0]);
+        z_hi = z_hi.max(q[0]);
+    }
+    let inner = |q: &&[f64; 2]| {
+        q[0] >= z_lo + DEVIATION_LINE_END_MM && q[0] <= z_hi - DEVIATION_LINE_END_MM
+    };
+    for q in pts.iter().filter(inner) {
         let i = idx(q[0]);
         all_lo = all_lo.min(i);
         all_hi = all_hi.max(i);
@@ -804,7 +815,7 @@ fn tooth_positions(
     for t in all_lo..=all_hi {
         let centre = th[P_PHASE] + t as f64 * p;
         let (mut sum, mut cnt) = ([0.0f64; DEVIATION_BINS], [0usize; DEVIATION_BINS]);
-        for q in pts.iter().filter(|q| idx(q[0]) == t) {
+        for q in pts.iter().filter(inner).filter(|q| idx(q[0]) == t) {
             let x = (q[0] - centre) / p + 0.5;
             let b = ((x * DEVIATION_BINS as f64) as usize).min(DEVIATION_BINS - 1);
             sum[b] += residual(shape, th, q);
@@ -900,6 +911,12 @@ fn tooth_positions(
 
 /// Bins of a tooth's period over which [`WallFit::deviation_mm`] averages residuals.
 const DEVIATION_BINS: usize = 8;
+
+/// Length of line left out of [`WallFit::deviation_mm`] at each end of the wall, mm. On the
+/// twin at full resolution the last 0.03-0.06 mm at the prism-base end (where the face's line
+/// meets the next face's in the image) lie 0.1-0.3 mm off the wall, the first ones at the other
+/// end up to 0.07 mm (docs/measurement.md, "Anomalies at the ends of a frame").
+pub const DEVIATION_LINE_END_MM: f64 = 0.1;
 
 /// Per-tooth results of [`tooth_positions`].
 #[derive(Default)]
