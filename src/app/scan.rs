@@ -5,7 +5,9 @@
 use crate::app::error::AppError;
 use crate::base::connection::{ConnectionFigures, ZValue, ZWindow};
 use crate::base::stage::StagePosition;
-use crate::thread::connection::{stitch, ConnectionResult, SectionObs, StitchOptions, WallObs};
+use crate::thread::connection::{
+    stitch, CalibrationHealth, ConnectionResult, SectionObs, StitchOptions, WallObs,
+};
 pub use crate::thread::params::ElementVerdict;
 use crate::thread::params::ThreadNominal;
 use crate::vision::pipeline::{FrameResult, Pipeline};
@@ -73,6 +75,7 @@ pub struct ScanCollector {
     keep_points: bool,
     origin_mm: f64,
     expected_positions: Option<u32>,
+    calibration: CalibrationHealth,
 }
 
 impl ScanCollector {
@@ -87,6 +90,7 @@ impl ScanCollector {
             keep_points,
             origin_mm,
             expected_positions,
+            calibration: CalibrationHealth::default(),
         }
     }
 
@@ -106,6 +110,19 @@ impl ScanCollector {
     ) {
         let stage_mm = stage.reported_mm.unwrap_or(stage.commanded_mm) + self.origin_mm;
         let rot = rotation_deg.unwrap_or(0.0);
+        // No command sets the pipeline's limits: they are the defaults of docs/measurement.md.
+        let (c, l) = (
+            &res.calibration,
+            crate::vision::calcheck::CalibCheckLimits::default(),
+        );
+        self.calibration.add(
+            c.faces,
+            c.plane_residual_um,
+            c.axis_offset_mm,
+            c.axis_angle_deg,
+            c.suspect,
+            [l.plane_residual_um, l.axis_offset_mm, l.axis_angle_deg],
+        );
         for sec in &res.sections {
             for (wall, &face) in sec.walls.iter().zip(&sec.faces) {
                 let pts = pipe.profile(face);
@@ -166,8 +183,10 @@ impl ScanCollector {
             expected_positions: self.expected_positions,
             ..StitchOptions::default()
         };
-        stitch(&self.walls, &self.sections, nominal, &opts)
-            .map_err(|e| AppError::Invalid(format!("scan: {e}")))
+        let mut result = stitch(&self.walls, &self.sections, nominal, &opts)
+            .map_err(|e| AppError::Invalid(format!("scan: {e}")))?;
+        result.apply_calibration(self.calibration);
+        Ok(result)
     }
 
     /// Writes the stitched surface (every kept profile in the pipe frame, each position placed

@@ -226,9 +226,18 @@ pub struct ConnectionVerdict {
     pub height: Option<ElementVerdict>,
     /// No anomaly found.
     pub no_anomaly: bool,
-    /// True when every element judged passes and no anomaly was found; false also when an
-    /// element could not be judged.
+    /// False when the calibration's self-check found the calibration suspect on a frame of the
+    /// scan ([`ConnectionResult::calibration`]): the figures may be moved by the calibration,
+    /// so the connection cannot pass (it is `incomplete` unless an element fails).
+    #[serde(default = "yes")]
+    pub calibration_ok: bool,
+    /// True when every element judged passes, no anomaly was found and the calibration was not
+    /// suspect; false also when an element could not be judged.
     pub pass: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl ConnectionVerdict {
@@ -276,6 +285,55 @@ pub struct ConnectionUncertainty {
     pub pitch_diameter_mm: f64,
 }
 
+/// The calibration's self-check over the frames of a scan (each frame checks the calibration
+/// against itself: its points on their laser planes, its faces agreeing on the axis).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct CalibrationHealth {
+    /// Frames whose calibration was checked.
+    pub frames_checked: usize,
+    /// Frames on which the check found the calibration suspect.
+    pub suspect_frames: usize,
+    /// Worst face's plane residual over the checked frames, micrometres.
+    pub worst_plane_residual_um: f64,
+    /// Largest distance of a frame's common axis from the calibration's, mm.
+    pub worst_axis_offset_mm: f64,
+    /// Largest angle of a frame's common axis from the calibration's, degrees.
+    pub worst_axis_angle_deg: f64,
+    /// The limits the frames were checked against: plane residual (um), axis offset (mm),
+    /// axis angle (deg).
+    pub limits: [f64; 3],
+}
+
+impl CalibrationHealth {
+    /// Adds one frame's check (`faces` 0: the frame was not checked).
+    #[allow(clippy::too_many_arguments)]
+    pub fn add(
+        &mut self,
+        faces: usize,
+        plane_residual_um: f64,
+        axis_offset_mm: f64,
+        axis_angle_deg: f64,
+        suspect: bool,
+        limits: [f64; 3],
+    ) {
+        if faces == 0 {
+            return;
+        }
+        self.frames_checked += 1;
+        self.suspect_frames += usize::from(suspect);
+        let worst = |a: f64, b: f64| if b.is_finite() { a.max(b) } else { a };
+        self.worst_plane_residual_um = worst(self.worst_plane_residual_um, plane_residual_um);
+        self.worst_axis_offset_mm = worst(self.worst_axis_offset_mm, axis_offset_mm);
+        self.worst_axis_angle_deg = worst(self.worst_axis_angle_deg, axis_angle_deg);
+        self.limits = limits;
+    }
+
+    /// True when a frame found the calibration suspect.
+    pub fn suspect(&self) -> bool {
+        self.suspect_frames > 0
+    }
+}
+
 /// The result of a whole connection.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ConnectionResult {
@@ -298,10 +356,43 @@ pub struct ConnectionResult {
     pub ovality: Vec<OvalityAt>,
     /// What the registration estimated.
     pub registration: Registration,
-    /// True when something expected is missing (a position, an overlap, a judged element).
+    /// The calibration's self-check over the scan's frames (all zero when not given).
+    #[serde(default)]
+    pub calibration: CalibrationHealth,
+    /// True when something expected is missing (a position, an overlap, a judged element) or
+    /// the calibration was suspect.
     pub incomplete: bool,
     /// What is missing or doubtful, each naming the position.
     pub notes: Vec<String>,
+}
+
+impl ConnectionResult {
+    /// Records the calibration's self-check over the scan's frames. A suspect calibration (on
+    /// any frame) withholds the pass: the result becomes incomplete with a note naming the
+    /// frames and the worst figure; failing elements still fail.
+    pub fn apply_calibration(&mut self, health: CalibrationHealth) {
+        self.calibration = health;
+        if !health.suspect() {
+            return;
+        }
+        self.verdict.calibration_ok = false;
+        self.verdict.pass = false;
+        self.incomplete = true;
+        self.notes.push(format!(
+            "calibration suspect on {} of {} frames (worst plane residual {:.1} um, limit \
+             {:.1} um; axis {:.3} mm / {:.3} deg, limits {:.3} mm / {:.3} deg): the figures may \
+             be moved by the calibration, the connection is not passed; verify the calibration \
+             and scan again",
+            health.suspect_frames,
+            health.frames_checked,
+            health.worst_plane_residual_um,
+            health.limits[0],
+            health.worst_axis_offset_mm,
+            health.worst_axis_angle_deg,
+            health.limits[1],
+            health.limits[2],
+        ));
+    }
 }
 
 /// Observations of one tooth crest, resolved to a helix tooth.
@@ -840,6 +931,7 @@ pub fn stitch(
             taper_1in: v_taper_1in,
             height: v_height,
             no_anomaly: anomalies.is_empty(),
+            calibration_ok: true,
             pass,
         },
         uncertainty: ConnectionUncertainty {
@@ -854,6 +946,7 @@ pub fn stitch(
         anomalies,
         ovality,
         registration,
+        calibration: CalibrationHealth::default(),
         incomplete,
         notes,
     })

@@ -157,3 +157,57 @@ fn a_dent_on_the_last_full_crest_tooth_at_the_end_of_a_scan_is_found_and_located
     assert!(e.defects[0].is_some(), "{e:?}");
     assert_eq!(e.false_anomalies, 0);
 }
+
+#[test]
+fn a_scan_replayed_with_a_wrong_distortion_calibration_is_not_passed_and_says_why() {
+    let s = &clean_scan().summary;
+    let replay_with = |calib: Option<PathBuf>| {
+        replay(
+            &ReplayOptions {
+                dir: s.out.clone(),
+                calib,
+                ..ReplayOptions::default()
+            },
+            |_, _, _| {},
+        )
+        .expect("replay")
+    };
+    // The capture's own calibration (the twin's true one): no frame suspect, the scan passes.
+    let good = replay_with(None);
+    let c = good.summary.connection.as_ref().expect("connection");
+    let h = c.result.calibration;
+    assert_eq!(h.frames_checked, 5, "{h:?}");
+    assert_eq!(h.suspect_frames, 0, "{h:?}");
+    assert!(h.worst_plane_residual_um < h.limits[0], "{h:?}");
+    assert!(c.result.verdict.calibration_ok);
+    assert_eq!(good.summary.verdict, "pass", "{:?}", c.result.notes);
+    // k1 off by 0.052 in both cameras (issue 11: taper moved by 11 mm/m with no warning).
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut wrong = threadgauge::base::Calibration::load(&s.out.join("calib.json")).expect("calib");
+    wrong.left.intrinsics.dist[0] += 0.052;
+    wrong.right.intrinsics.dist[0] += 0.052;
+    let path = tmp.path().join("wrong-k1.json");
+    wrong.save(&path, false).expect("save");
+    let bad = replay_with(Some(path));
+    let c = bad.summary.connection.as_ref().expect("connection");
+    let h = c.result.calibration;
+    eprintln!(
+        "wrong k1: {h:?}\n  verdict {:?}\n  notes {:?}",
+        c.result.verdict, c.result.notes
+    );
+    assert_eq!(h.frames_checked, 5, "{h:?}");
+    assert_eq!(h.suspect_frames, 5, "every frame flags it: {h:?}");
+    assert_eq!(bad.summary.calibration_suspect_frames, 5);
+    assert!(h.worst_plane_residual_um > h.limits[0], "{h:?}");
+    assert!(!c.result.verdict.calibration_ok && !c.result.verdict.pass);
+    assert!(c.result.incomplete);
+    assert_ne!(bad.summary.verdict, "pass");
+    assert!(
+        c.result
+            .notes
+            .iter()
+            .any(|n| n.starts_with("calibration suspect on 5 of 5 frames")),
+        "{:?}",
+        c.result.notes
+    );
+}
