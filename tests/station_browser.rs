@@ -175,7 +175,9 @@ fn drops(s: &serde_json::Value) -> u64 {
 #[tokio::test(flavor = "current_thread")]
 async fn an_operator_inspects_a_connection_in_the_browser() {
     let _one = ONE_AT_A_TIME.lock().await;
-    let st = Station::start(&[], &[]);
+    // The station's own default travel (30 to 51.2 mm: an inch and more of teeth, so every
+    // element is judged), not the tests' shorter one.
+    let st = Station::start(&["--scan-to", "51.2"], &[]);
     st.admit();
     let d = start_driver();
     let c = browser(&d).await;

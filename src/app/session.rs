@@ -118,7 +118,7 @@ impl Default for ScanPlan {
     fn default() -> Self {
         ScanPlan {
             from_mm: 30.0,
-            to_mm: 45.9,
+            to_mm: 51.2,
             step_mm: 5.3,
             frames_per_position: 2,
             sim_pixel_scale: 1.0,

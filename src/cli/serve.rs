@@ -52,7 +52,7 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 30.0, value_parser = args::finite_f64, allow_negative_numbers = true)]
     pub scan_from: f64,
     /// Inspection scan: last position, mm of stage travel.
-    #[arg(long, default_value_t = 45.9, value_parser = args::finite_f64, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 51.2, value_parser = args::finite_f64, allow_negative_numbers = true)]
     pub scan_to: f64,
     /// Inspection scan: step, mm.
     #[arg(long, default_value_t = 5.3, value_parser = args::positive_f64)]
