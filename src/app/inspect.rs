@@ -7,6 +7,7 @@ use crate::app::measure::thread_nominal;
 use crate::app::replay::{ReplayOptions, ReplayReport};
 use crate::base::Calibration;
 use crate::capture::Capture;
+use crate::store::qdas;
 use crate::store::spc::{self, ImrStats, SeriesQuery};
 use crate::store::spool::{self, NOT_CHECKED};
 use crate::store::{time, Store};
@@ -938,4 +939,57 @@ pub fn export_csv(list: &[StoredInspection]) -> String {
         }
     }
     out
+}
+
+/// Refuses an existing `path` unless `force`: the error names `flag`.
+pub fn check_new(path: &Path, force: bool, flag: &str) -> Result<(), InspectError> {
+    if path.exists() && !force {
+        return Err(InspectError::Invalid(format!(
+            "{flag} {}: the file exists (pass --force to replace it)",
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
+/// Writes the current inspections of `list` as a Q-DAS AQDEF file (`--dfq`, docs/store.md):
+/// atomically, an existing file kept unless `force`. Returns the number of inspections written.
+pub fn export_dfq(
+    list: &[StoredInspection],
+    elements: Option<&[&str]>,
+    out: &Path,
+    force: bool,
+) -> Result<usize, InspectError> {
+    check_new(out, force, "--dfq")?;
+    let (text, n) = qdas::dfq(list, elements)
+        .map_err(|e| InspectError::Invalid(format!("--dfq {}: {e}", out.display())))?;
+    crate::base::fs::write_atomic(out, text.as_bytes()).map_err(|source| InspectError::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    Ok(n)
+}
+
+/// `spc --dfq`: the series of `q` (the same inspections as the chart) as a Q-DAS AQDEF file
+/// with the one characteristic `q.element`.
+pub fn spc_dfq(db: &Path, q: &SeriesQuery, out: &Path, force: bool) -> Result<usize, InspectError> {
+    if !spc::ELEMENTS.contains(&q.element.as_str()) {
+        return Err(InspectError::Invalid(format!(
+            "--element {}: expected one of {}",
+            q.element,
+            spc::ELEMENTS.join(", ")
+        )));
+    }
+    let store = open(db)?;
+    let points = store.series(q)?;
+    let list = store.list(&Filter {
+        since: q.since.clone(),
+        rig: q.rig.clone(),
+        ..Default::default()
+    })?;
+    let chosen: Vec<StoredInspection> = list
+        .into_iter()
+        .filter(|s| points.iter().any(|p| p.inspection == s.record.uuid))
+        .collect();
+    export_dfq(&chosen, Some(&[q.element.as_str()]), out, force)
 }

@@ -284,16 +284,20 @@ pub struct ExportArgs {
     #[command(flatten)]
     pub filter: FilterArgs,
     /// CSV: one row per element result.
-    #[arg(long, conflicts_with = "json", required_unless_present = "json")]
+    #[arg(long, conflicts_with_all = ["json", "dfq"], required_unless_present_any = ["json", "dfq"])]
     pub csv: bool,
     /// JSON: an array of inspections.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "dfq")]
     pub json: bool,
+    /// Q-DAS AQDEF (.dfq) to this file: the summary elements of the current inspections
+    /// (docs/store.md); an existing file is not replaced without --force.
+    #[arg(long, value_parser = args::non_empty_path, conflicts_with = "out")]
+    pub dfq: Option<PathBuf>,
     /// Write to this file (default: stdout); an existing file is not replaced without --force.
     #[arg(long, value_parser = args::non_empty_path)]
     pub out: Option<PathBuf>,
-    /// Replace an existing --out file.
-    #[arg(long, requires = "out")]
+    /// Replace an existing --out or --dfq file.
+    #[arg(long)]
     pub force: bool,
 }
 
@@ -374,7 +378,21 @@ pub fn run(cmd: InspectionsCommand) -> anyhow::Result<()> {
             }
         }
         InspectionsCommand::Export(a) => {
+            if a.force && a.out.is_none() && a.dfq.is_none() {
+                anyhow::bail!("--force: replaces an --out or --dfq file; neither was given");
+            }
             let list = inspect::list(&a.db.path()?, &a.filter.filter()?)?;
+            if let Some(d) = &a.dfq {
+                if a.filter.all {
+                    anyhow::bail!("--dfq with --all: a Q-DAS file holds current inspections only (superseded ones are left out)");
+                }
+                let n = inspect::export_dfq(&list, None, d, a.force)?;
+                eprintln!(
+                    "exported {n} inspection(s) to {} (Q-DAS AQDEF)",
+                    d.display()
+                );
+                return Ok(());
+            }
             let text = if a.csv {
                 inspect::export_csv(&list)
             } else {

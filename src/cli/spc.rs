@@ -30,6 +30,12 @@ pub struct SpcArgs {
     /// Also write the series as CSV.
     #[arg(long, value_parser = args::non_empty_path)]
     pub csv: Option<PathBuf>,
+    /// Also write the series as a Q-DAS AQDEF file (.dfq; docs/store.md).
+    #[arg(long, value_parser = args::non_empty_path)]
+    pub dfq: Option<PathBuf>,
+    /// Replace an existing --dfq file.
+    #[arg(long, requires = "dfq")]
+    pub force: bool,
     /// Print the statistics as one JSON line.
     #[arg(long)]
     pub json: bool,
@@ -43,7 +49,15 @@ pub fn run(a: SpcArgs) -> anyhow::Result<()> {
         since: a.since.as_deref().map(inspect::parse_since).transpose()?,
         last: a.last,
     };
-    let r = inspect::spc(&a.db.path()?, &q, &a.out, a.csv.as_deref())?;
+    let db = a.db.path()?;
+    if let Some(d) = &a.dfq {
+        inspect::check_new(d, a.force, "--dfq")?;
+    }
+    let r = inspect::spc(&db, &q, &a.out, a.csv.as_deref())?;
+    let dfq = match &a.dfq {
+        Some(d) => Some((d, inspect::spc_dfq(&db, &q, d, a.force)?)),
+        None => None,
+    };
     if a.json {
         outln!("{}", serde_json::to_string(&r)?);
         return Ok(());
@@ -87,5 +101,8 @@ pub fn run(a: SpcArgs) -> anyhow::Result<()> {
             .map(|c| format!(", series {c}"))
             .unwrap_or_default()
     );
+    if let Some((d, n)) = dfq {
+        outln!("  Q-DAS {} ({n} inspections)", d.display());
+    }
     Ok(())
 }

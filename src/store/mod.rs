@@ -9,6 +9,7 @@
 //!
 //! The store knows plain records only; the app layer fills them from its results.
 
+pub mod qdas;
 pub mod spc;
 pub mod spool;
 pub mod sync;
