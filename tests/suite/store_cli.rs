@@ -489,3 +489,155 @@ fn run_records_the_combined_frames_of_its_position() {
         "{elements:?} vs {summary}"
     );
 }
+
+#[test]
+fn inspections_export_and_spc_write_a_qdas_file_and_keep_an_existing_one() {
+    use crate::store_spc::parse_dfq;
+    use crate::store_support::record;
+    use threadgauge::store::Store;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let db = dir.path().join("tg.db");
+    let tapers = [62.0, 63.5, 62.8];
+    let recs: Vec<_> = tapers
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            record(
+                &format!("J-{i}"),
+                &format!("2026-12-18T08:0{i}:00.000Z"),
+                *t,
+            )
+        })
+        .collect();
+    {
+        let mut st = Store::open(&db, std::time::Duration::from_secs(1)).expect("open");
+        for r in &recs {
+            st.insert_inspection(r).expect("insert");
+        }
+    }
+    ok(&tg(&[
+        "inspections",
+        "supersede",
+        "--db",
+        s(&db),
+        &recs[1].uuid,
+        "--reason",
+        "wrong joint",
+        "--joint",
+        "J-1B",
+    ]));
+    let out = dir.path().join("x.dfq");
+    ok(&tg(&[
+        "inspections",
+        "export",
+        "--db",
+        s(&db),
+        "--dfq",
+        s(&out),
+    ]));
+    let bytes = std::fs::read(&out).expect("dfq");
+    let f = parse_dfq(&bytes);
+    assert_eq!(f.header[&("K0100".to_string(), 0)], "1");
+    assert_eq!(f.header[&("K2001".to_string(), 1)], "taper");
+    assert_eq!(f.header[&("K2101".to_string(), 1)], "62.5");
+    let joints: Vec<&str> = f
+        .sets
+        .iter()
+        .map(|x| x[&("K0014".to_string(), 0)].as_str())
+        .collect();
+    assert_eq!(joints, ["J-0", "J-1B", "J-2"]);
+    let values: Vec<f64> = f
+        .sets
+        .iter()
+        .map(|x| x[&("K0001".to_string(), 1)].parse().expect("value"))
+        .collect();
+    assert_eq!(values, tapers);
+    // Again without --force: refused, the file as it was.
+    let o = tg(&[
+        "inspections",
+        "export",
+        "--db",
+        s(&db),
+        "--dfq",
+        s(&out),
+        "--joint",
+        "J-0",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--dfq") && err.contains("exists"), "{err}");
+    assert_eq!(std::fs::read(&out).expect("dfq"), bytes);
+    ok(&tg(&[
+        "inspections",
+        "export",
+        "--db",
+        s(&db),
+        "--dfq",
+        s(&out),
+        "--joint",
+        "J-0",
+        "--force",
+    ]));
+    assert_eq!(parse_dfq(&std::fs::read(&out).expect("dfq")).sets.len(), 1);
+    // No inspection matches: an error naming the flag.
+    let o = tg(&[
+        "inspections",
+        "export",
+        "--db",
+        s(&db),
+        "--dfq",
+        s(&dir.path().join("none.dfq")),
+        "--joint",
+        "nope",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--dfq") && err.contains("no current inspection"),
+        "{err}"
+    );
+    // spc --dfq beside the chart; an existing file is kept (and nothing drawn).
+    let svg = dir.path().join("t.svg");
+    let sd = dir.path().join("t.dfq");
+    let spc = |extra: &[&str]| {
+        let mut a = vec![
+            "spc",
+            "--db",
+            s(&db),
+            "--element",
+            "taper",
+            "--out",
+            s(&svg),
+            "--dfq",
+            s(&sd),
+        ];
+        a.extend_from_slice(extra);
+        tg(&a)
+    };
+    let text = ok(&spc(&[]));
+    assert!(text.contains("Q-DAS"), "{text}");
+    let f = parse_dfq(&std::fs::read(&sd).expect("dfq"));
+    assert_eq!(f.sets.len(), 3);
+    assert_eq!(f.header[&("K2142".to_string(), 1)], "mm/m");
+    std::fs::remove_file(&svg).expect("rm svg");
+    let o = spc(&[]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--dfq"));
+    assert!(!svg.exists(), "refused before drawing");
+    ok(&spc(&["--force", "--last", "2"]));
+    assert_eq!(parse_dfq(&std::fs::read(&sd).expect("dfq")).sets.len(), 2);
+    // An unknown element: clap names the flag.
+    let o = tg(&[
+        "spc",
+        "--db",
+        s(&db),
+        "--element",
+        "roundness",
+        "--out",
+        s(&svg),
+        "--dfq",
+        s(&sd),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--element"));
+}
