@@ -542,18 +542,28 @@ pub fn record_of_scan(
 }
 
 /// Records a finished live scan (the CLI's `scan --db` and the station's guided scan): its
-/// record made by [`record_of_scan`], written or queued by [`write`]; `failed_z_mm`: the stage
-/// travel of positions still short of measured frames after their retakes (a passing scan
-/// with any is recorded `incomplete`).
+/// record made by [`record_of_scan`], written or queued by [`write`]; `short_positions`: a
+/// note for each position still short of measured frames after its retakes, kept with the
+/// connection's notes in the stored summary (a passing scan with any is recorded
+/// `incomplete`).
 pub fn record_scan(
     opts: &InspectOptions,
     admitted: &Admitted,
     thread: &str,
     scan: &crate::app::scan_live::ScanSummary,
-    failed_z_mm: &[f64],
+    short_positions: &[String],
 ) -> Result<(InspectionRecord, WriteOutcome), InspectError> {
-    let mut rec = record_of_scan(opts, admitted, thread, scan)?;
-    if !failed_z_mm.is_empty() && rec.verdict == Verdict::Pass {
+    let mut rec = if short_positions.is_empty() {
+        record_of_scan(opts, admitted, thread, scan)?
+    } else {
+        let mut scan = scan.clone();
+        if let Some(c) = scan.connection.as_mut() {
+            c.result.notes.extend(short_positions.iter().cloned());
+            c.result.incomplete = true;
+        }
+        record_of_scan(opts, admitted, thread, &scan)?
+    };
+    if !short_positions.is_empty() && rec.verdict == Verdict::Pass {
         rec.verdict = Verdict::Incomplete;
     }
     let out = write(&opts.db, opts.busy, &rec, &opts.policy)?;

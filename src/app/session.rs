@@ -1810,8 +1810,8 @@ fn record_inspection(
     let positions_failed = scanned
         .map(|j| j.positions_failed.clone())
         .unwrap_or_default();
-    let failed_z: Vec<f64> = positions_failed.iter().map(|p| p.z_mm).collect();
-    let rec = crate::app::station_record::record(iopts, admitted, thread, summary, &failed_z)?;
+    let short: Vec<String> = positions_failed.iter().map(short_position_note).collect();
+    let rec = crate::app::station_record::record(iopts, admitted, thread, summary, &short)?;
     let unit = |e: &str| if e.starts_with("taper") { "mm/m" } else { "mm" }.to_string();
     let failing = rec
         .record
@@ -1848,13 +1848,7 @@ fn record_inspection(
         stopped: summary.stopped.clone(),
         notes: {
             let mut n = connection_notes(summary);
-            n.extend(positions_failed.iter().map(|p| {
-                format!(
-                    "position {} at z {:.3} mm: {} of {} frames measured after {} tries: its \
-                     frames are rejected, the scan is incomplete there",
-                    p.position, p.z_mm, p.measured, p.wanted, p.tries
-                )
-            }));
+            n.extend(short.iter().cloned());
             n
         },
         report_url: rec
@@ -1865,4 +1859,13 @@ fn record_inspection(
         frames_retaken: scanned.map_or(0, |j| j.frames_retaken),
         positions_failed,
     })
+}
+
+/// The note of a position still short of measured frames after its tries.
+fn short_position_note(p: &PositionDone) -> String {
+    format!(
+        "position {} at z {:.3} mm: {} of {} frames measured after {} tries: its frames are \
+         rejected, the scan is incomplete there",
+        p.position, p.z_mm, p.measured, p.wanted, p.tries
+    )
 }

@@ -45,16 +45,17 @@ pub fn options(
     }
 }
 
-/// Records a finished scan; `failed_z_mm`: the stage travel of positions still short of
-/// measured frames after their retakes (a passing scan with any is recorded `incomplete`).
+/// Records a finished scan; `short_positions`: a note for each position still short of
+/// measured frames after its retakes (stored with the connection's notes; a passing scan with
+/// any is recorded `incomplete`).
 pub fn record(
     opts: &InspectOptions,
     admitted: &Admitted,
     thread: &str,
     summary: &ScanSummary,
-    failed_z_mm: &[f64],
+    short_positions: &[String],
 ) -> Result<Recorded, InspectError> {
-    let (record, outcome) = inspect::record_scan(opts, admitted, thread, summary, failed_z_mm)?;
+    let (record, outcome) = inspect::record_scan(opts, admitted, thread, summary, short_positions)?;
     Ok(Recorded {
         stored: outcome.written,
         note: outcome.queued.clone(),

@@ -398,4 +398,10 @@ fn rejected_frames_are_retaken_and_a_position_still_dark_is_reported_by_its_z() 
         "position 1 measured from its retake: {stored}"
     );
     assert_eq!(per_position(2), 0, "position 2 never lit: {stored}");
+    // Why the scan is incomplete there is kept with the stored summary, too.
+    let summary = stored["summary_json"].as_str().expect("stored summary");
+    assert!(
+        summary.contains("position 2 at z 40.600 mm: 0 of 2 frames measured after 3 tries"),
+        "{summary}"
+    );
 }
