@@ -28,7 +28,7 @@ fn scan(
     taper_error: f64,
     fpp: u32,
     seed: u64,
-) -> Result<ConnectionReport, String> {
+) -> Result<(ConnectionReport, Replayed), String> {
     let out: PathBuf = dir.join(format!("scan-{seed}"));
     let mut o = SimulateOptions::new(RIG.into(), out.clone());
     o.thread = "api-10rd".into();
@@ -42,6 +42,7 @@ fn scan(
         ..ScanRequest::full()
     });
     simulate::simulate(&o, |_, _| {}).map_err(|e| e.to_string())?;
+    let t = std::time::Instant::now();
     let rep = replay(
         &ReplayOptions {
             dir: out,
@@ -51,9 +52,20 @@ fn scan(
         |_, _, _| {},
     )
     .map_err(|e| e.to_string())?;
+    let replayed = Replayed {
+        seconds: t.elapsed().as_secs_f64(),
+        frames: rep.summary.frames,
+    };
     rep.summary
         .connection
+        .map(|c| (c, replayed))
         .ok_or_else(|| "no connection".to_string())
+}
+
+/// How long the replay of a whole-connection scan took (frames decoded, measured, stitched).
+struct Replayed {
+    seconds: f64,
+    frames: usize,
 }
 
 fn verdicts(c: &ConnectionReport) -> String {
@@ -103,6 +115,8 @@ fn main() {
     };
     let fpp = env_u32("SCAN_EVAL_FRAMES", 2);
     let n = env_u32("SCAN_EVAL_CLEAN", 3);
+    // SCAN_EVAL_ERRORS=0: the clean scans only (e.g. for the replay time).
+    let with_errors = env_u32("SCAN_EVAL_ERRORS", 1) != 0;
     let mut cases: Vec<(String, ConnectionErrors, f64)> = (0..n)
         .map(|i| (format!("clean {i}"), ConnectionErrors::default(), 0.0))
         .collect();
@@ -151,16 +165,34 @@ fn main() {
         },
         0.0,
     ));
+    if !with_errors {
+        cases.truncate(n as usize);
+    }
+    let mut replays = Vec::new();
     for (i, (name, e, taper)) in cases.into_iter().enumerate() {
         let t = std::time::Instant::now();
         match scan(tmp.path(), e, taper, fpp, 100 + i as u64) {
-            Ok(c) => println!(
-                "{name}: {}\n    {}\n    ({:.0} s)",
-                verdicts(&c),
-                errors(&c),
-                t.elapsed().as_secs_f64()
-            ),
+            Ok((c, r)) => {
+                println!(
+                    "{name}: {}\n    {}\n    ({:.0} s; replay {:.2} s for {} frames)",
+                    verdicts(&c),
+                    errors(&c),
+                    t.elapsed().as_secs_f64(),
+                    r.seconds,
+                    r.frames
+                );
+                replays.push(r.seconds);
+            }
             Err(err) => println!("{name}: error {err}"),
         }
+    }
+    if !replays.is_empty() {
+        replays.sort_by(f64::total_cmp);
+        println!(
+            "replay of a whole-connection scan: median {:.2} s, max {:.2} s over {} scans (target 2 s)",
+            replays[replays.len() / 2],
+            replays[replays.len() - 1],
+            replays.len()
+        );
     }
 }
