@@ -289,22 +289,8 @@ pub fn report_data(
     if let Some(a) = &r.admission_note {
         notes.push(format!("Admission check: {a}"));
     }
-    if s.dispositions.len() > 1 {
-        for d in &s.dispositions[..s.dispositions.len() - 1] {
-            notes.push(format!(
-                "Earlier disposition: {} by {} at {}{}",
-                d.disposition.as_str(),
-                d.by,
-                d.at,
-                d.reason
-                    .as_ref()
-                    .map(|r| format!(" ({r})"))
-                    .unwrap_or_default()
-            ));
-        }
-    }
-    let disposition = match s.dispositions.last() {
-        Some(d) => format!(
+    let said = |d: &crate::app::inspect::DispositionRecord| {
+        format!(
             "{} by {} at {}{}",
             d.disposition.as_str(),
             d.by,
@@ -313,7 +299,15 @@ pub fn report_data(
                 .as_ref()
                 .map(|r| format!(" ({r})"))
                 .unwrap_or_default()
-        ),
+        )
+    };
+    if s.dispositions.len() > 1 {
+        for d in &s.dispositions[..s.dispositions.len() - 1] {
+            notes.push(format!("Earlier disposition: {}", said(d)));
+        }
+    }
+    let disposition = match s.dispositions.last() {
+        Some(d) => said(d),
         None => "none given".into(),
     };
 

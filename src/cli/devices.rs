@@ -372,14 +372,7 @@ pub fn run_rig(args: RunArgs) -> anyhow::Result<()> {
     // Recorded first, whatever follows: a run the laser ended is an incomplete inspection.
     if let (Some(o), Some(a)) = (&record, &admitted) {
         let (rec, out) = inspect::record_run(o, a, &setup.thread, &opts.camera, &summary)?;
-        if out.written {
-            eprintln!(
-                "store: inspection {} recorded in {} ({})",
-                out.uuid,
-                o.db.display(),
-                rec.verdict.as_str()
-            );
-        }
+        super::inspections::say_recorded(o, &rec, &out);
     }
     if let Some(e) = write_err {
         return Err(anyhow::Error::new(e).context("writing the results"));

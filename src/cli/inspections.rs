@@ -182,6 +182,16 @@ pub fn after_replay(
     };
     let rec = inspect::record_of(o, &a, report)?;
     let out = inspect::write(&o.db, o.busy, &rec, &o.policy)?;
+    say_recorded(o, &rec, &out);
+    Ok(())
+}
+
+/// Says on stderr where an inspection written now was recorded (a queued one says so itself).
+pub fn say_recorded(
+    o: &InspectOptions,
+    rec: &inspect::InspectionRecord,
+    out: &inspect::WriteOutcome,
+) {
     if out.written {
         eprintln!(
             "store: inspection {} recorded in {} ({})",
@@ -190,7 +200,6 @@ pub fn after_replay(
             rec.verdict.as_str()
         );
     }
-    Ok(())
 }
 
 /// `inspections ...`.

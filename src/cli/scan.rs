@@ -159,14 +159,7 @@ pub fn run(args: ScanArgs) -> anyhow::Result<()> {
     // Recorded first, whatever follows: a stopped scan is an incomplete inspection.
     if let (Some(o), Some(a)) = (&record, &admitted) {
         let (rec, out) = inspect::record_scan(o, a, &opts.thread, &summary, &[])?;
-        if out.written {
-            eprintln!(
-                "store: inspection {} recorded in {} ({})",
-                out.uuid,
-                o.db.display(),
-                rec.verdict.as_str()
-            );
-        }
+        super::inspections::say_recorded(o, &rec, &out);
     }
     if let Some(e) = print_error {
         return Err(e);

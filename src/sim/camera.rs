@@ -64,11 +64,6 @@ struct Rendered {
     probe_rotation_deg: Option<f64>,
 }
 
-/// The exposure the render thread is working on, waited for by `next_frame`.
-struct InFlight {
-    meta: FrameMeta,
-}
-
 /// The render thread: lit frames are rendered off the caller's thread, so `next_frame` waits
 /// no longer than its timeout and `stop` returns at once even while a frame (about 1 s at
 /// full size) is being rendered.
@@ -115,7 +110,8 @@ pub struct SimCamera {
     size: (u32, u32),
     /// Bumped by `stop`: a frame still rendering for an earlier start is discarded.
     generation: u64,
-    in_flight: Option<InFlight>,
+    /// The exposure the render thread is working on, waited for by `next_frame`.
+    in_flight: Option<FrameMeta>,
     format: PixelFormat,
     frame_rate_hz: f64,
     exposure_us: f64,
@@ -191,24 +187,23 @@ impl SimCamera {
 
     /// The render thread, started at the first lit exposure.
     fn render_thread(&mut self) -> Result<&RenderThread, CameraError> {
-        if self.render.is_none() {
-            let renderer = self.renderer.take().ok_or_else(|| CameraError::Device {
-                id: "sim".into(),
-                what: "render thread".into(),
-                detail: "the renderer was lost with an earlier render thread".into(),
-            })?;
-            self.render = Some(RenderThread::spawn(renderer)?);
-        }
-        self.render.as_ref().ok_or_else(|| CameraError::Device {
-            id: "sim".into(),
-            what: "render thread".into(),
-            detail: "not running".into(),
-        })
+        let r = match self.render.take() {
+            Some(r) => r,
+            None => {
+                let renderer = self.renderer.take().ok_or_else(|| CameraError::Device {
+                    id: "sim".into(),
+                    what: "render thread".into(),
+                    detail: "the renderer was lost with an earlier render thread".into(),
+                })?;
+                RenderThread::spawn(renderer)?
+            }
+        };
+        Ok(self.render.insert(r))
     }
 
     /// Waits up to `timeout` for the exposure in flight; it stays in flight on a timeout.
     fn collect(&mut self, timeout: Duration, timed_out: CameraError) -> Result<Frame, CameraError> {
-        let Some(done) = self.render.as_ref().map(|r| r.done.clone()) else {
+        let Some(done) = self.render.as_ref().map(|r| &r.done) else {
             self.in_flight = None;
             return Err(CameraError::Device {
                 id: "sim".into(),
@@ -223,10 +218,9 @@ impl SimCamera {
                 // An exposure of an earlier start: its buffer goes back to the pool.
                 Ok(r) if r.generation != self.generation => continue,
                 Ok(r) => {
-                    let Some(f) = self.in_flight.take() else {
+                    let Some(mut meta) = self.in_flight.take() else {
                         continue;
                     };
-                    let mut meta = f.meta;
                     meta.host_timestamp = Instant::now();
                     meta.probe_rotation_deg = r.probe_rotation_deg;
                     self.counters.delivered += 1;
@@ -463,7 +457,7 @@ impl Camera for SimCamera {
                 detail: "ended (the renderer panicked)".into(),
             });
         }
-        self.in_flight = Some(InFlight { meta });
+        self.in_flight = Some(meta);
         // What is left of this call's timeout for the rendering.
         let left = timeout.saturating_sub(asked.elapsed());
         self.collect(left, timed_out())
