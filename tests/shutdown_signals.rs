@@ -1,4 +1,4 @@
-//! SIGINT, SIGTERM and SIGHUP on `run`, `record` and `calib capture` (the real binary, a laser
+//! SIGINT, SIGTERM and SIGHUP on `run`, `record`, `scan` and `calib capture` (the real binary, a laser
 //! controller emulated in this process on a pty): the laser goes off at once by the host's
 //! command (not the watchdog), acquisition stops within 0.5 s, the files are finished
 //! (`complete: true`), the final statistics are printed, and the exit status is 130 / 143 / 129.
@@ -287,6 +287,86 @@ fn record_case(sig: Signal) {
     assert!(stop_ms <= 500.0, "acquisition stopped in {stop_ms} ms");
 }
 
+fn scan_case(sig: Signal) {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (emu, laser) = linked_emulator(tmp.path());
+    let out = tmp.path().join("scan");
+    let out_s = out.to_str().expect("utf-8 path").to_string();
+    let rig = format!("{ROOT}/hw/rigs/reference.toml");
+    let args = [
+        "scan",
+        "--stage",
+        "sim",
+        "--camera",
+        "sim",
+        "--rig",
+        &rig,
+        "--thread",
+        "api-10rd",
+        "--from",
+        "30",
+        "--to",
+        "62",
+        "--step",
+        "4",
+        "--frames-per-position",
+        "3",
+        "--pixel-scale",
+        "0.5",
+        "--json",
+        "--out",
+        &out_s,
+    ];
+    // Signalled once the first position is reported: the next one is being moved to or lit.
+    let e = signal_while_running(&args, &laser, &emu, sig, &|out| {
+        out.iter().any(|l| l.contains("\"position\""))
+    });
+    assert_eq!(e.status, expected_status(sig), "{}", e.stderr);
+    assert_switched_off_by_the_host(&emu, sig);
+    assert!(e.laser_off_after < Duration::from_millis(500));
+    let cap = Capture::open(&out).expect("the scan capture reads back");
+    assert!(cap.manifest.complete, "{sig}: {:?}", cap.manifest);
+    let why = cap
+        .manifest
+        .scan
+        .as_ref()
+        .and_then(|s| s.stopped.clone())
+        .unwrap_or_default();
+    assert!(why.contains("stop requested"), "{sig}: stopped {why:?}");
+    for f in &cap.manifest.frames {
+        assert!(out.join(&f.file).is_file(), "{} listed but missing", f.file);
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(e.stdout.last().expect("a summary")).expect("JSON summary");
+    assert!(
+        summary["stopped"]
+            .as_str()
+            .is_some_and(|s| s.contains("stop requested")),
+        "{summary}"
+    );
+    let (done, planned) = (
+        summary["positions_done"].as_u64().unwrap_or(0),
+        summary["positions_planned"].as_u64().unwrap_or(0),
+    );
+    assert!(
+        done >= 1 && done < planned,
+        "{done} of {planned}: {summary}"
+    );
+    assert_eq!(
+        summary["frames_recorded"].as_u64(),
+        Some(cap.manifest.frames.len() as u64)
+    );
+    assert_ne!(summary["verdict"], "pass", "a stopped scan never passes");
+    println!(
+        "scan {sig}: {done} of {planned} positions, stopped {:?}, acquisition stopped in {} ms",
+        summary["stopped"], summary["acquisition_stop_ms"]
+    );
+    // Where the signal came while frames were being taken, the camera stopped in time.
+    if let Some(ms) = summary["acquisition_stop_ms"].as_f64() {
+        assert!(ms <= 500.0, "acquisition stopped in {ms} ms");
+    }
+}
+
 fn calib_capture_case(sig: Signal) {
     let tmp = tempfile::tempdir().expect("tempdir");
     let (emu, laser) = linked_emulator(tmp.path());
@@ -349,6 +429,21 @@ fn record_sigterm() {
 #[test]
 fn record_sighup() {
     record_case(Signal::SIGHUP);
+}
+
+#[test]
+fn scan_sigint() {
+    scan_case(Signal::SIGINT);
+}
+
+#[test]
+fn scan_sigterm() {
+    scan_case(Signal::SIGTERM);
+}
+
+#[test]
+fn scan_sighup() {
+    scan_case(Signal::SIGHUP);
 }
 
 #[test]

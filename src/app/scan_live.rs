@@ -17,7 +17,7 @@ use crate::base::{Calibration, FrameImage, LaserState};
 use crate::capture::{CameraInfo, CaptureWriter, FrameRecord, Manifest, ScanInfo};
 use crate::driver::camera::{Camera, Frame, FrameMeta, LaserLine};
 use crate::driver::laser::LaserController;
-use crate::driver::stage::Stage;
+use crate::driver::stage::{Stage, StageError};
 use crate::thread::params::ThreadNominal;
 use crate::vision::pipeline::{Pipeline, PipelineOptions};
 use serde::{Deserialize, Serialize};
@@ -139,6 +139,10 @@ pub struct ScanSummary {
     pub frames_recorded: u64,
     /// Why the scan ended early, where it did (stage fault, limit, stop request).
     pub stopped: Option<String>,
+    /// How long the camera's acquisition took to stop, ms, where a stop request (a signal)
+    /// cut a position's frames short.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub acquisition_stop_ms: Option<f64>,
     /// `pass`, `fail` or `no measurement`.
     pub verdict: String,
     /// The stitched connection (absent when nothing could be stitched).
@@ -177,6 +181,10 @@ pub struct ScanDevices<'a> {
 /// Frames a position's acquisition handed over.
 type Grabbed = Arc<Mutex<Vec<(FrameImage, FrameMeta)>>>;
 
+/// Frames taken at one position, and how long the frame path took to stop when a stop
+/// request cut them short.
+type Taken = (Vec<(FrameImage, FrameMeta)>, Option<f64>);
+
 /// Takes `n` frames with the laser on (switched on here; the caller switches it off): the
 /// camera is handed to a frame path and back. `Err` says why no frames could be taken.
 fn take_frames(
@@ -186,7 +194,7 @@ fn take_frames(
     laser_line: &LaserLine,
     stop: &AtomicBool,
     frame_timeout: Duration,
-) -> Result<Vec<(FrameImage, FrameMeta)>, String> {
+) -> Result<Taken, String> {
     if let Some(l) = laser {
         l.on().map_err(|e| format!("switching the laser on: {e}"))?;
     }
@@ -214,17 +222,18 @@ fn take_frames(
     while !path.acquisition_finished() && !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(5));
     }
-    let (cam, _report) = if stop.load(Ordering::Relaxed) {
-        path.abort()
+    let (cam, stop_ms) = if stop.load(Ordering::Relaxed) {
+        let (cam, report) = path.abort();
+        (cam, report.stop_ms)
     } else {
-        path.stop()
+        (path.stop().0, None)
     };
     *camera = cam;
     let frames = match grabbed.lock() {
         Ok(mut v) => std::mem::take(&mut *v),
         Err(_) => Vec::new(),
     };
-    Ok(frames)
+    Ok((frames, stop_ms))
 }
 
 /// Runs a live scan with `devices`, measuring with `rig`, `calib` and `nominal`.
@@ -287,6 +296,7 @@ pub fn live_scan(
     let mut stopped: Option<String> = None;
     let mut done = 0usize;
     let mut frames_recorded = 0u64;
+    let mut acquisition_stop_ms: Option<f64> = None;
     let laser_off = |why: &str, stopped: &mut Option<String>| {
         laser_line.set(LaserState::Off);
         if let Some(l) = &laser {
@@ -305,8 +315,14 @@ pub fn live_scan(
             target_mm: target,
         });
         laser_off("moving", &mut stopped);
-        let status = match stage.move_to(target, opts.move_timeout) {
+        let status = match stage.move_to_until(target, opts.move_timeout, stop) {
             Ok(s) => s,
+            Err(StageError::Stopped { .. }) => {
+                stopped = Some(format!(
+                    "stop requested while moving to position {k} ({target:.3} mm)"
+                ));
+                break;
+            }
             Err(e) => {
                 let _ = stage.stop();
                 stopped = Some(format!("position {k} ({target:.3} mm): {e}"));
@@ -348,7 +364,10 @@ pub fn live_scan(
                 stop,
                 opts.frame_timeout,
             ) {
-                Ok(f) => f,
+                Ok((f, stop_ms)) => {
+                    acquisition_stop_ms = acquisition_stop_ms.or(stop_ms);
+                    f
+                }
                 Err(why) => {
                     failed = Some(format!("position {k}: {why}"));
                     break;
@@ -446,6 +465,7 @@ pub fn live_scan(
         positions_done: done,
         frames_recorded,
         stopped,
+        acquisition_stop_ms,
         verdict: verdict.into(),
         connection,
         stitch_error,

@@ -78,7 +78,10 @@ pub fn run_stage(opts: &StageOptions) -> Result<StageReport, StageError> {
     let status = match opts.command {
         StageCommand::Status => stage.status()?,
         StageCommand::Home => stage.home(opts.timeout)?,
-        StageCommand::Move { target_mm } => stage.move_to(target_mm, opts.timeout)?,
+        // A signal (Ctrl-C) stops the axis rather than waiting for the move to end.
+        StageCommand::Move { target_mm } => {
+            stage.move_to_until(target_mm, opts.timeout, &crate::app::shutdown::stop_flag())?
+        }
         StageCommand::Stop => {
             stage.stop()?;
             stage.status()?

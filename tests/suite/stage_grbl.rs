@@ -235,3 +235,33 @@ fn a_missing_port_is_named() {
         "{m}"
     );
 }
+
+#[test]
+fn a_stop_request_holds_a_move_and_keeps_the_position() {
+    let emu = emulator(305.0);
+    let mut s = open(&emu);
+    s.home(T).unwrap();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let setter = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(300));
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        })
+    };
+    // 200 mm at 40 mm/s takes 5 s; the request comes after 0.3 s.
+    let t0 = Instant::now();
+    let e = s.move_to_until(200.0, T, &stop).unwrap_err();
+    let took = t0.elapsed();
+    setter.join().unwrap();
+    assert!(matches!(e, StageError::Stopped { .. }), "{e}");
+    assert!(took < Duration::from_secs(2), "stopped after {took:?}");
+    assert!(emu.alarms().is_empty(), "{:?}", emu.alarms());
+    let st = s.status().unwrap();
+    assert_eq!(st.state, AxisState::Idle);
+    let p = st.position_mm.expect("still homed");
+    assert!(p > 2.0 && p < 60.0, "stopped at {p}");
+    let c = emu.carriage_mm();
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(emu.carriage_mm(), c, "the move was flushed, not resumed");
+}

@@ -319,3 +319,32 @@ fn laser_and_axis_share_one_link_and_a_board_without_axis_is_named() {
     let e = TgcStage::open("/dev/does-not-exist-tg").unwrap_err();
     assert!(e.to_string().contains("/dev/does-not-exist-tg"), "{e}");
 }
+
+#[test]
+fn a_stop_request_stops_a_move_where_it_is() {
+    let emu = emulator(mech());
+    let mut s = open(&emu, 300.0);
+    s.home(T).expect("home");
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let setter = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(300));
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        })
+    };
+    // 200 mm at 40 mm/s takes 5 s; the request comes after 0.3 s.
+    let t0 = Instant::now();
+    let e = s.move_to_until(200.0, T, &stop).unwrap_err();
+    let took = t0.elapsed();
+    setter.join().unwrap();
+    assert!(matches!(e, StageError::Stopped { .. }), "{e}");
+    assert!(took < Duration::from_secs(2), "stopped after {took:?}");
+    std::thread::sleep(Duration::from_millis(400));
+    let st = s.status().unwrap();
+    assert_eq!(st.state, AxisState::Idle, "{st:?}");
+    let p = st.position_mm.expect("still homed");
+    assert!(p > 1.0 && p < 60.0, "stopped at {p}");
+    // The stage goes on from where it stopped.
+    assert_eq!(s.move_to(10.0, T).unwrap().position_mm, Some(10.0));
+}

@@ -12,6 +12,7 @@
 use super::{AxisState, Stage, StageBackend, StageError, StageInfo, StageStatus};
 use serialport::SerialPort;
 use std::io::{ErrorKind, Read, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// How the driver talks to GRBL.
@@ -543,9 +544,17 @@ impl GrblStage {
         what: &str,
         target: Option<f64>,
         timeout: Duration,
+        stop: &AtomicBool,
     ) -> Result<GrblReport, StageError> {
         let deadline = Instant::now() + timeout;
         loop {
+            if stop.load(Ordering::Relaxed) {
+                let _ = self.stop();
+                return Err(StageError::Stopped {
+                    device: self.id.clone(),
+                    what: what.to_string(),
+                });
+            }
             let r = self.query()?;
             match r.state.as_str() {
                 "Idle" => return Ok(r),
@@ -617,6 +626,15 @@ impl Stage for GrblStage {
     }
 
     fn move_to(&mut self, target_mm: f64, timeout: Duration) -> Result<StageStatus, StageError> {
+        self.move_to_until(target_mm, timeout, &AtomicBool::new(false))
+    }
+
+    fn move_to_until(
+        &mut self,
+        target_mm: f64,
+        timeout: Duration,
+        stop: &AtomicBool,
+    ) -> Result<StageStatus, StageError> {
         let (lo, hi) = self.soft_limits();
         let id = self.id.clone();
         let refuse = move |reason: String| StageError::Refused {
@@ -672,6 +690,7 @@ impl Stage for GrblStage {
             &format!("move to {target_mm:.3} mm"),
             Some(target_mm),
             timeout,
+            stop,
         )?;
         let at = self.stage_mm(r.mpos_z);
         if (at - target_mm).abs() > 1.0 / self.settings.steps_per_mm {

@@ -5,6 +5,7 @@
 //!
 //! Positions are mm of travel from the home switch, positive into the pipe.
 
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 pub mod axis;
@@ -58,6 +59,14 @@ pub enum StageError {
         what: String,
         /// How long was waited.
         timeout: Duration,
+    },
+    /// A stop request (a signal) ended a move before it finished; the axis was stopped.
+    #[error("stage {device}: {what} stopped by a stop request")]
+    Stopped {
+        /// Port or device.
+        device: String,
+        /// What was under way.
+        what: String,
     },
 }
 
@@ -140,6 +149,17 @@ pub trait Stage: Send {
     /// Moves to `target_mm` and waits until the axis stands still there (or `timeout`);
     /// returns the status after the move, with the reported position.
     fn move_to(&mut self, target_mm: f64, timeout: Duration) -> Result<StageStatus, StageError>;
+    /// [`Stage::move_to`] that stops the axis and returns [`StageError::Stopped`] once `stop`
+    /// is set; backends whose moves take no time only move.
+    fn move_to_until(
+        &mut self,
+        target_mm: f64,
+        timeout: Duration,
+        stop: &AtomicBool,
+    ) -> Result<StageStatus, StageError> {
+        let _ = stop;
+        self.move_to(target_mm, timeout)
+    }
     /// The axis's present state and position.
     fn status(&mut self) -> Result<StageStatus, StageError>;
     /// Stops the axis at once (feed hold / quick stop); safe to call in any state.

@@ -8,6 +8,7 @@ use crate::driver::laser::protocol::{
     AxisConfig, AxisFault, AxisMode, AxisReport, StatusCode, PROTOCOL_VERSION,
 };
 use crate::driver::laser::{LaserController, LaserError};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -146,14 +147,23 @@ impl TgcStage {
         Ok((r, s))
     }
 
-    /// Polls until the axis stands; `what` names the operation for errors.
+    /// Polls until the axis stands; `what` names the operation for errors; `stop` set stops
+    /// the axis.
     fn wait_standing(
         &mut self,
         what: &str,
         timeout: Duration,
+        stop: &AtomicBool,
     ) -> Result<(AxisReport, StageStatus), StageError> {
         let deadline = Instant::now() + timeout;
         loop {
+            if stop.load(Ordering::Relaxed) {
+                let _ = self.ctl.axis_stop();
+                return Err(StageError::Stopped {
+                    device: self.id.clone(),
+                    what: what.to_string(),
+                });
+            }
             let r = self.axis_report()?;
             if matches!(r.mode, AxisMode::Idle | AxisMode::NotHomed) {
                 let interlock = self
@@ -254,7 +264,7 @@ impl Stage for TgcStage {
                 _ => link(&self.id, e),
             });
         }
-        let (r, s) = self.wait_standing("homing", timeout)?;
+        let (r, s) = self.wait_standing("homing", timeout, &AtomicBool::new(false))?;
         if !r.homed() {
             return Err(StageError::Fault {
                 device: self.id.clone(),
@@ -265,6 +275,15 @@ impl Stage for TgcStage {
     }
 
     fn move_to(&mut self, target_mm: f64, timeout: Duration) -> Result<StageStatus, StageError> {
+        self.move_to_until(target_mm, timeout, &AtomicBool::new(false))
+    }
+
+    fn move_to_until(
+        &mut self,
+        target_mm: f64,
+        timeout: Duration,
+        stop: &AtomicBool,
+    ) -> Result<StageStatus, StageError> {
         let steps = target_mm / self.cfg.mm_per_step();
         if !steps.is_finite() || steps.abs() > f64::from(i32::MAX) {
             return Err(StageError::Refused {
@@ -277,7 +296,7 @@ impl Stage for TgcStage {
         self.ctl
             .axis_move(steps)
             .map_err(|e| self.refused(target_mm, e))?;
-        let (r, s) = self.wait_standing(&format!("move to {target_mm:.3} mm"), timeout)?;
+        let (r, s) = self.wait_standing(&format!("move to {target_mm:.3} mm"), timeout, stop)?;
         if !r.homed() {
             return Err(StageError::Fault {
                 device: self.id.clone(),
