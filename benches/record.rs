@@ -108,6 +108,39 @@ fn breakdown(src: &std::path::Path, dir: &std::path::Path) {
         1.0 / enc,
         1.0 / wr
     );
+    // The capture writer alone on encoded frames: batches of 32 made durable with one syncfs
+    // (the default where the kernel reports errors through it) or file by file.
+    for by_file in [false, true] {
+        let out = dir.join(if by_file { "w-by-file" } else { "w-batched" });
+        let m = threadgauge::capture::Manifest::new("bench", cap.manifest.camera.clone());
+        let mut w = or_exit(
+            threadgauge::capture::CaptureWriter::create(&out, m),
+            "writer",
+        );
+        if by_file {
+            w.sync_file_by_file();
+        }
+        let n = 128;
+        let t = Instant::now();
+        for seq in 0..n {
+            let mut rec = cap.manifest.frames[0].clone();
+            rec.seq = seq;
+            or_exit(w.add_png(&png, rec), "add_png");
+        }
+        or_exit(w.finish(), "finish");
+        let per = t.elapsed().as_secs_f64() / n as f64;
+        println!(
+            "  capture writer, {}: {:.2} ms a frame, at most {:.0} frames/s",
+            if by_file {
+                "fdatasync file by file"
+            } else {
+                "one syncfs a batch"
+            },
+            per * 1e3,
+            1.0 / per
+        );
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }
 
 fn main() {

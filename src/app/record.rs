@@ -113,9 +113,10 @@ pub enum RecordEvent {
     Acquisition(AcqEvent),
 }
 
-/// Frames the capture writer's queue holds: about 128 MiB of frames, 4 to 256.
+/// Frames the capture writer's queue holds: about 256 MiB of frames (0.85 s of 1440x1080
+/// 8-bit frames at 200 fps, to ride out a slow disk sync), 4 to 512.
 pub fn writer_queue_frames(frame_bytes: usize) -> usize {
-    ((128 << 20) / frame_bytes.max(1)).clamp(4, 256)
+    ((256 << 20) / frame_bytes.max(1)).clamp(4, 512)
 }
 
 /// Records `opts.frames` frames into `opts.out` (or fewer, on `stop` or the camera's end).

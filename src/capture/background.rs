@@ -11,8 +11,9 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// Encoded PNGs waiting for the writer thread.
-const ENCODED_QUEUE: usize = 4;
+/// Encoded PNGs waiting for the writer thread (about 25 MB of 1440x1080 twin frames): the
+/// encoders go on while a batch's sync holds the writer.
+const ENCODED_QUEUE: usize = 32;
 
 enum Job {
     Frame(Box<FrameImage>, FrameRecord),

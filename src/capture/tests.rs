@@ -352,3 +352,51 @@ fn truth_is_streamed_and_read_back_up_to_its_last_complete_frame() {
     assert_eq!(t.frames.len(), 3);
     assert_eq!(t.frames[2].sections[0].points_mm[0][2], 2.0);
 }
+
+#[test]
+fn batches_synced_at_once_or_file_by_file_give_the_same_capture() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut read_back = Vec::new();
+    for by_file in [false, true] {
+        let dir = tmp.path().join(if by_file { "by-file" } else { "batched" });
+        let policy = SyncPolicy {
+            every_frames: 4,
+            every: std::time::Duration::from_secs(60),
+        };
+        let mut w =
+            CaptureWriter::create_with(&dir, Manifest::new("record", camera(16, 8)), policy)
+                .expect("create");
+        if by_file {
+            w.sync_file_by_file();
+        }
+        for i in 0..10 {
+            w.add_frame(&image(i), record(i)).expect("frame");
+            // Logged only once their batch is durable: 4, then 8, then the last 2 at the finish.
+            assert_eq!(w.pending(), ((i + 1) % 4) as usize);
+        }
+        let m = w.finish().expect("finish");
+        assert_eq!(m.frames_written, 10);
+        let cap = Capture::open(&dir).expect("reads back");
+        let px: Vec<(u64, u8)> = cap
+            .manifest
+            .frames
+            .iter()
+            .map(|r| (r.seq, pixel(&cap, r)))
+            .collect();
+        read_back.push(px);
+    }
+    assert_eq!(read_back[0], read_back[1]);
+    assert_eq!(read_back[0].len(), 10);
+}
+
+#[test]
+fn kernel_releases_are_compared_by_major_and_minor() {
+    use super::writer::kernel_at_least;
+    assert!(kernel_at_least("5.8.0", (5, 8)));
+    assert!(kernel_at_least("6.1.0-23-amd64\n", (5, 8)));
+    assert!(kernel_at_least("7.3.0-fc-v793", (5, 8)));
+    assert!(!kernel_at_least("5.4.0-150-generic", (5, 8)));
+    assert!(!kernel_at_least("4.19.0", (5, 8)));
+    assert!(!kernel_at_least("", (5, 8)));
+    assert!(!kernel_at_least("garbage", (5, 8)));
+}

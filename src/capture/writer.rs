@@ -82,6 +82,9 @@ pub struct CaptureWriter {
     /// The first write errors, as text (at most [`KEPT_ERRORS`]).
     errors: Vec<String>,
     png: Vec<u8>,
+    /// Batches are made durable with one `syncfs` (one journal commit) rather than a
+    /// `fdatasync` per file: only where the kernel reports writeback errors through it.
+    batch_syncfs: bool,
     /// Held (with its `flock`) for the writer's life.
     _lock: File,
 }
@@ -160,6 +163,7 @@ impl CaptureWriter {
             manifest,
             log,
             frames_dir,
+            batch_syncfs: syncfs_reports_errors(),
             policy,
             pending: Vec::new(),
             oldest: None,
@@ -269,11 +273,22 @@ impl CaptureWriter {
         }
     }
 
-    /// Makes every pending frame durable and logs it: each file synced, the frames
-    /// directory's entries synced, the lines appended, the log synced. The first error of the
+    /// Makes every pending frame durable and logs it: the files and the frames directory's
+    /// entries synced (one `syncfs` for the whole batch where it reports errors, else each file
+    /// and the directory in turn), the lines appended, the log synced. The first error of the
     /// batch is returned; failed frames are counted and their files removed.
     pub fn sync(&mut self) -> Result<(), CaptureError> {
         self.oldest = None;
+        if self.batch_syncfs && self.pending.len() > 1 && self.syncfs().is_ok() {
+            // Every file of the batch and its directory entry are on disk: log them.
+            let batch: Vec<(PathBuf, FrameRecord)> = std::mem::take(&mut self.pending)
+                .into_iter()
+                .map(|p| (p.path, p.record))
+                .collect();
+            return self.log_synced(batch, None);
+        }
+        // One file, no trustworthy syncfs, or a syncfs that failed: file by file, so that a
+        // failure is pinned on the frames it hit.
         let mut first: Option<CaptureError> = None;
         let mut synced = Vec::with_capacity(self.pending.len());
         for p in std::mem::take(&mut self.pending) {
@@ -303,6 +318,16 @@ impl CaptureWriter {
                 first.get_or_insert(CaptureError::io(&frames, e));
             }
         }
+        self.log_synced(synced, first)
+    }
+
+    /// Appends the lines of frames whose files are durable and syncs the log; `first` is the
+    /// batch's first error so far.
+    fn log_synced(
+        &mut self,
+        synced: Vec<(PathBuf, FrameRecord)>,
+        mut first: Option<CaptureError>,
+    ) -> Result<(), CaptureError> {
         for (path, record) in synced {
             match self.log.append(&record) {
                 Ok(()) => self.manifest.frames_written += 1,
@@ -394,6 +419,43 @@ fn is_locked(dir: &Path) -> bool {
 }
 
 /// Starts writing a file's dirty pages back without waiting (its `fdatasync` comes later).
+impl CaptureWriter {
+    /// `syncfs` on the capture's file system (through the frames directory).
+    fn syncfs(&self) -> std::io::Result<()> {
+        // SAFETY: syncfs only reads the descriptor, which `self.frames_dir` keeps open.
+        let r = unsafe { libc::syncfs(self.frames_dir.as_raw_fd()) };
+        if r == 0 {
+            Ok(())
+        } else {
+            Err(std::io::Error::last_os_error())
+        }
+    }
+
+    /// Makes batches sync file by file (`fdatasync` each, then the directory), as on kernels
+    /// whose `syncfs` does not report writeback errors.
+    pub fn sync_file_by_file(&mut self) {
+        self.batch_syncfs = false;
+    }
+}
+
+/// Whether `syncfs` reports writeback errors here: Linux 5.8 and later.
+fn syncfs_reports_errors() -> bool {
+    let release = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    kernel_at_least(&release, (5, 8))
+}
+
+/// Whether a kernel release string (`5.10.0-23-amd64`) is at least `min`.
+pub(crate) fn kernel_at_least(release: &str, min: (u32, u32)) -> bool {
+    let mut it = release
+        .trim()
+        .split(|c: char| !c.is_ascii_digit())
+        .map(|n| n.parse::<u32>().ok());
+    match (it.next().flatten(), it.next().flatten()) {
+        (Some(major), Some(minor)) => (major, minor) >= min,
+        _ => false,
+    }
+}
+
 fn start_writeback(file: &File) {
     // SAFETY: sync_file_range only reads the descriptor, which `file` keeps open; offset 0 and
     // length 0 mean the whole file. A failure only loses the head start: fdatasync follows.
