@@ -235,8 +235,13 @@ fn main() {
         s.frames_recorded as f64 / secs
     );
     println!(
-        "  recorded {}, dropped by the writer {}, failed {} (frame path dropped {}), complete {}",
-        s.frames_recorded, s.dropped_writer, s.frames_failed, s.accounting.dropped, s.complete
+        "  recorded {} ({} stored uncompressed while the encoders were behind), dropped by the writer {}, failed {} (frame path dropped {}), complete {}",
+        s.frames_recorded,
+        s.frames_stored,
+        s.dropped_writer,
+        s.frames_failed,
+        s.accounting.dropped,
+        s.complete
     );
     println!(
         "  written {:.1} MB/s of PNG ({:.0} kB a frame), {:.1} MB/s of raw pixels; manifest and log {} kB",

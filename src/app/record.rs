@@ -79,6 +79,10 @@ pub struct RecordSummary {
     /// Frames dropped because the capture writer's queue was full.
     #[serde(default)]
     pub dropped_writer: u64,
+    /// Frames written as uncompressed PNG because the encoders had fallen behind (the
+    /// writer's queue over half full).
+    #[serde(default)]
+    pub frames_stored: u64,
     /// The first write error, where there was one.
     #[serde(default)]
     pub first_error: Option<String>,
@@ -265,6 +269,7 @@ pub fn record_frames(
         frames_recorded: manifest.frames_written,
         frames_failed: manifest.frames_failed,
         dropped_writer: manifest.dropped_writer,
+        frames_stored: counts.stored,
         first_error: manifest.first_error,
         complete: manifest.complete,
         accounting: (&report).into(),

@@ -1,8 +1,10 @@
 //! A capture writer on its own threads: the real-time side only hands frames over (never
-//! blocking: a full queue drops the frame and counts it), an encoder thread makes the PNGs and a
-//! writer thread writes, syncs and logs them in acquisition order.
+//! blocking: a full queue drops the frame and counts it), encoder threads make the PNGs and a
+//! writer thread writes, syncs and logs them in acquisition order. When the encoders fall
+//! behind (the queue over half full) while the writer keeps up, frames are stored
+//! uncompressed until it drains: a bigger file rather than a lost frame.
 
-use super::{encode_png, CaptureError, CaptureWriter, FrameRecord, Manifest};
+use super::{encode_png, encode_png_stored, CaptureError, CaptureWriter, FrameRecord, Manifest};
 use crate::base::FrameImage;
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
 use std::path::PathBuf;
@@ -30,6 +32,7 @@ struct Shared {
     written: AtomicU64,
     failed: AtomicU64,
     dropped: AtomicU64,
+    stored: AtomicU64,
     errors: Mutex<Vec<String>>,
 }
 
@@ -55,6 +58,8 @@ pub struct WriterCounts {
     pub failed: u64,
     /// Frames dropped because the queue was full.
     pub dropped: u64,
+    /// Frames stored as uncompressed PNG because the encoders had fallen behind.
+    pub stored: u64,
     /// The first write errors, as text (at most 5).
     pub errors: Vec<String>,
 }
@@ -103,13 +108,15 @@ impl BackgroundWriter {
         let (enc_tx, enc_rx) = bounded::<Option<Encoded>>(ENCODED_QUEUE);
         let spawn_err = |e: std::io::Error| CaptureError::io(&dir, e);
         let n = encoders.max(1);
+        let behind = queue_frames.max(1).div_ceil(2);
         let mut handles = Vec::with_capacity(n);
         for k in 0..n {
             let (dir, rx, enc_tx) = (dir.clone(), rx.clone(), enc_tx.clone());
+            let shared = shared.clone();
             handles.push(
                 std::thread::Builder::new()
                     .name(format!("tg-cap-encode{k}"))
-                    .spawn(move || encode_loop(&dir, rx, enc_tx))
+                    .spawn(move || encode_loop(&dir, rx, enc_tx, behind, &shared))
                     .map_err(spawn_err)?,
             );
         }
@@ -140,6 +147,7 @@ impl BackgroundWriter {
             written: s.written.load(Ordering::Relaxed),
             failed: s.failed.load(Ordering::Relaxed),
             dropped: s.dropped.load(Ordering::Relaxed),
+            stored: s.stored.load(Ordering::Relaxed),
             errors: s.errors.lock().map(|v| v.clone()).unwrap_or_default(),
         }
     }
@@ -171,6 +179,7 @@ impl BackgroundWriter {
             written: m.frames_written,
             failed: m.frames_failed,
             dropped: self.feeder.shared.dropped.load(Ordering::Relaxed),
+            stored: self.feeder.shared.stored.load(Ordering::Relaxed),
             errors: writer.errors().to_vec(),
         };
         writer.count_dropped(counts.dropped);
@@ -184,7 +193,15 @@ impl BackgroundWriter {
 /// are dropped (and counted) at the writer's queue rather than starve the acquisition.
 const ENCODER_NICE: i32 = 5;
 
-fn encode_loop(dir: &std::path::Path, rx: Receiver<Job>, tx: Sender<Option<Encoded>>) {
+/// Encodes frames until [`Job::Finish`]; with more than `behind` frames waiting while the
+/// writer keeps up, stored.
+fn encode_loop(
+    dir: &std::path::Path,
+    rx: Receiver<Job>,
+    tx: Sender<Option<Encoded>>,
+    behind: usize,
+    shared: &Shared,
+) {
     // SAFETY: gettid and setpriority take plain integers and only change this thread's
     // scheduling niceness; a failure leaves the default priority, which is harmless.
     unsafe {
@@ -197,7 +214,16 @@ fn encode_loop(dir: &std::path::Path, rx: Receiver<Job>, tx: Sender<Option<Encod
             Job::Finish => break,
         };
         let mut png = Vec::new();
-        let msg = match encode_png(&image, &mut png) {
+        // Behind, and the writer is not: storing trades bytes for encoder time. When the
+        // writer (the disk) is the bottleneck, compressing stays the better trade.
+        let writer_keeps_up = tx.len() < ENCODED_QUEUE / 2;
+        let encoded = if rx.len() > behind && writer_keeps_up {
+            shared.stored.fetch_add(1, Ordering::Relaxed);
+            encode_png_stored(&image, &mut png)
+        } else {
+            encode_png(&image, &mut png)
+        };
+        let msg = match encoded {
             Ok(()) => Encoded::Png(png, record),
             Err(e) => Encoded::Failed(CaptureError::Frame {
                 path: dir.join(CaptureWriter::frame_file(record.seq)),

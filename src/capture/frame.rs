@@ -48,10 +48,32 @@ pub fn read_frame(path: &Path) -> Result<FrameImage, CaptureError> {
 /// Encodes a frame as PNG into `out` (cleared first): fast compression, `Sub` filter (the
 /// quickest of the filtered encodings on twin frames: docs/capture-format.md).
 pub fn encode_png(img: &FrameImage, out: &mut Vec<u8>) -> Result<(), image::ImageError> {
-    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::codecs::png::{CompressionType, FilterType};
+    encode_png_as(img, out, CompressionType::Fast, FilterType::Sub)
+}
+
+/// Encodes a frame as an uncompressed PNG (stored deflate blocks, no filter) into `out`
+/// (cleared first): about 20x quicker than [`encode_png`], twice the bytes of a twin frame.
+pub fn encode_png_stored(img: &FrameImage, out: &mut Vec<u8>) -> Result<(), image::ImageError> {
+    use image::codecs::png::{CompressionType, FilterType};
+    encode_png_as(
+        img,
+        out,
+        CompressionType::Uncompressed,
+        FilterType::NoFilter,
+    )
+}
+
+fn encode_png_as(
+    img: &FrameImage,
+    out: &mut Vec<u8>,
+    compression: image::codecs::png::CompressionType,
+    filter: image::codecs::png::FilterType,
+) -> Result<(), image::ImageError> {
+    use image::codecs::png::PngEncoder;
     use image::ImageEncoder;
     out.clear();
-    let enc = PngEncoder::new_with_quality(&mut *out, CompressionType::Fast, FilterType::Sub);
+    let enc = PngEncoder::new_with_quality(&mut *out, compression, filter);
     match img {
         FrameImage::Mono8(i) => enc.write_image(
             i.as_raw(),

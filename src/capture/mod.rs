@@ -19,7 +19,7 @@ mod log;
 mod truth;
 mod writer;
 pub use background::{BackgroundWriter, FrameFeeder, WriterCounts};
-pub use frame::{encode_png, read_frame, write_frame};
+pub use frame::{encode_png, encode_png_stored, read_frame, write_frame};
 pub use log::{read_log, JsonLog, LogRead, TornLine};
 pub use truth::{CentrelineTruth, FrameTruth, SectionTruth, Truth, TruthHeader};
 pub use writer::{check_empty_dir, check_new_dir, CaptureWriter, SyncPolicy, KEPT_ERRORS};

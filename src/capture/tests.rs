@@ -400,3 +400,47 @@ fn kernel_releases_are_compared_by_major_and_minor() {
     assert!(!kernel_at_least("", (5, 8)));
     assert!(!kernel_at_least("garbage", (5, 8)));
 }
+
+#[test]
+fn frames_are_stored_uncompressed_while_the_encoders_are_behind_and_read_back_the_same() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path().join("cap");
+    let (w, h) = (640u32, 480u32);
+    let w_ = CaptureWriter::create(&dir, Manifest::new("record", camera(w, h))).expect("create");
+    // A 16-frame queue and one encoder, fed 16 textured frames at once: the encoder finds the
+    // queue over half full at its first frames and stores them.
+    let bg = BackgroundWriter::start(w_, 16, 1).expect("start");
+    let feeder = bg.feeder();
+    let frame = |i: u64| {
+        FrameImage::Mono8(image::GrayImage::from_fn(w, h, |x, y| {
+            image::Luma([((x * 7 + y * 13 + i as u32 * 31) % 251) as u8])
+        }))
+    };
+    let n = 16u64;
+    for i in 0..n {
+        assert!(feeder.push(frame(i), record(i)), "the queue holds 16");
+    }
+    let (counts, m) = bg.finish(0).expect("finish");
+    assert_eq!((counts.written, counts.dropped), (n, 0), "{counts:?}");
+    assert!(
+        counts.stored >= 1 && counts.stored < n,
+        "stored while behind, compressed once caught up: {counts:?}"
+    );
+    assert_eq!(m.frames_written, n);
+    let cap = Capture::open(&dir).expect("open");
+    let mut sizes = Vec::new();
+    for rec in &cap.manifest.frames {
+        let got = cap.read_frame(rec).expect("frame reads");
+        assert_eq!(
+            got,
+            frame(rec.seq),
+            "frame {} reads back as written",
+            rec.seq
+        );
+        sizes.push(std::fs::metadata(dir.join(&rec.file)).expect("file").len());
+    }
+    // Stored frames are the raw size plus PNG framing; compressed ones are smaller.
+    let raw = u64::from(w * h);
+    assert!(sizes.iter().any(|&s| s > raw), "{sizes:?}");
+    assert!(sizes.iter().any(|&s| s < raw), "{sizes:?}");
+}

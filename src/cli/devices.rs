@@ -268,6 +268,12 @@ fn print_record(s: &RecordSummary, json: bool) -> anyhow::Result<()> {
             s.frames_failed,
             s.dropped_writer
         );
+        if s.frames_stored > 0 {
+            outln!(
+                "{} stored uncompressed (the encoders fell behind)",
+                s.frames_stored
+            );
+        }
         if let Some(e) = &s.first_error {
             outln!("first write error: {e}");
         }
