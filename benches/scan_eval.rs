@@ -1,11 +1,18 @@
-//! Whole-connection accuracy on the twin: full scans of the 10-round box with the reference
-//! stage (backlash 30 um, step error 10 um, run-out 20 um), replayed against the truth, clean
-//! and with each deliberate error of issue 11; prints one line per scan and a summary.
+//! Whole-connection accuracy on the twin: full scans of a 2-7/8 in box with the reference
+//! stage (backlash 30 um, step error 10 um, run-out 20 um), replayed against the truth with the
+//! twin's true calibration and with one solved as an instrument's (rendered checkerboards and
+//! setting ring), clean and with each deliberate error of issue 11; prints one line per scan
+//! and calibration, and a table over the clean scans.
 //!
 //! `cargo bench --profile test --all-features --bench scan_eval` (SCAN_EVAL_CLEAN = number of
-//! clean scans, default 3; SCAN_EVAL_FRAMES = frames per position, default 2).
+//! clean scans, default 3; SCAN_EVAL_FRAMES = frames per position, default 2; SCAN_EVAL_FORM =
+//! api-10rd or api-8rd, default api-10rd; SCAN_EVAL_F = the lens f-number, default 8;
+//! SCAN_EVAL_ERRORS=0 for the clean scans only).
 
-use std::path::PathBuf;
+mod common;
+
+use common::or_exit;
+use std::path::{Path, PathBuf};
 use threadgauge::app::replay::{replay, ReplayOptions};
 use threadgauge::app::scan::ConnectionReport;
 use threadgauge::app::simulate::{self, ScanRequest, SimulateOptions};
@@ -15,6 +22,20 @@ use threadgauge::thread::spec::Dent;
 
 const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
 
+/// The reference rig file with its lens at f/`f_number`, written into `dir`.
+fn rig_file(dir: &Path, f_number: f64) -> PathBuf {
+    let text = or_exit(std::fs::read_to_string(RIG), RIG);
+    let line = "f_number = 8.0";
+    if !text.contains(line) {
+        eprintln!("{RIG}: no `{line}` line to change");
+        std::process::exit(1);
+    }
+    let path = dir.join(format!("rig-f{f_number}.toml"));
+    let text = text.replace(line, &format!("f_number = {f_number:.1}"));
+    or_exit(std::fs::write(&path, text), "rig file");
+    path
+}
+
 fn env_u32(name: &str, default: u32) -> u32 {
     std::env::var(name)
         .ok()
@@ -22,44 +43,61 @@ fn env_u32(name: &str, default: u32) -> u32 {
         .unwrap_or(default)
 }
 
+/// What a scan is rendered with.
+struct Setup<'a> {
+    rig: &'a Path,
+    form: &'a str,
+    fpp: u32,
+    /// Calibrations to replay with: the capture's own (None) and files.
+    calibs: &'a [Option<PathBuf>],
+}
+
 fn scan(
     dir: &std::path::Path,
+    setup: &Setup<'_>,
     errors: ConnectionErrors,
     taper_error: f64,
-    fpp: u32,
     seed: u64,
-) -> Result<(ConnectionReport, Replayed), String> {
+) -> Result<Vec<(ConnectionReport, Replayed)>, String> {
     let out: PathBuf = dir.join(format!("scan-{seed}"));
-    let mut o = SimulateOptions::new(RIG.into(), out.clone());
-    o.thread = "api-10rd".into();
+    let mut o = SimulateOptions::new(setup.rig.into(), out.clone());
+    o.thread = setup.form.into();
     o.seed = seed;
     o.rotate_deg_per_frame = 5.0;
     o.taper_error_mm_per_m = taper_error;
     o.connection_errors = errors;
     o.scan = Some(ScanRequest {
-        frames_per_position: fpp,
+        frames_per_position: setup.fpp,
         stage: StageErrors::reference(seed),
         ..ScanRequest::full()
     });
     simulate::simulate(&o, |_, _| {}).map_err(|e| e.to_string())?;
-    let t = std::time::Instant::now();
-    let rep = replay(
-        &ReplayOptions {
-            dir: out,
-            truth: true,
-            ..ReplayOptions::default()
-        },
-        |_, _, _| {},
-    )
-    .map_err(|e| e.to_string())?;
-    let replayed = Replayed {
-        seconds: t.elapsed().as_secs_f64(),
-        frames: rep.summary.frames,
-    };
-    rep.summary
-        .connection
-        .map(|c| (c, replayed))
-        .ok_or_else(|| "no connection".to_string())
+    let mut results = Vec::new();
+    for calib in setup.calibs {
+        let t = std::time::Instant::now();
+        let rep = replay(
+            &ReplayOptions {
+                dir: out.clone(),
+                calib: calib.clone(),
+                truth: true,
+                ..ReplayOptions::default()
+            },
+            |_, _, _| {},
+        )
+        .map_err(|e| e.to_string())?;
+        let replayed = Replayed {
+            seconds: t.elapsed().as_secs_f64(),
+            frames: rep.summary.frames,
+        };
+        let c = rep
+            .summary
+            .connection
+            .ok_or_else(|| "no connection".to_string())?;
+        results.push((c, replayed));
+    }
+    // Each scan is about 40 MB of PNG: only its figures are kept.
+    let _ = std::fs::remove_dir_all(&out);
+    Ok(results)
 }
 
 /// How long the replay of a whole-connection scan took (frames decoded, measured, stitched).
@@ -117,6 +155,30 @@ fn main() {
     let n = env_u32("SCAN_EVAL_CLEAN", 3);
     // SCAN_EVAL_ERRORS=0: the clean scans only (e.g. for the replay time).
     let with_errors = env_u32("SCAN_EVAL_ERRORS", 1) != 0;
+    let form = std::env::var("SCAN_EVAL_FORM").unwrap_or_else(|_| "api-10rd".into());
+    let f_number = f64::from(env_u32("SCAN_EVAL_F", 8));
+    let rig_path = rig_file(tmp.path(), f_number);
+    let t = std::time::Instant::now();
+    let (solved, info) = common::solved::solved_calibration(&common::solved::rig(f_number));
+    let solved_path = tmp.path().join("solved-calib.json");
+    or_exit(
+        serde_json::to_string_pretty(&solved)
+            .map_err(|e| e.to_string())
+            .and_then(|j| std::fs::write(&solved_path, j).map_err(|e| e.to_string())),
+        "solved calibration",
+    );
+    println!(
+        "{form}, f/{f_number}, {fpp} frames per position; solved calibration in {:.0} s: {info}",
+        t.elapsed().as_secs_f64()
+    );
+    let calibs = [None, Some(solved_path)];
+    let names = ["true", "solved"];
+    let setup = Setup {
+        rig: &rig_path,
+        form: &form,
+        fpp,
+        calibs: &calibs,
+    };
     let mut cases: Vec<(String, ConnectionErrors, f64)> = (0..n)
         .map(|i| (format!("clean {i}"), ConnectionErrors::default(), 0.0))
         .collect();
@@ -169,19 +231,29 @@ fn main() {
         cases.truncate(n as usize);
     }
     let mut replays = Vec::new();
+    // Per calibration, the clean scans' errors.
+    let mut clean: [Vec<threadgauge::app::scan::ConnectionErrors>; 2] = [Vec::new(), Vec::new()];
     for (i, (name, e, taper)) in cases.into_iter().enumerate() {
         let t = std::time::Instant::now();
-        match scan(tmp.path(), e, taper, fpp, 100 + i as u64) {
-            Ok((c, r)) => {
-                println!(
-                    "{name}: {}\n    {}\n    ({:.0} s; replay {:.2} s for {} frames)",
-                    verdicts(&c),
-                    errors(&c),
-                    t.elapsed().as_secs_f64(),
-                    r.seconds,
-                    r.frames
-                );
-                replays.push(r.seconds);
+        match scan(tmp.path(), &setup, e, taper, 100 + i as u64) {
+            Ok(results) => {
+                println!("{name} ({:.0} s):", t.elapsed().as_secs_f64());
+                for (k, (c, r)) in results.iter().enumerate() {
+                    println!(
+                        "  {} calibration: {}\n    {}\n    (replay {:.2} s for {} frames)",
+                        names[k],
+                        verdicts(c),
+                        errors(c),
+                        r.seconds,
+                        r.frames
+                    );
+                    replays.push(r.seconds);
+                    if (i as u32) < n {
+                        if let Some(err) = &c.error {
+                            clean[k].push(err.clone());
+                        }
+                    }
+                }
             }
             Err(err) => println!("{name}: error {err}"),
         }
@@ -189,10 +261,114 @@ fn main() {
     if !replays.is_empty() {
         replays.sort_by(f64::total_cmp);
         println!(
-            "replay of a whole-connection scan: median {:.2} s, max {:.2} s over {} scans (target 2 s)",
+            "replay of a whole-connection scan: median {:.2} s, max {:.2} s over {} replays (target 2 s)",
             replays[replays.len() / 2],
             replays[replays.len() - 1],
             replays.len()
         );
     }
+    print_table(&form, f_number, &names, &clean);
+}
+
+/// Largest |x| and mean |x| of the present values, in `scale` units, `digits` decimals.
+fn max_mean(v: impl Iterator<Item = Option<f64>>, scale: f64, digits: usize) -> String {
+    let v: Vec<f64> = v.flatten().map(|x| x.abs() * scale).collect();
+    if v.is_empty() {
+        return "n/a".into();
+    }
+    let max = v.iter().copied().fold(0.0, f64::max);
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    format!("{max:.digits$} / {mean:.digits$}")
+}
+
+/// The accuracy table over the clean scans (max / mean of the absolute errors), against the
+/// targets of issue 11.
+fn print_table(
+    form: &str,
+    f_number: f64,
+    names: &[&str],
+    clean: &[Vec<threadgauge::app::scan::ConnectionErrors>],
+) {
+    println!(
+        "\n| {form}, f/{f_number} (max / mean over clean scans) | target | {} |",
+        names
+            .iter()
+            .map(|n| format!("{n} calibration"))
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
+    println!("|---|---|{}", "---|".repeat(names.len()));
+    type Row<'a> = (&'a str, &'a str, Box<dyn Fn(&Errs) -> Option<f64>>, f64);
+    type Errs = threadgauge::app::scan::ConnectionErrors;
+    let rows: Vec<Row> = vec![
+        (
+            "lead per 1 in window, um",
+            "3",
+            Box::new(|e: &Errs| e.lead_1in_max_abs_mm),
+            1e3,
+        ),
+        (
+            "cumulative lead, um",
+            "5",
+            Box::new(|e: &Errs| e.cumulative_lead_mm),
+            1e3,
+        ),
+        (
+            "taper over the full crests, mm/m",
+            "0.15",
+            Box::new(|e: &Errs| e.taper_mm_per_m),
+            1.0,
+        ),
+        (
+            "taper per 1 in interval, mm/m",
+            "0.5",
+            Box::new(|e: &Errs| e.taper_1in_max_abs_mm_per_m),
+            1.0,
+        ),
+        (
+            "thread height per tooth (RMS), um",
+            "5",
+            Box::new(|e: &Errs| e.thread_height_rms_mm),
+            1e3,
+        ),
+        (
+            "pitch diameter, um",
+            "10",
+            Box::new(|e: &Errs| e.pitch_diameter_max_abs_mm),
+            1e3,
+        ),
+        (
+            "ovality, um",
+            "10",
+            Box::new(|e: &Errs| Some(e.ovality_mm)),
+            1e3,
+        ),
+        (
+            "full-crest length, mm",
+            "one pitch",
+            Box::new(|e: &Errs| Some(e.full_crest_length_mm)),
+            1.0,
+        ),
+        (
+            "false anomalies",
+            "0",
+            Box::new(|e: &Errs| Some(e.false_anomalies as f64)),
+            1.0,
+        ),
+    ];
+    for (label, target, get, scale) in &rows {
+        let cells: Vec<String> = clean
+            .iter()
+            .map(|v| max_mean(v.iter().map(get), *scale, if *scale == 1.0 { 3 } else { 1 }))
+            .collect();
+        println!("| {label} | {target} | {} |", cells.join(" | "));
+    }
+    println!(
+        "| scans | | {} |",
+        clean
+            .iter()
+            .map(|v| v.len().to_string())
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
 }

@@ -3,6 +3,8 @@
 
 #![allow(dead_code)]
 
+pub mod solved;
+
 use std::path::Path;
 use threadgauge::base::rig::Rig;
 use threadgauge::sim::{SimOptions, Simulator};
