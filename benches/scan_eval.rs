@@ -7,7 +7,8 @@
 //! `cargo bench --profile test --all-features --bench scan_eval` (SCAN_EVAL_CLEAN = number of
 //! clean scans, default 3; SCAN_EVAL_FRAMES = frames per position, default 2; SCAN_EVAL_FORM =
 //! api-10rd or api-8rd, default api-10rd; SCAN_EVAL_F = the lens f-number, default 8;
-//! SCAN_EVAL_ERRORS=0 for the clean scans only).
+//! SCAN_EVAL_ERRORS=0 for the clean scans only; SCAN_EVAL_KEEP=DIR keeps the scans there and
+//! replays, without rendering again, those an earlier run left).
 
 mod common;
 
@@ -46,6 +47,7 @@ fn env_u32(name: &str, default: u32) -> u32 {
 /// What a scan is rendered with.
 struct Setup<'a> {
     rig: &'a Path,
+    f_number: f64,
     form: &'a str,
     fpp: u32,
     /// Calibrations to replay with: the capture's own (None) and files.
@@ -59,7 +61,13 @@ fn scan(
     taper_error: f64,
     seed: u64,
 ) -> Result<Vec<(ConnectionReport, Replayed)>, String> {
-    let out: PathBuf = dir.join(format!("scan-{seed}"));
+    let keep = std::env::var_os("SCAN_EVAL_KEEP").map(PathBuf::from);
+    let name = format!(
+        "{}-f{}-fpp{}-scan-{seed}",
+        setup.form, setup.f_number, setup.fpp
+    );
+    let out: PathBuf = keep.as_deref().unwrap_or(dir).join(name);
+    let reuse = keep.is_some() && out.join("manifest.json").is_file();
     let mut o = SimulateOptions::new(setup.rig.into(), out.clone());
     o.thread = setup.form.into();
     o.seed = seed;
@@ -71,7 +79,9 @@ fn scan(
         stage: StageErrors::reference(seed),
         ..ScanRequest::full()
     });
-    simulate::simulate(&o, |_, _| {}).map_err(|e| e.to_string())?;
+    if !reuse {
+        simulate::simulate(&o, |_, _| {}).map_err(|e| e.to_string())?;
+    }
     let mut results = Vec::new();
     for calib in setup.calibs {
         let t = std::time::Instant::now();
@@ -95,8 +105,11 @@ fn scan(
             .ok_or_else(|| "no connection".to_string())?;
         results.push((c, replayed));
     }
-    // Each scan is about 40 MB of PNG: only its figures are kept.
-    let _ = std::fs::remove_dir_all(&out);
+    // Each scan is about 40 MB of PNG: kept only under SCAN_EVAL_KEEP (and replayed from there
+    // by a later run with the same form, lens, frames per position and seed).
+    if keep.is_none() {
+        let _ = std::fs::remove_dir_all(&out);
+    }
     Ok(results)
 }
 
@@ -175,6 +188,7 @@ fn main() {
     let names = ["true", "solved"];
     let setup = Setup {
         rig: &rig_path,
+        f_number,
         form: &form,
         fpp,
         calibs: &calibs,

@@ -771,16 +771,28 @@ pub fn stitch(
             z0 += INCH_MM;
         }
     }
-    let pitch_diameter: Vec<ZValue> = pd
-        .iter()
-        .map(|x| ZValue {
-            z_mm: x.0,
-            value: x.1,
-        })
-        .collect();
-    // Spread of a pitch diameter about the fitted line, for its uncertainty.
+    // The pitch diameter at each position: the mean of its sections (two diameters 90 deg
+    // apart, in each frame), which is the mean over azimuth an ovality does not move.
+    let mut pitch_diameter: Vec<ZValue> = Vec::new();
+    for &pos in &positions {
+        let at: Vec<&(f64, f64, u32, u8)> = pd.iter().filter(|x| x.2 == pos).collect();
+        if at.is_empty() {
+            continue;
+        }
+        let n = at.len() as f64;
+        pitch_diameter.push(ZValue {
+            z_mm: at.iter().map(|x| x.0).sum::<f64>() / n,
+            value: at.iter().map(|x| x.1).sum::<f64>() / n,
+        });
+    }
+    pitch_diameter.sort_by(|a, b| a.z_mm.total_cmp(&b.z_mm));
+    // The fitted pitch cone (diameter against z) over the full crests.
+    let cone = line_fit_ab(&pd_full);
+    // Spread of a section's pitch diameter about the fitted line, over the sections averaged
+    // into a position's: the uncertainty of a position's pitch diameter.
+    let per_position = pd.len() as f64 / pitch_diameter.len().max(1) as f64;
     let u_pd = match line_fit(&pd_full) {
-        Some((_, _, resid_sd)) => resid_sd,
+        Some((_, _, resid_sd)) => resid_sd / per_position.max(1.0).sqrt(),
         None => 0.0,
     };
 
@@ -803,13 +815,25 @@ pub fn stitch(
                 .sum::<f64>()
                 / v.len() as f64
         };
-        let (da, db) = (mean(&a, 1), mean(&b, 1));
-        if !in_full(0.5 * (mean(&a, 0) + mean(&b, 0))) {
+        let z = 0.5 * (mean(&a, 0) + mean(&b, 0));
+        if !in_full(z) {
             continue;
         }
+        // Each section's diameters taken to the position's common z along the fitted cone:
+        // frames and sections sit up to ~0.1 mm apart in z, 6 um of diameter on a 1:16 taper.
+        let at_z = |v: &[(f64, f64)]| -> f64 {
+            match cone {
+                Some((a0, b0)) => {
+                    a0 + b0 * z
+                        + v.iter().map(|x| x.1 - (a0 + b0 * x.0)).sum::<f64>() / v.len() as f64
+                }
+                None => mean(v, 1),
+            }
+        };
+        let (da, db) = (at_z(&a), at_z(&b));
         ovality.push(OvalityAt {
             position: pos,
-            z_mm: 0.5 * (mean(&a, 0) + mean(&b, 0)),
+            z_mm: z,
             diameters_mm: [da, db],
             ovality_mm: (da - db).abs(),
         });
@@ -976,12 +1000,13 @@ fn sd(v: &[f64]) -> f64 {
 
 /// Least-squares line y = a + b x: (b, u(b), residual SD); None for fewer than 3 points or no
 /// spread in x.
-fn line_fit(pts: &[(f64, f64)]) -> Option<(f64, f64, f64)> {
-    let n = pts.len();
-    if n < 3 {
+/// Intercept and slope of the least-squares line through `pts` (None under 3 points or
+/// with no spread in x).
+fn line_fit_ab(pts: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let nf = pts.len() as f64;
+    if pts.len() < 3 {
         return None;
     }
-    let nf = n as f64;
     let mx = pts.iter().map(|p| p.0).sum::<f64>() / nf;
     let my = pts.iter().map(|p| p.1).sum::<f64>() / nf;
     let sxx = pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>();
@@ -989,7 +1014,14 @@ fn line_fit(pts: &[(f64, f64)]) -> Option<(f64, f64, f64)> {
         return None;
     }
     let b = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>() / sxx;
-    let a = my - b * mx;
+    Some((my - b * mx, b))
+}
+
+fn line_fit(pts: &[(f64, f64)]) -> Option<(f64, f64, f64)> {
+    let (a, b) = line_fit_ab(pts)?;
+    let nf = pts.len() as f64;
+    let mx = pts.iter().map(|p| p.0).sum::<f64>() / nf;
+    let sxx = pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>();
     let ss = pts.iter().map(|p| (p.1 - a - b * p.0).powi(2)).sum::<f64>();
     let s2 = ss / (nf - 2.0);
     Some((b, (s2 / sxx).sqrt(), s2.sqrt()))
