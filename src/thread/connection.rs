@@ -628,13 +628,14 @@ pub fn stitch(
     // Full-crest run: the longest run of consecutive full-crest teeth (in the main component).
     let (mut fa, mut fb) = longest_run(&teeth);
     // A run-out or chamfered tooth can keep its crest while its root is cut short: trim the
-    // run's ends while their height departs from the run's median by more than the crest
-    // threshold (a height error inside the run stays, to be judged).
+    // run's ends while their height falls short of the run's median by more than the crest
+    // threshold (a height error inside the run stays, to be judged). Only short: a cut tooth
+    // is never taller, and an end tooth seen in one or two frames can read taller by noise.
     let mut hs: Vec<f64> = teeth[fa..fb].iter().filter_map(|t| t.height_mm).collect();
     if let Some(mh) = median(&mut hs) {
         let off = |t: &StitchedTooth| {
             t.height_mm
-                .is_some_and(|h| (h - mh).abs() > opts.crest_threshold_mm)
+                .is_some_and(|h| mh - h > opts.crest_threshold_mm)
         };
         while fb > fa && off(&teeth[fa]) {
             fa += 1;
@@ -876,8 +877,10 @@ pub fn stitch(
             }
             let zp = z + w.stage_mm + d;
             let u = zp - p * w.azimuth_deg / 360.0;
-            if !(full_len > 0.0 && u >= full_from - 0.5 * p && u <= full_from + full_len + 0.5 * p)
-            {
+            // The full-crest teeth proper: crests and half their flanks, not the roots where
+            // the first and last full teeth meet the chamfer and the run-out.
+            let margin = ANOMALY_END_MARGIN_PITCHES * p;
+            if !(full_len > 0.0 && u >= full_from - margin && u <= full_from + full_len + margin) {
                 continue;
             }
             raw.push(Anomaly {
@@ -1060,6 +1063,11 @@ fn components(obs: &[ToothObs], n_pos: usize) -> Vec<usize> {
         })
         .collect()
 }
+
+/// How far past the first and last full-crest teeth' crests anomalies are looked for, in
+/// pitches: their crests and half their flanks (the root beyond meets the chamfer or the
+/// run-out, whose departure from the full form is no anomaly).
+const ANOMALY_END_MARGIN_PITCHES: f64 = 0.25;
 
 /// The longest run of consecutive (tooth number) full-crest teeth: index range.
 fn longest_run(teeth: &[StitchedTooth]) -> (usize, usize) {
