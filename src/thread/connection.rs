@@ -891,7 +891,40 @@ pub fn stitch(
             });
         }
     }
-    let anomalies = merge_anomalies(raw, opts);
+    let mut anomalies = merge_anomalies(raw, opts);
+    // Teeth whose measured height departs from the run's by more than the anomaly threshold
+    // depart from the fitted form all round: departures within a pitch of them seen on three or
+    // more of the four faces' quadrants are that height change, judged as thread height, not a
+    // local anomaly (a dent is seen on one face).
+    let mut full_h: Vec<f64> = full.iter().filter_map(|t| t.height_mm).collect();
+    let run_h = median(&mut full_h).unwrap_or(f64::NAN);
+    let off_height: Vec<f64> = full
+        .iter()
+        .filter(|t| {
+            t.height_mm
+                .is_some_and(|h| (h - run_h).abs() > opts.anomaly_threshold_mm)
+        })
+        .map(|t| t.z_mm)
+        .collect();
+    if let (Some(&lo), Some(&hi)) = (off_height.first(), off_height.last()) {
+        let near = |a: &Anomaly| {
+            let u = a.z_mm - p * a.azimuth_deg / 360.0;
+            u >= lo - p && u <= hi + p
+        };
+        let mut quadrants = [false; 4];
+        for a in anomalies.iter().filter(|a| near(a)) {
+            quadrants[((a.azimuth_deg + 45.0).rem_euclid(360.0) / 90.0) as usize % 4] = true;
+        }
+        if quadrants.iter().filter(|q| **q).count() >= 3 {
+            let before = anomalies.len();
+            anomalies.retain(|a| !near(a));
+            notes.push(format!(
+                "{} departures from the form at {lo:.1}-{hi:.1} mm, seen all round, are the thread \
+                 height error there (judged as thread height), not local anomalies",
+                before - anomalies.len()
+            ));
+        }
+    }
 
     // 10. Verdicts.
     let v_lead = worst_lead.map(|e| ElementVerdict::judge(e, &nominal.lead_per_inch_tol_mm));

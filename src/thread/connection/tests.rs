@@ -27,6 +27,9 @@ struct Synth {
     face_offset: [f64; 4],
     /// A dent (z, azimuth, depth).
     dent: Option<(f64, f64, f64)>,
+    /// Teeth shorter all round (those whose crest at azimuth 0 is from z to z; the height
+    /// change), departing from the form by half the change on every face.
+    short: Option<(f64, f64, f64)>,
     /// Ovality amplitude: section 0 diameter minus section 1's, mm.
     ovality: f64,
     /// Visible half-length of a face in the probe frame, mm.
@@ -62,6 +65,7 @@ impl Synth {
             errors,
             face_offset: [0.0, 0.004, -0.003, 0.002],
             dent: None,
+            short: None,
             ovality: 0.0,
             half_fov: 5.45,
             noise: (0.0015, 0.003, 0.003),
@@ -111,11 +115,17 @@ impl Synth {
                         } else {
                             0.0
                         };
+                        // By tooth (its crest at azimuth 0), so that a tooth is short all round.
+                        let tooth_z = n as f64 * self.pitch;
+                        let short = match self.short {
+                            Some((a, b, dh)) if tooth_z >= a && tooth_z <= b => dh,
+                            _ => 0.0,
+                        };
                         w.tooth_z_mm.push(z - s_true + n_t.sample(&mut rng));
                         w.tooth_height_mm
-                            .push((self.height)(z) - crest + n_h.sample(&mut rng));
+                            .push((self.height)(z) + short - crest + n_h.sample(&mut rng));
                         w.tooth_crest_offset_mm.push(crest + n_h.sample(&mut rng));
-                        let mut dev = n_h.sample(&mut rng);
+                        let mut dev = n_h.sample(&mut rng) - 0.5 * short;
                         let mut zdev = z + 0.3;
                         if let Some((zd, ad, depth)) = self.dent {
                             let dphi = ((phi - ad + 180.0).rem_euclid(360.0) - 180.0).abs();
@@ -278,6 +288,37 @@ fn a_dent_is_found_and_located_and_nothing_else_is() {
     );
     assert!(a.depth_mm > 0.04, "{a:?}");
     assert!(!r.verdict.no_anomaly && !r.verdict.pass);
+}
+
+#[test]
+fn teeth_short_all_round_fail_height_not_as_anomalies_and_a_dent_beside_them_is_still_found() {
+    let mut s = Synth::clean();
+    s.frames_per_position = 2;
+    s.rotation_per_frame = 5.0;
+    s.short = Some((29.0, 36.0, -0.15));
+    let (w, sec) = s.observe(5);
+    let r = stitch(&w, &sec, &nominal(), &StitchOptions::default()).expect("stitched");
+    assert!(r.anomalies.is_empty(), "{:?}", r.anomalies);
+    assert!(
+        !r.verdict.height.expect("judged").pass,
+        "the short teeth fail height"
+    );
+    assert!(
+        r.notes.iter().any(|n| n.contains("seen all round")),
+        "{:?}",
+        r.notes
+    );
+    // A dent on one face well away from them is still a local anomaly.
+    s.frames_per_position = 6;
+    s.dent = Some((50.5, 150.0, 0.10));
+    let (w, sec) = s.observe(5);
+    let r = stitch(&w, &sec, &nominal(), &StitchOptions::default()).expect("stitched");
+    assert_eq!(r.anomalies.len(), 1, "{:?}", r.anomalies);
+    assert!(
+        (r.anomalies[0].z_mm - 50.5).abs() < 1.0,
+        "{:?}",
+        r.anomalies
+    );
 }
 
 #[test]
