@@ -294,8 +294,8 @@ pub(crate) struct Sparse {
     keep: Vec<bool>,
     gather: Vec<(u32, u32)>,
     merged: Vec<(u32, u32)>,
-    up: Vec<f32>,
-    down: Vec<f32>,
+    tmp: Vec<(u32, u32)>,
+    /// The ridge threshold's ring of rows.
     wide: Vec<f32>,
     comp: Vec<(u32, u32)>,
     /// Groups of runs (row, a, b, first run) joined within a row, row by row.
@@ -345,16 +345,30 @@ fn find(parent: &mut [u32], mut x: u32) -> u32 {
     x
 }
 
-/// Sorts and merges intervals [a, b) into `out` (touching ones join).
-fn merge_into(iv: &mut [(u32, u32)], out: &mut Vec<(u32, u32)>) {
-    iv.sort_unstable_by_key(|v| v.0);
-    out.clear();
-    for &(a, b) in iv.iter() {
-        match out.last_mut() {
-            Some(last) if a <= last.1 => last.1 = last.1.max(b),
-            _ => out.push((a, b)),
+/// Replaces `acc` by the union of `acc` and `add`, both sorted by start (overlapping or
+/// touching intervals [a, b) join), in one linear merge through `tmp`. Merging the rows one by
+/// one like this gives what sorting all their intervals and merging gives, without the sort
+/// (which was ~6 % of the photo bench's samples in the need set alone).
+fn union_sorted(acc: &mut Vec<(u32, u32)>, add: &[(u32, u32)], tmp: &mut Vec<(u32, u32)>) {
+    if add.is_empty() {
+        return;
+    }
+    tmp.clear();
+    let (mut i, mut k) = (0, 0);
+    while i < acc.len() || k < add.len() {
+        let next = if k == add.len() || (i < acc.len() && acc[i].0 <= add[k].0) {
+            i += 1;
+            acc[i - 1]
+        } else {
+            k += 1;
+            add[k - 1]
+        };
+        match tmp.last_mut() {
+            Some(last) if next.0 <= last.1 => last.1 = last.1.max(next.1),
+            _ => tmp.push(next),
         }
     }
+    std::mem::swap(acc, tmp);
 }
 
 impl Sparse {
@@ -400,26 +414,40 @@ impl Sparse {
     ) {
         let (rw, rh) = (region.width, region.height);
         self.laser.clear();
-        self.wide.resize(rw + 2 * d, 0.0);
-        self.up.resize(rw, 0.0);
-        self.down.resize(rw, 0.0);
+        // A ring of the 2d + 1 rows j - d ..= j + d, each with d columns either side: every
+        // row is read from the image once (it was read three times, as centre, above, below).
+        let n = 2 * d + 1;
+        let stride = rw + 2 * d;
+        self.wide.resize(n * stride, 0.0);
         self.row.resize(rw, 0.0);
+        let slot = |q: isize| (q + d as isize) as usize % n * stride;
+        for q in -(d as isize)..d as isize {
+            let at = slot(q);
+            src.fill(q, -(d as isize), &mut self.wide[at..at + stride]);
+        }
         for j in 0..rh {
             self.laser.next_row();
             let mask = region.mask.map(|m| &m[j * rw..(j + 1) * rw]);
             let jj = j as isize;
-            src.fill(jj, -(d as isize), &mut self.wide);
-            src.fill(jj - d as isize, 0, &mut self.up);
-            src.fill(jj + d as isize, 0, &mut self.down);
-            let c = &self.wide[d..d + rw];
-            let (l, r) = (&self.wide[..rw], &self.wide[2 * d..2 * d + rw]);
+            let at = slot(jj + d as isize);
+            src.fill(
+                jj + d as isize,
+                -(d as isize),
+                &mut self.wide[at..at + stride],
+            );
+            let (sc, su, sd) = (slot(jj), slot(jj - d as isize), slot(jj + d as isize));
+            let wide = &self.wide;
+            let c = &wide[sc + d..sc + d + rw];
+            let (l, r) = (&wide[sc..sc + rw], &wide[sc + 2 * d..sc + 2 * d + rw]);
+            let up = &wide[su + d..su + d + rw];
+            let down = &wide[sd + d..sd + d + rw];
             for ((((o, &cv), (&lv, &rv)), &uv), &dv) in self
                 .row
                 .iter_mut()
                 .zip(c)
                 .zip(l.iter().zip(r))
-                .zip(&self.up)
-                .zip(&self.down)
+                .zip(up)
+                .zip(down)
             {
                 let h = (cv - lv).min(cv - rv);
                 let v = (cv - uv).min(cv - dv);
@@ -572,13 +600,15 @@ impl Sparse {
         let mut count = 0;
         for j in 0..rh as isize {
             self.filter.next_row();
-            self.gather.clear();
+            merged.clear();
             for jj in j - r as isize..=j + r as isize {
                 if jj < 0 || jj as usize >= rh {
                     continue;
                 }
                 let s = self.laser.start[jj as usize] as usize;
                 let e = self.laser.start[jj as usize + 1] as usize;
+                // A row's runs are sorted, and so are they widened.
+                self.gather.clear();
                 for k in s..e {
                     if self.keep[k] {
                         let run = self.laser.runs[k];
@@ -586,11 +616,11 @@ impl Sparse {
                             .push((run.a.saturating_sub(r32), (run.b + r32).min(rw)));
                     }
                 }
+                union_sorted(&mut merged, &self.gather, &mut self.tmp);
             }
-            if self.gather.is_empty() {
+            if merged.is_empty() {
                 continue;
             }
-            merge_into(&mut self.gather, &mut merged);
             let mask = region
                 .mask
                 .map(|m| &m[j as usize * rw as usize..(j as usize + 1) * rw as usize]);
@@ -642,6 +672,7 @@ pub(crate) fn need_set(
     r: usize,
     gather: &mut Vec<(u32, u32)>,
     merged: &mut Vec<(u32, u32)>,
+    tmp: &mut Vec<(u32, u32)>,
     out: &mut RowRuns,
     offsets: &mut Vec<u32>,
 ) -> usize {
@@ -652,16 +683,15 @@ pub(crate) fn need_set(
     let mut len = 0usize;
     for q in -r..rows + r {
         out.next_row();
-        gather.clear();
+        merged.clear();
         for j in q - r..=q + r {
-            for run in filter.row(j) {
-                gather.push((run.a, run.b));
-            }
+            gather.clear();
+            gather.extend(filter.row(j).iter().map(|run| (run.a, run.b)));
+            union_sorted(merged, gather, tmp);
         }
-        if gather.is_empty() {
+        if merged.is_empty() {
             continue;
         }
-        merge_into(gather, merged);
         for &(a, b) in merged.iter() {
             out.runs.push(Run {
                 j: (q + r) as u32,

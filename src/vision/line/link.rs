@@ -195,13 +195,16 @@ fn suppress_across(
             if di == 0 && dj == 0 {
                 continue;
             }
-            if let Some(n) = at(cc.i as i32 + di, cc.j as i32 + dj) {
+            // Only free candidates can be suppressed: tested first, before the geometry.
+            if let Some(n) =
+                at(cc.i as i32 + di, cc.j as i32 + dj).filter(|&n| used[n as usize] == FREE)
+            {
                 let nc = cands[n as usize];
                 let (ex, ey) = (nc.x - cc.x, nc.y - cc.y);
                 let along = (ex * tx + ey * ty).abs();
                 let across = (ex * cc.nx + ey * cc.ny).abs();
                 let dot = (nc.nx * cc.nx + nc.ny * cc.ny).abs();
-                if along < 0.5 && across < 1.2 && dot > 0.7 && used[n as usize] == FREE {
+                if along < 0.5 && across < 1.2 && dot > 0.7 {
                     used[n as usize] = SUPPRESSED;
                 }
             }

@@ -90,6 +90,7 @@ pub(crate) struct FilterScratch {
     offsets: Vec<u32>,
     gather: Vec<(u32, u32)>,
     merged: Vec<(u32, u32)>,
+    tmp: Vec<(u32, u32)>,
     row: Vec<f32>,
     h0: Vec<f32>,
     h1: Vec<f32>,
@@ -119,6 +120,7 @@ pub(crate) fn candidates<T: Sample>(
         r,
         &mut s.gather,
         &mut s.merged,
+        &mut s.tmp,
         &mut s.need,
         &mut s.offsets,
     );
