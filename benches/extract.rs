@@ -207,7 +207,8 @@ fn twin_frame() {
 }
 
 /// Every laser-real image through the `extract` workflow (automatic channel and width, the
-/// photo family): wall time of `timing_us.extract` (min and median of 7) and its CPU time.
+/// photo family): wall time of `timing_us.extract` (min, median and max of 15) and its CPU
+/// time (median).
 fn laser_real() {
     use threadgauge::app::extract::{extract_loaded, load_image, ExtractOptions};
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -228,7 +229,7 @@ fn laser_real() {
         let opts = ExtractOptions::default();
         let (mut wall, mut cpu) = (Vec::new(), Vec::new());
         let mut last = None;
-        for _ in 0..7 {
+        for _ in 0..15 {
             let c0 = common::thread_cpu_us();
             let r = common::or_exit(extract_loaded(&img, &path, &opts), "extract");
             cpu.push(common::thread_cpu_us() - c0);
@@ -238,9 +239,10 @@ fn laser_real() {
         let Some(r) = last else { continue };
         let st = r.timing_us.stages;
         println!(
-            "  {name:24} extract min {:7.0} median {:7.0}  CPU median {:7.0}  (auto {:6.0}, cleanup {:6.0}, filter {:6.0}, link {:6.0}, refine {:6.0})  {:?}, width {:.2} px, {} lines{}",
+            "  {name:24} extract min {:7.0} median {:7.0} max {:7.0}  CPU median {:7.0}  (auto {:6.0}, cleanup {:6.0}, filter {:6.0}, link {:6.0}, refine {:6.0})  {:?}, width {:.2} px, {} lines{}",
             pct(&mut wall.clone(), 0.0),
             pct(&mut wall, 0.5),
+            pct(&mut wall, 1.0),
             pct(&mut cpu, 0.5),
             r.timing_us.auto,
             st[0],
