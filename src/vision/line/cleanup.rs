@@ -295,7 +295,8 @@ pub(crate) struct Sparse {
     gather: Vec<(u32, u32)>,
     merged: Vec<(u32, u32)>,
     tmp: Vec<(u32, u32)>,
-    /// The ridge threshold's ring of rows.
+    up: Vec<f32>,
+    down: Vec<f32>,
     wide: Vec<f32>,
     comp: Vec<(u32, u32)>,
     /// Groups of runs (row, a, b, first run) joined within a row, row by row.
@@ -414,40 +415,26 @@ impl Sparse {
     ) {
         let (rw, rh) = (region.width, region.height);
         self.laser.clear();
-        // A ring of the 2d + 1 rows j - d ..= j + d, each with d columns either side: every
-        // row is read from the image once (it was read three times, as centre, above, below).
-        let n = 2 * d + 1;
-        let stride = rw + 2 * d;
-        self.wide.resize(n * stride, 0.0);
+        self.wide.resize(rw + 2 * d, 0.0);
+        self.up.resize(rw, 0.0);
+        self.down.resize(rw, 0.0);
         self.row.resize(rw, 0.0);
-        let slot = |q: isize| (q + d as isize) as usize % n * stride;
-        for q in -(d as isize)..d as isize {
-            let at = slot(q);
-            src.fill(q, -(d as isize), &mut self.wide[at..at + stride]);
-        }
         for j in 0..rh {
             self.laser.next_row();
             let mask = region.mask.map(|m| &m[j * rw..(j + 1) * rw]);
             let jj = j as isize;
-            let at = slot(jj + d as isize);
-            src.fill(
-                jj + d as isize,
-                -(d as isize),
-                &mut self.wide[at..at + stride],
-            );
-            let (sc, su, sd) = (slot(jj), slot(jj - d as isize), slot(jj + d as isize));
-            let wide = &self.wide;
-            let c = &wide[sc + d..sc + d + rw];
-            let (l, r) = (&wide[sc..sc + rw], &wide[sc + 2 * d..sc + 2 * d + rw]);
-            let up = &wide[su + d..su + d + rw];
-            let down = &wide[sd + d..sd + d + rw];
+            src.fill(jj, -(d as isize), &mut self.wide);
+            src.fill(jj - d as isize, 0, &mut self.up);
+            src.fill(jj + d as isize, 0, &mut self.down);
+            let c = &self.wide[d..d + rw];
+            let (l, r) = (&self.wide[..rw], &self.wide[2 * d..2 * d + rw]);
             for ((((o, &cv), (&lv, &rv)), &uv), &dv) in self
                 .row
                 .iter_mut()
                 .zip(c)
                 .zip(l.iter().zip(r))
-                .zip(up)
-                .zip(down)
+                .zip(&self.up)
+                .zip(&self.down)
             {
                 let h = (cv - lv).min(cv - rv);
                 let v = (cv - uv).min(cv - dv);
