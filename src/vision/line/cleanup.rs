@@ -294,6 +294,7 @@ pub(crate) struct Sparse {
     keep: Vec<bool>,
     gather: Vec<(u32, u32)>,
     merged: Vec<(u32, u32)>,
+    tmp: Vec<(u32, u32)>,
     up: Vec<f32>,
     down: Vec<f32>,
     wide: Vec<f32>,
@@ -345,16 +346,30 @@ fn find(parent: &mut [u32], mut x: u32) -> u32 {
     x
 }
 
-/// Sorts and merges intervals [a, b) into `out` (touching ones join).
-fn merge_into(iv: &mut [(u32, u32)], out: &mut Vec<(u32, u32)>) {
-    iv.sort_unstable_by_key(|v| v.0);
-    out.clear();
-    for &(a, b) in iv.iter() {
-        match out.last_mut() {
-            Some(last) if a <= last.1 => last.1 = last.1.max(b),
-            _ => out.push((a, b)),
+/// Replaces `acc` by the union of `acc` and `add`, both sorted by start (overlapping or
+/// touching intervals [a, b) join), in one linear merge through `tmp`. Merging the rows one by
+/// one like this gives what sorting all their intervals and merging gives, without the sort
+/// (which was ~6 % of the photo bench's samples in the need set alone).
+fn union_sorted(acc: &mut Vec<(u32, u32)>, add: &[(u32, u32)], tmp: &mut Vec<(u32, u32)>) {
+    if add.is_empty() {
+        return;
+    }
+    tmp.clear();
+    let (mut i, mut k) = (0, 0);
+    while i < acc.len() || k < add.len() {
+        let next = if k == add.len() || (i < acc.len() && acc[i].0 <= add[k].0) {
+            i += 1;
+            acc[i - 1]
+        } else {
+            k += 1;
+            add[k - 1]
+        };
+        match tmp.last_mut() {
+            Some(last) if next.0 <= last.1 => last.1 = last.1.max(next.1),
+            _ => tmp.push(next),
         }
     }
+    std::mem::swap(acc, tmp);
 }
 
 impl Sparse {
@@ -572,13 +587,15 @@ impl Sparse {
         let mut count = 0;
         for j in 0..rh as isize {
             self.filter.next_row();
-            self.gather.clear();
+            merged.clear();
             for jj in j - r as isize..=j + r as isize {
                 if jj < 0 || jj as usize >= rh {
                     continue;
                 }
                 let s = self.laser.start[jj as usize] as usize;
                 let e = self.laser.start[jj as usize + 1] as usize;
+                // A row's runs are sorted, and so are they widened.
+                self.gather.clear();
                 for k in s..e {
                     if self.keep[k] {
                         let run = self.laser.runs[k];
@@ -586,11 +603,11 @@ impl Sparse {
                             .push((run.a.saturating_sub(r32), (run.b + r32).min(rw)));
                     }
                 }
+                union_sorted(&mut merged, &self.gather, &mut self.tmp);
             }
-            if self.gather.is_empty() {
+            if merged.is_empty() {
                 continue;
             }
-            merge_into(&mut self.gather, &mut merged);
             let mask = region
                 .mask
                 .map(|m| &m[j as usize * rw as usize..(j as usize + 1) * rw as usize]);
@@ -642,6 +659,7 @@ pub(crate) fn need_set(
     r: usize,
     gather: &mut Vec<(u32, u32)>,
     merged: &mut Vec<(u32, u32)>,
+    tmp: &mut Vec<(u32, u32)>,
     out: &mut RowRuns,
     offsets: &mut Vec<u32>,
 ) -> usize {
@@ -652,16 +670,15 @@ pub(crate) fn need_set(
     let mut len = 0usize;
     for q in -r..rows + r {
         out.next_row();
-        gather.clear();
+        merged.clear();
         for j in q - r..=q + r {
-            for run in filter.row(j) {
-                gather.push((run.a, run.b));
-            }
+            gather.clear();
+            gather.extend(filter.row(j).iter().map(|run| (run.a, run.b)));
+            union_sorted(merged, gather, tmp);
         }
-        if gather.is_empty() {
+        if merged.is_empty() {
             continue;
         }
-        merge_into(gather, merged);
         for &(a, b) in merged.iter() {
             out.runs.push(Run {
                 j: (q + r) as u32,
