@@ -405,7 +405,8 @@ fn kernel_releases_are_compared_by_major_and_minor() {
 fn frames_are_stored_uncompressed_while_the_encoders_are_behind_and_read_back_the_same() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path().join("cap");
-    let (w, h) = (640u32, 480u32);
+    // Large enough that one encoding (a few ms) outlasts all 16 pushes.
+    let (w, h) = (1280u32, 960u32);
     let w_ = CaptureWriter::create(&dir, Manifest::new("record", camera(w, h))).expect("create");
     // A 16-frame queue and one encoder, fed 16 textured frames at once: the encoder finds the
     // queue over half full at its first frames and stores them.
@@ -417,8 +418,10 @@ fn frames_are_stored_uncompressed_while_the_encoders_are_behind_and_read_back_th
         }))
     };
     let n = 16u64;
-    for i in 0..n {
-        assert!(feeder.push(frame(i), record(i)), "the queue holds 16");
+    // Made first, so that the 16 pushes come far faster than one encoding.
+    let frames: Vec<FrameImage> = (0..n).map(frame).collect();
+    for (i, f) in frames.into_iter().enumerate() {
+        assert!(feeder.push(f, record(i as u64)), "the queue holds 16");
     }
     let (counts, m) = bg.finish(0).expect("finish");
     assert_eq!((counts.written, counts.dropped), (n, 0), "{counts:?}");

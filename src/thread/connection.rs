@@ -898,15 +898,23 @@ pub fn stitch(
     // local anomaly (a dent is seen on one face).
     let mut full_h: Vec<f64> = full.iter().filter_map(|t| t.height_mm).collect();
     let run_h = median(&mut full_h).unwrap_or(f64::NAN);
-    let off_height: Vec<f64> = full
-        .iter()
-        .filter(|t| {
-            t.height_mm
-                .is_some_and(|h| (h - run_h).abs() > opts.anomaly_threshold_mm)
-        })
-        .map(|t| t.z_mm)
-        .collect();
-    if let (Some(&lo), Some(&hi)) = (off_height.first(), off_height.last()) {
+    // Runs of consecutive such teeth, each judged on its own (z of its first and last tooth).
+    let mut runs: Vec<(f64, f64)> = Vec::new();
+    let mut last_n: Option<i64> = None;
+    for t in full {
+        if !t
+            .height_mm
+            .is_some_and(|h| (h - run_h).abs() > opts.anomaly_threshold_mm)
+        {
+            continue;
+        }
+        match (runs.last_mut(), last_n) {
+            (Some(r), Some(n)) if t.n == n + 1 => r.1 = t.z_mm,
+            _ => runs.push((t.z_mm, t.z_mm)),
+        }
+        last_n = Some(t.n);
+    }
+    for (lo, hi) in runs {
         let near = |a: &Anomaly| {
             let u = a.z_mm - p * a.azimuth_deg / 360.0;
             u >= lo - p && u <= hi + p

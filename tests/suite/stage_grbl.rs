@@ -236,11 +236,9 @@ fn a_missing_port_is_named() {
     );
 }
 
-#[test]
-fn a_stop_request_holds_a_move_and_keeps_the_position() {
-    let emu = emulator(305.0);
-    let mut s = open(&emu);
-    s.home(T).unwrap();
+/// Starts a 5 s move of `s` (200 mm at 40 mm/s) and sets a stop request 0.3 s into it: the
+/// move must end with `StageError::Stopped` within 2 s.
+pub fn stop_mid_move(s: &mut dyn Stage) {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let setter = {
         let stop = stop.clone();
@@ -249,13 +247,20 @@ fn a_stop_request_holds_a_move_and_keeps_the_position() {
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
         })
     };
-    // 200 mm at 40 mm/s takes 5 s; the request comes after 0.3 s.
     let t0 = Instant::now();
     let e = s.move_to_until(200.0, T, &stop).unwrap_err();
     let took = t0.elapsed();
     setter.join().unwrap();
     assert!(matches!(e, StageError::Stopped { .. }), "{e}");
     assert!(took < Duration::from_secs(2), "stopped after {took:?}");
+}
+
+#[test]
+fn a_stop_request_holds_a_move_and_keeps_the_position() {
+    let emu = emulator(305.0);
+    let mut s = open(&emu);
+    s.home(T).unwrap();
+    stop_mid_move(&mut s);
     assert!(emu.alarms().is_empty(), "{:?}", emu.alarms());
     let st = s.status().unwrap();
     assert_eq!(st.state, AxisState::Idle);

@@ -325,21 +325,7 @@ fn a_stop_request_stops_a_move_where_it_is() {
     let emu = emulator(mech());
     let mut s = open(&emu, 300.0);
     s.home(T).expect("home");
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let setter = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            std::thread::sleep(Duration::from_millis(300));
-            stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        })
-    };
-    // 200 mm at 40 mm/s takes 5 s; the request comes after 0.3 s.
-    let t0 = Instant::now();
-    let e = s.move_to_until(200.0, T, &stop).unwrap_err();
-    let took = t0.elapsed();
-    setter.join().unwrap();
-    assert!(matches!(e, StageError::Stopped { .. }), "{e}");
-    assert!(took < Duration::from_secs(2), "stopped after {took:?}");
+    crate::stage_grbl::stop_mid_move(&mut s);
     std::thread::sleep(Duration::from_millis(400));
     let st = s.status().unwrap();
     assert_eq!(st.state, AxisState::Idle, "{st:?}");
