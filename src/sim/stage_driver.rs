@@ -248,7 +248,13 @@ impl Stage for SimStage {
         Ok(SimStage::status_of(&s))
     }
 
-    fn move_to(&mut self, target_mm: f64, timeout: Duration) -> Result<StageStatus, StageError> {
+    fn move_to_until(
+        &mut self,
+        target_mm: f64,
+        timeout: Duration,
+        _stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<StageStatus, StageError> {
+        // The twin's stage moves on a simulated clock: nothing to stop midway.
         let mut s = self.handle.lock();
         let refuse = |reason: String| StageError::Refused {
             device: self.id.clone(),

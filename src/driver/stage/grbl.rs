@@ -625,10 +625,6 @@ impl Stage for GrblStage {
         Ok(self.to_status(&r, None))
     }
 
-    fn move_to(&mut self, target_mm: f64, timeout: Duration) -> Result<StageStatus, StageError> {
-        self.move_to_until(target_mm, timeout, &AtomicBool::new(false))
-    }
-
     fn move_to_until(
         &mut self,
         target_mm: f64,

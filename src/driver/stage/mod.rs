@@ -148,18 +148,17 @@ pub trait Stage: Send {
     fn home(&mut self, timeout: Duration) -> Result<StageStatus, StageError>;
     /// Moves to `target_mm` and waits until the axis stands still there (or `timeout`);
     /// returns the status after the move, with the reported position.
-    fn move_to(&mut self, target_mm: f64, timeout: Duration) -> Result<StageStatus, StageError>;
+    fn move_to(&mut self, target_mm: f64, timeout: Duration) -> Result<StageStatus, StageError> {
+        self.move_to_until(target_mm, timeout, &AtomicBool::new(false))
+    }
     /// [`Stage::move_to`] that stops the axis and returns [`StageError::Stopped`] once `stop`
-    /// is set; backends whose moves take no time only move.
+    /// is set (backends whose moves take no time only move).
     fn move_to_until(
         &mut self,
         target_mm: f64,
         timeout: Duration,
         stop: &AtomicBool,
-    ) -> Result<StageStatus, StageError> {
-        let _ = stop;
-        self.move_to(target_mm, timeout)
-    }
+    ) -> Result<StageStatus, StageError>;
     /// The axis's present state and position.
     fn status(&mut self) -> Result<StageStatus, StageError>;
     /// Stops the axis at once (feed hold / quick stop); safe to call in any state.
