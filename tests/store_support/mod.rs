@@ -71,3 +71,63 @@ pub fn record(pipe: &str, started_at: &str, taper: f64) -> InspectionRecord {
         summary_json: None,
     }
 }
+
+/// The name of the reference rig (hw/rigs/reference.toml).
+pub fn reference_rig_name() -> String {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/hw/rigs/reference.toml");
+    toml::from_str::<toml::Value>(&std::fs::read_to_string(path).expect("rig")).expect("toml")
+        ["name"]
+        .as_str()
+        .expect("name")
+        .to_string()
+}
+
+/// Registers each of `calibs` (calib.json files) for `rig` in the store `db`, valid 30 days,
+/// and a passing verification of the rig on ring RING-88, through the real binary; panics with
+/// its stderr where one is refused.
+pub fn register_rig(db: &std::path::Path, rig: &str, calibs: &[&std::path::Path]) {
+    let s = |p: &std::path::Path| p.to_str().expect("utf-8 path").to_string();
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_threadgauge"))
+            .args(args)
+            .env_remove("THREADGAUGE_DB")
+            .env_remove("THREADGAUGE_CONFIG")
+            .output()
+            .expect("run threadgauge");
+        assert!(
+            o.status.success(),
+            "{args:?} failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    let db = s(db);
+    for calib in calibs {
+        run(&[
+            "calibrations",
+            "add",
+            &s(calib),
+            "--db",
+            &db,
+            "--rig",
+            rig,
+            "--valid-days",
+            "30",
+            "--approved-by",
+            "Eng Kim",
+        ]);
+    }
+    run(&[
+        "verifications",
+        "add",
+        "--db",
+        &db,
+        "--rig",
+        rig,
+        "--standard",
+        "RING-88",
+        "--certificate",
+        "CERT-2026-1",
+        "--result",
+        "pass",
+    ]);
+}

@@ -78,40 +78,12 @@ fn fixture() -> &'static Fixture {
             "--out",
             s(&single_cap),
         ]));
-        let rig_name = toml::from_str::<toml::Value>(&std::fs::read_to_string(RIG).expect("rig"))
-            .expect("toml")["name"]
-            .as_str()
-            .expect("name")
-            .to_string();
-        for cap in [&scan_cap, &single_cap] {
-            ok(&tg(&[
-                "calibrations",
-                "add",
-                s(&cap.join("calib.json")),
-                "--db",
-                s(&db),
-                "--rig",
-                &rig_name,
-                "--valid-days",
-                "30",
-                "--approved-by",
-                "Eng Kim",
-            ]));
-        }
-        ok(&tg(&[
-            "verifications",
-            "add",
-            "--db",
-            s(&db),
-            "--rig",
+        let rig_name = crate::store_support::reference_rig_name();
+        crate::store_support::register_rig(
+            &db,
             &rig_name,
-            "--standard",
-            "RING-88",
-            "--certificate",
-            "CERT-2026-1",
-            "--result",
-            "pass",
-        ]));
+            &[&scan_cap.join("calib.json"), &single_cap.join("calib.json")],
+        );
         for (cap, joint) in [(&scan_cap, "J-77"), (&single_cap, "J-78")] {
             ok(&tg(&[
                 "replay",

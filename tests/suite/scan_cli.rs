@@ -201,39 +201,7 @@ fn a_scan_is_refused_before_the_stage_moves_then_recorded_in_the_store_with_its_
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         String::from_utf8_lossy(&o.stdout).into_owned()
     };
-    ok(tg(
-        &[
-            "calibrations",
-            "add",
-            text(&calib),
-            "--db",
-            text(&db),
-            "--rig",
-            &rig.name,
-            "--valid-days",
-            "30",
-            "--approved-by",
-            "Eng Kim",
-        ],
-        &[],
-    ));
-    ok(tg(
-        &[
-            "verifications",
-            "add",
-            "--db",
-            text(&db),
-            "--rig",
-            &rig.name,
-            "--standard",
-            "RING-88",
-            "--certificate",
-            "CERT-1",
-            "--result",
-            "pass",
-        ],
-        &[],
-    ));
+    crate::store_support::register_rig(&db, &rig.name, &[&calib]);
     let out = tmp.path().join("scan");
     let o = scan(&out);
     let stderr = String::from_utf8_lossy(&o.stderr).into_owned();

@@ -47,11 +47,7 @@ fn replay_records_an_inspection_that_list_show_export_and_spc_read() {
         "--out",
         s(&cap),
     ]));
-    let rig_name = toml::from_str::<toml::Value>(&std::fs::read_to_string(RIG).expect("rig"))
-        .expect("toml")["name"]
-        .as_str()
-        .expect("name")
-        .to_string();
+    let rig_name = crate::store_support::reference_rig_name();
     let replay = |extra: &[&str]| {
         let mut a = vec![
             "replay",
@@ -86,33 +82,7 @@ fn replay_records_an_inspection_that_list_show_export_and_spc_read() {
     assert!(list.trim().is_empty(), "{list}");
 
     let calib = cap.join("calib.json");
-    ok(&tg(&[
-        "calibrations",
-        "add",
-        s(&calib),
-        "--db",
-        s(&db),
-        "--rig",
-        &rig_name,
-        "--valid-days",
-        "30",
-        "--approved-by",
-        "Eng Kim",
-    ]));
-    ok(&tg(&[
-        "verifications",
-        "add",
-        "--db",
-        s(&db),
-        "--rig",
-        &rig_name,
-        "--standard",
-        "RING-88",
-        "--certificate",
-        "CERT-2026-1",
-        "--result",
-        "pass",
-    ]));
+    crate::store_support::register_rig(&db, &rig_name, &[&calib]);
     let o = replay(&[]);
     let _ = ok(&o);
     assert!(String::from_utf8_lossy(&o.stderr).contains("recorded in"));
@@ -396,38 +366,8 @@ fn run_records_the_combined_frames_of_its_position() {
         "the laser was switched on for a refused run"
     );
 
-    let rig_name = toml::from_str::<toml::Value>(&std::fs::read_to_string(RIG).expect("rig"))
-        .expect("toml")["name"]
-        .as_str()
-        .expect("name")
-        .to_string();
-    ok(&tg(&[
-        "calibrations",
-        "add",
-        s(&calib),
-        "--db",
-        s(&db),
-        "--rig",
-        &rig_name,
-        "--valid-days",
-        "30",
-        "--approved-by",
-        "Eng Kim",
-    ]));
-    ok(&tg(&[
-        "verifications",
-        "add",
-        "--db",
-        s(&db),
-        "--rig",
-        &rig_name,
-        "--standard",
-        "RING-88",
-        "--certificate",
-        "CERT-2026-1",
-        "--result",
-        "pass",
-    ]));
+    let rig_name = crate::store_support::reference_rig_name();
+    crate::store_support::register_rig(&db, &rig_name, &[&calib]);
     let o = run(&["--json"]);
     let out = ok(&o);
     let measured = out.lines().filter(|l| l.contains("\"pitch_mm\"")).count();
