@@ -346,16 +346,7 @@ async fn with_units_inch_the_page_shows_inches_converted_from_the_stores_mm() {
     assert_eq!(st.get_json("/api/state")["units"], "inch");
     st.admit();
     // An inspection through the API (the workflow in the page is the other test's).
-    let (s, b) = st.http(
-        "POST",
-        "/api/inspections",
-        Some(r#"{"pipe_number": "J-2002", "end": "box", "operator": "Ana"}"#),
-        &[],
-    );
-    assert_eq!(s, 202, "{b}");
-    let done = st.wait_state(240, "the inspection's result", |s| {
-        s["job"]["phase"] != "scanning" && s["job"]["phase"] != "recording"
-    });
+    let done = st.inspect("J-2002");
     let id = done["result"]["id"].as_str().expect("stored").to_string();
     let stored = st.get_json(&format!("/api/inspections/{id}"));
     let d = start_driver();

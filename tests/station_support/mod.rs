@@ -150,6 +150,17 @@ impl Station {
         assert_eq!(s, 201, "{b}");
     }
 
+    /// Starts an inspection of the box end of `pipe` by operator Ana and waits (up to 240 s)
+    /// until its scan and recording are over; the state then.
+    pub fn inspect(&self, pipe: &str) -> serde_json::Value {
+        let body = format!(r#"{{"pipe_number": "{pipe}", "end": "box", "operator": "Ana"}}"#);
+        let (s, b) = self.http("POST", "/api/inspections", Some(&body), &[]);
+        assert_eq!(s, 202, "{b}");
+        self.wait_state(240, "the inspection's result", |s| {
+            s["job"]["phase"] != "scanning" && s["job"]["phase"] != "recording"
+        })
+    }
+
     /// Waits until `f(state)` holds (polling /api/state), up to `secs`.
     pub fn wait_state(
         &self,

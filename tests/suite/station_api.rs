@@ -288,16 +288,7 @@ fn rejected_frames_are_retaken_and_a_position_still_dark_is_reported_by_its_z() 
     assert_eq!(s["scan"]["max_tries"], 3, "{s}");
     assert_eq!(s["scan"]["sim_laser_dropouts"][1]["at_mm"], 40.6, "{s}");
     st.admit();
-    let (s, b) = st.http(
-        "POST",
-        "/api/inspections",
-        Some(r#"{"pipe_number": "J-77", "end": "box", "operator": "Ana"}"#),
-        &[],
-    );
-    assert_eq!(s, 202, "{b}");
-    let done = st.wait_state(240, "the inspection's result", |s| {
-        s["job"]["phase"] != "scanning" && s["job"]["phase"] != "recording"
-    });
+    let done = st.inspect("J-77");
     let job = &done["job"];
     assert_eq!(job["phase"], "done", "{done}");
     assert_eq!(job["positions_done"], 4, "{job}");
